@@ -1,0 +1,162 @@
+"""One entry point: scene snapshot + end-effectors + parameters -> immutable GRA results (paper Sec. IV).
+
+``analyze`` clusters every non-obstacle object (cached by mesh content), prunes the surfaces of the target
+objects against their neighbourhood (Alg. 1) and runs constraint satisfaction (Alg. 2) per end-effector.
+Given the previous result it recomputes only the objects whose neighbourhood changed: a moved object and
+the objects whose (contact-width-grown) bounds touch its old or new place.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Iterable, Mapping, Sequence
+
+import numpy as np
+
+from .clustering import ClusteringCache, ClusteringParameters
+from .constraints import ConstraintParameters, satisfy_constraints
+from .errors import UnknownObjectError
+from .mcg import EndEffector
+from .pruning import PrunedSurface, prune_object
+from .scene import SceneObject, SceneSnapshot, boxes_overlap
+from .surfaces import GraspableSubsurface
+
+DEFAULT_CACHE = ClusteringCache()
+
+
+@dataclass(frozen=True)
+class GraParameters:
+    clustering: ClusteringParameters = field(default_factory=ClusteringParameters)
+    constraints: ConstraintParameters = field(default_factory=ConstraintParameters)
+    pruning_tolerance: float = 5e-4  # m: geometry this far below a surface still prunes it (touching objects)
+
+
+@dataclass(frozen=True, eq=False)
+class ObjectResult:
+    """GRA of one object for one end-effector."""
+
+    object_id: str
+    end_effector: str
+    surface_count: int  # surfaces after clustering
+    pruned: tuple[PrunedSurface, ...]
+    subsurfaces: tuple[GraspableSubsurface, ...]
+
+    @property
+    def graspable_area(self) -> float:
+        return float(sum(s.area for s in self.subsurfaces))
+
+
+@dataclass(frozen=True, eq=False)
+class AnalysisResult:
+    """Everything one analysis found; immutable, safe to hand to publishers and services on other threads."""
+
+    scene_version: int
+    frame_id: str
+    end_effectors: tuple[str, ...]
+    objects: Mapping[tuple[str, str], ObjectResult]  # (end_effector, object_id) -> result
+    object_states: Mapping[str, tuple]  # object id -> SceneObject.state_key the results were computed for
+    object_bounds: Mapping[str, np.ndarray]
+    timings: Mapping[str, float]  # s: clustering, pruning, constraints, total
+    recomputed: frozenset[str]  # object ids analysed (not reused) in this run
+
+    def subsurfaces(self, end_effector: str | None = None, object_id: str | None = None) -> list[GraspableSubsurface]:
+        out: list[GraspableSubsurface] = []
+        for (ee, oid), r in self.objects.items():
+            if (end_effector is None or ee == end_effector) and (object_id is None or oid == object_id):
+                out.extend(r.subsurfaces)
+        return out
+
+    def result(self, end_effector: str, object_id: str) -> ObjectResult:
+        try:
+            return self.objects[(end_effector, object_id)]
+        except KeyError:
+            raise UnknownObjectError(f"no result for end-effector '{end_effector}' on object '{object_id}'") from None
+
+
+def _dirty_objects(scene: SceneSnapshot, previous: AnalysisResult | None, margin: float) -> set[str]:
+    """Objects whose results cannot be reused: changed, new, or near anything that changed or left."""
+    if previous is None:
+        return set(scene.objects)
+    changed: list[np.ndarray] = []
+    dirty: set[str] = set()
+    for oid, o in scene.objects.items():
+        if previous.object_states.get(oid) != o.state_key:
+            dirty.add(oid)
+            changed.append(o.bounds)
+            if oid in previous.object_bounds:
+                changed.append(previous.object_bounds[oid])
+    for oid in set(previous.object_states) - set(scene.objects):
+        changed.append(previous.object_bounds[oid])
+    if not changed:
+        return dirty
+    changed_boxes = np.array(changed)
+    for oid, o in scene.objects.items():
+        if oid not in dirty and bool(boxes_overlap(o.bounds, changed_boxes, margin).any()):
+            dirty.add(oid)
+    return dirty
+
+
+def analyze(
+    scene: SceneSnapshot,
+    end_effectors: Sequence[EndEffector],
+    params: GraParameters = GraParameters(),
+    targets: Iterable[str] | None = None,
+    previous: AnalysisResult | None = None,
+    cache: ClusteringCache = DEFAULT_CACHE,
+) -> AnalysisResult:
+    """GRA of ``targets`` (default: every non-obstacle object) for every end-effector."""
+    t_start = time.perf_counter()
+    if targets is None:
+        target_ids = scene.targets
+    else:
+        target_ids = list(targets)
+        for oid in target_ids:
+            if oid not in scene.objects:
+                raise UnknownObjectError(f"unknown object id '{oid}'; known: {sorted(scene.objects)}")
+    margin = max((e.contact_width for e in end_effectors), default=0.0)
+    dirty = _dirty_objects(scene, previous, margin)
+    if previous is not None and previous.end_effectors != tuple(e.name for e in end_effectors):
+        dirty = set(scene.objects)
+    t_cluster = t_prune = t_constraints = 0.0
+    results: dict[tuple[str, str], ObjectResult] = {}
+    recomputed: set[str] = set()
+    all_objects: list[SceneObject] = list(scene.objects.values())
+    movable = [o for o in all_objects if not o.is_obstacle]
+    for effector in end_effectors:
+        # every movable object is clustered (the paper's timing includes this), results are cached by mesh
+        t0 = time.perf_counter()
+        surface_sets = {
+            o.id: cache.get(o.mesh, effector.contact_radius, params.clustering)
+            for o in movable if o.id in target_ids or previous is None
+        }
+        t_cluster += time.perf_counter() - t0
+        for oid in target_ids:
+            obj = scene.objects[oid]
+            if obj.is_obstacle:
+                continue
+            key = (effector.name, oid)
+            if previous is not None and oid not in dirty and key in previous.objects:
+                results[key] = previous.objects[key]
+                continue
+            recomputed.add(oid)
+            t0 = time.perf_counter()
+            pruned = prune_object(obj, surface_sets[oid], all_objects, effector.contact_width,
+                                  effector.contact_radius, params.pruning_tolerance)
+            t1 = time.perf_counter()
+            subs = satisfy_constraints(oid, obj.pose, pruned, effector, params.constraints)
+            t2 = time.perf_counter()
+            t_prune += t1 - t0
+            t_constraints += t2 - t1
+            results[key] = ObjectResult(oid, effector.name, len(surface_sets[oid].surfaces), pruned, subs)
+    timings = {
+        "clustering": t_cluster, "pruning": t_prune, "constraints": t_constraints,
+        "total": time.perf_counter() - t_start,
+    }
+    return AnalysisResult(
+        scene.version, scene.frame_id, tuple(e.name for e in end_effectors), MappingProxyType(results),
+        MappingProxyType({oid: o.state_key for oid, o in scene.objects.items()}),
+        MappingProxyType({oid: o.bounds for oid, o in scene.objects.items()}),
+        MappingProxyType(timings), frozenset(recomputed),
+    )

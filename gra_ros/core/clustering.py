@@ -1,0 +1,215 @@
+"""Adaptive surface clustering (paper Sec. IV-A).
+
+For a seed triangle, the candidate list is every unassigned triangle whose normal is within epsilon of the
+seed's; a BFS grows the surface through candidates that share a vertex with it. Epsilon starts at
+``initial_epsilon`` and is raised by ``epsilon_step`` only for the triangles of surfaces still smaller than the
+contact area, until the share of surfaces that meet it reaches ``target_ratio`` (or ``max_epsilon``). Finally,
+surfaces on which no contact disk fits (narrow strips) are removed.
+
+The result depends on the mesh and the contact radius only, so it is cached by mesh content: a pose change
+never re-clusters.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import OrderedDict
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from .mesh import TriangleMesh
+from .planar import PlaneFrame, coverage_union, polygons_from_coords
+from .surfaces import Surface, SurfaceSet
+
+COS_TOLERANCE = 1e-9  # so that epsilon = 0 still groups triangles that are coplanar up to rounding
+
+
+@dataclass(frozen=True)
+class ClusteringParameters:
+    """All knobs of Sec. IV-A; angles in radians.
+
+    A surface "meets the requirement" when its area is at least ``area_factor * pi * r^2`` and its width
+    estimate at least 2r, and a disk of ``fit_margin * r`` fits in it (so that curved surfaces are not cut
+    into strips that only just hold one contact); ``target_ratio`` is the share of surfaces that must meet it before epsilon stops rising.
+    """
+
+    initial_epsilon: float = 0.0
+    epsilon_step: float = np.deg2rad(5.0)
+    max_epsilon: float = np.deg2rad(30.0)
+    target_ratio: float = 0.8
+    area_factor: float = 1.0  # minimum surface area = area_factor * pi * r^2
+    fit_margin: float = 1.5  # while epsilon can still rise, a surface must hold a disk of fit_margin * r
+
+
+@njit(cache=True)
+def _grow_surfaces(faces, normals, vf_ptr, vf_idx, seeds, labels, cos_eps, first_label):  # pragma: no cover - jit
+    """Seeded BFS over shared vertices; labels[f] == -1 marks triangles still to be clustered."""
+    queue = np.empty(faces.shape[0], dtype=np.int64)
+    label = first_label
+    for seed in seeds:
+        if labels[seed] != -1:
+            continue
+        labels[seed] = label
+        nx, ny, nz = normals[seed, 0], normals[seed, 1], normals[seed, 2]
+        head = 0
+        tail = 1
+        queue[0] = seed
+        while head < tail:
+            f = queue[head]
+            head += 1
+            for k in range(3):
+                v = faces[f, k]
+                for p in range(vf_ptr[v], vf_ptr[v + 1]):
+                    g = vf_idx[p]
+                    if labels[g] == -1 and nx * normals[g, 0] + ny * normals[g, 1] + nz * normals[g, 2] >= cos_eps:
+                        labels[g] = label
+                        queue[tail] = g
+                        tail += 1
+        label += 1
+    return label
+
+
+def _welded_faces(mesh: TriangleMesh) -> np.ndarray:
+    """Faces re-indexed so that vertices at the same position share one index (unmerged seams still connect)."""
+    rounded = np.round(mesh.vertices / 1e-9).astype(np.int64)
+    _, inverse = np.unique(rounded, axis=0, return_inverse=True)
+    return inverse.reshape(-1)[mesh.faces]
+
+
+def _vertex_face_csr(faces: np.ndarray, vertex_count: int) -> tuple[np.ndarray, np.ndarray]:
+    flat = faces.reshape(-1)
+    order = np.argsort(flat, kind="stable")
+    ptr = np.zeros(vertex_count + 1, dtype=np.int64)
+    np.cumsum(np.bincount(flat, minlength=vertex_count), out=ptr[1:])
+    return ptr, (order // 3).astype(np.int64)
+
+
+def _cluster_widths(
+    labels: np.ndarray, count: int, centroids: np.ndarray, areas: np.ndarray, own_cov: np.ndarray, which: np.ndarray
+) -> np.ndarray:
+    """Width estimates sqrt(12 * second-largest variance of the cluster's area) of the clusters ``which``.
+
+    Exact for a rectangle's short side; a cheap stand-in for "a contact disk fits" inside the epsilon loop.
+    """
+    ok = labels >= 0
+    lab, c, w, oc = labels[ok], centroids[ok], areas[ok], own_cov[ok]
+    wsum = np.maximum(np.bincount(lab, weights=w, minlength=count), 1e-300)
+    mean = np.stack([np.bincount(lab, weights=w * c[:, k], minlength=count) for k in range(3)], axis=1) / wsum[:, None]
+    d = c - mean[lab]
+    cov = np.empty((count, 3, 3))
+    for i in range(3):
+        for j in range(i, 3):
+            moment = w * (d[:, i] * d[:, j] + oc[:, i, j])
+            cov[:, i, j] = cov[:, j, i] = np.bincount(lab, weights=moment, minlength=count) / wsum
+    eig = np.linalg.eigvalsh(cov[which])  # ascending; the two largest span the (near-)plane
+    return np.sqrt(12.0 * np.maximum(eig[:, 1], 0.0))
+
+
+def _make_surface(index: int, mesh: TriangleMesh, face_idx: np.ndarray, epsilon: float) -> Surface:
+    areas = mesh.face_areas[face_idx]
+    tris = mesh.triangles[face_idx]
+    n = (mesh.face_normals[face_idx] * areas[:, None]).sum(axis=0)
+    n /= np.linalg.norm(n)
+    centroid = (tris.mean(axis=1) * areas[:, None]).sum(axis=0) / areas.sum()
+    frame = PlaneFrame.from_normal(centroid, n)
+    tri2d = frame.to_local(tris)[:, :, :2]
+    region = coverage_union(polygons_from_coords(tri2d))
+    tris.setflags(write=False)
+    return Surface(index, face_idx, n, frame, region, float(areas.sum()), epsilon, tris, tri2d)
+
+
+def cluster_mesh(mesh: TriangleMesh, contact_radius: float, params: ClusteringParameters) -> SurfaceSet:
+    """Cluster one mesh into surfaces that can each hold a contact disk of ``contact_radius``."""
+    t0 = time.perf_counter()
+    faces = _welded_faces(mesh)
+    ptr, idx = _vertex_face_csr(faces, int(faces.max()) + 1)
+    normals = np.ascontiguousarray(mesh.face_normals)
+    areas = mesh.face_areas
+    min_area = params.area_factor * np.pi * contact_radius**2
+    seeds_all = np.argsort(-areas, kind="stable")  # large, reliable triangles seed first
+    centroids = mesh.triangles.mean(axis=1)
+    spread = mesh.triangles - centroids[:, None, :]
+    own_cov = np.einsum("fki,fkj->fij", spread, spread) / 12.0  # covariance of a uniform triangle
+
+    labels = np.full(mesh.face_count, -1, dtype=np.int64)
+    final_labels = np.full(mesh.face_count, -1, dtype=np.int64)
+    surfaces: list[Surface] = []
+    epsilon = params.initial_epsilon
+    next_label = 0
+    rounds = 0
+    candidate_count = 0
+    while True:
+        rounds += 1
+        last_round = epsilon >= params.max_epsilon - 1e-12
+        first_new = next_label
+        seeds = seeds_all[(labels == -1)[seeds_all]]
+        cos_eps = np.cos(min(epsilon, np.pi)) - COS_TOLERANCE
+        next_label = _grow_surfaces(faces, normals, ptr, idx, seeds, labels, cos_eps, next_label)
+        new = np.arange(first_new, next_label)
+        cluster_area = np.bincount(labels[labels >= 0], weights=areas[labels >= 0], minlength=next_label)
+        large = new[cluster_area[new] >= min_area]
+        width = _cluster_widths(labels, next_label, centroids, areas, own_cov, large)
+        fit = contact_radius if last_round else params.fit_margin * contact_radius
+        promising = large[width >= 2.0 * fit]
+        accepted = 0
+        order = np.argsort(labels, kind="stable")
+        sorted_labels = labels[order]
+        for lab in promising[np.argsort(-cluster_area[promising], kind="stable")]:
+            face_idx = order[np.searchsorted(sorted_labels, lab, "left"):np.searchsorted(sorted_labels, lab, "right")]
+            candidate = _make_surface(len(surfaces), mesh, face_idx, epsilon)
+            # the exact requirement (and the final narrow-strip test): a contact disk fits in the 2-D region
+            if candidate.region.buffer(-fit, quad_segs=4).is_empty:
+                continue
+            final_labels[face_idx] = candidate.index
+            surfaces.append(candidate)
+            accepted += 1
+        candidate_count += accepted
+        remaining = len(new) - accepted
+        ratio = len(surfaces) / max(len(surfaces) + remaining, 1)
+        if ratio >= params.target_ratio or last_round or remaining == 0:
+            candidate_count += remaining
+            break
+        # re-cluster only the triangles not yet in an accepted surface, with a wider threshold
+        labels[final_labels == -1] = -1
+        epsilon = min(epsilon + params.epsilon_step, params.max_epsilon)
+
+    final_labels.setflags(write=False)
+    return SurfaceSet(
+        mesh.content_hash, contact_radius, tuple(surfaces), final_labels, candidate_count, epsilon, rounds,
+        time.perf_counter() - t0,
+    )
+
+
+class ClusteringCache:
+    """Thread-safe LRU of SurfaceSets keyed by (mesh content, contact radius, parameters)."""
+
+    def __init__(self, capacity: int = 256) -> None:
+        self._capacity = capacity
+        self._items: OrderedDict[tuple, SurfaceSet] = OrderedDict()
+        self._lock = threading.Lock()
+        self.hits = 0
+        self.misses = 0
+
+    def get(self, mesh: TriangleMesh, contact_radius: float, params: ClusteringParameters) -> SurfaceSet:
+        key = (mesh.content_hash, round(contact_radius, 9), params)
+        with self._lock:
+            found = self._items.get(key)
+            if found is not None:
+                self._items.move_to_end(key)
+                self.hits += 1
+                return found
+            self.misses += 1
+        result = cluster_mesh(mesh, contact_radius, params)
+        with self._lock:
+            self._items[key] = result
+            while len(self._items) > self._capacity:
+                self._items.popitem(last=False)
+        return result
+
+    def clear(self) -> None:
+        with self._lock:
+            self._items.clear()
+            self.hits = self.misses = 0

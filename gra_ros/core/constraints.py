@@ -1,0 +1,235 @@
+"""Constraint satisfaction (paper Sec. IV-C, Alg. 2): graspable subsurfaces of one object for one end-effector.
+
+For every grasp mode, every contact c as the first one and every pruned surface s: the rotation that turns
+c's pad normal onto -n_s fixes the hand up to a spin about n_s (sampled every ``spin_step``) and, since
+normals only need to agree within delta, a small tilt (sampled at +-``tilt_fraction`` * delta); each other
+contact must find a surface whose normal opposes its own within delta, using its rotation range if it has one
+(MATCH SURFACE). Each surviving contact->surface assignment is then refined pairwise: contact j's region is
+swept along the direction from j to i by the edge's [min, max] distance (SWEEP) and intersected with contact
+i's region (INTERSECT), and opened by the contact disk, until nothing changes. What remains for each contact
+is where it can be placed while all others can be placed too.
+
+Sweeps are exact for planar regions: clip the source region to the strip where the travel distance is within
+[min, max] (an affine function of the source's 2-D coordinates), then map it onto the target plane along the
+sweep direction (an affine map of the plane).
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+import shapely
+from shapely import affinity
+from shapely.geometry.base import BaseGeometry
+
+from .mcg import EndEffector, GraspMode
+from .planar import EMPTY, PlaneFrame, clip_triangles_to_region, open_region, triangle_areas
+from .pruning import PrunedSurface
+from .surfaces import GraspableSubsurface
+from .transforms import RigidTransform, rotation_about_axis, rotation_between
+
+
+@dataclass(frozen=True)
+class ConstraintParameters:
+    """Angles in radians."""
+
+    normal_tolerance: float = np.deg2rad(20.0)  # delta, unless the end-effector sets its own
+    spin_step: float = np.deg2rad(30.0)  # sampling of the free rotation about the first contact's normal
+    tilt_fraction: float = 0.5  # the first pad may tilt by this share of delta (about both in-plane axes)
+    rotation_step: float = np.deg2rad(10.0)  # sampling of a contact's own rotation range
+    min_sweep_cosine: float = 0.2  # skip a sweep that grazes the target plane (direction nearly in-plane)
+    max_assignments: int = 5000  # per object, end-effector and mode
+    passes: int = 3
+
+
+def sweep_onto(
+    src_frame: PlaneFrame, src_region: BaseGeometry, dst_frame: PlaneFrame, direction: np.ndarray,
+    t_min: float, t_max: float,
+) -> BaseGeometry:
+    """{p in dst plane : p = q + t * direction, q in src region, t in [t_min, t_max]}, as 2-D in ``dst_frame``."""
+    n = dst_frame.normal
+    denom = float(n @ direction)
+    if abs(denom) < 1e-9 or src_region.is_empty:
+        return EMPTY
+    u, v = src_frame.axes[0], src_frame.axes[1]
+    alpha = float(n @ (dst_frame.origin - src_frame.origin)) / denom
+    beta = np.array([-(n @ u), -(n @ v)]) / denom
+    # the strip alpha + beta.(x, y) in [t_min, t_max], as a polygon covering the source region
+    x0, y0, x1, y1 = src_region.bounds
+    reach = 2.0 * (abs(x0) + abs(x1) + abs(y0) + abs(y1)) + 1.0
+    bb = float(beta @ beta)
+    if bb < 1e-18:  # parallel planes: every point travels alpha
+        if not t_min <= alpha <= t_max:
+            return EMPTY
+        strip = None
+    else:
+        along = np.array([-beta[1], beta[0]]) / np.sqrt(bb) * reach
+        p_lo = beta * (t_min - alpha) / bb
+        p_hi = beta * (t_max - alpha) / bb
+        strip = shapely.Polygon([p_lo - along, p_lo + along, p_hi + along, p_hi - along])
+    part = src_region if strip is None else src_region.intersection(strip)
+    if part.is_empty:
+        return EMPTY
+
+    def image(xy: np.ndarray) -> np.ndarray:
+        q = src_frame.origin + xy[0] * u + xy[1] * v
+        t = alpha + beta @ xy
+        return dst_frame.to_local(q + t * direction)[:2]
+
+    o, ex, ey = image(np.zeros(2)), image(np.array([1.0, 0.0])), image(np.array([0.0, 1.0]))
+    a, d = ex - o
+    b, e = ey - o
+    if abs(a * e - b * d) < 1e-12:
+        return EMPTY  # the source plane is seen edge-on along the sweep
+    return affinity.affine_transform(part, [a, b, d, e, o[0], o[1]])
+
+
+def _angles(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.arccos(np.clip(a @ b.T, -1.0, 1.0))
+
+
+def _box_distance_range(b1: np.ndarray, b2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(min, max) distances between points of box b1 (2, 3) and each box of b2 (S, 2, 3)."""
+    gap = np.maximum(0.0, np.maximum(b1[0] - b2[:, 1], b2[:, 0] - b1[1]))
+    far = np.maximum(np.abs(b1[1] - b2[:, 0]), np.abs(b2[:, 1] - b1[0]))
+    return np.linalg.norm(gap, axis=1), np.linalg.norm(far, axis=1)
+
+
+@dataclass(frozen=True)
+class _Candidate:
+    mapping: tuple[int, ...]  # surface index (into the pruned list) per contact
+    rotation: np.ndarray  # hand rotation (scene frame)
+    angles: tuple[float, ...]  # each contact's own rotation
+
+
+def _contact_pose(mode: GraspMode, k: int, angle: float) -> tuple[np.ndarray, np.ndarray]:
+    c = mode.contacts[k]
+    if c.rotation is None or angle == 0.0:
+        return c.position, c.normal
+    rot = rotation_about_axis(c.rotation.axis, angle)
+    return c.rotation.pivot + rot @ (c.position - c.rotation.pivot), rot @ c.normal
+
+
+def _match(mode: GraspMode, pruned: Sequence[PrunedSurface], delta: float,
+           params: ConstraintParameters) -> list[_Candidate]:
+    """MATCH SURFACE for every first contact and surface: the assignments whose normals can all be met."""
+    normals = np.array([p.normal for p in pruned])
+    bounds = np.array([p.world_bounds for p in pruned])
+    k = len(mode.contacts)
+    spins = np.arange(0.0, 2 * np.pi - 1e-9, params.spin_step)
+    seen: set[tuple] = set()
+    out: list[_Candidate] = []
+    tilt = params.tilt_fraction * delta
+    for first, a in itertools.product(range(k), range(len(pruned))):
+        base = rotation_between(mode.contacts[first].normal, -normals[a])
+        dmin_a, dmax_a = _box_distance_range(bounds[a], bounds)
+        frame_a = pruned[a].frame
+        # within delta the pad need not be exactly anti-parallel to the surface: tilt the hand a little too
+        tilts = [np.eye(3)]
+        if tilt > 0:
+            tilts += [rotation_about_axis(ax, sign * tilt) for ax in frame_a.axes[:2] for sign in (1.0, -1.0)]
+        for phi, tilt_rot in itertools.product(spins, tilts):
+            rot = tilt_rot @ rotation_about_axis(normals[a], phi) @ base
+            options: list[list[tuple[int, float]]] = []
+            for j in range(k):
+                if j == first:
+                    options.append([(a, 0.0)])
+                    continue
+                c = mode.contacts[j]
+                thetas = c.rotation.samples(params.rotation_step) if c.rotation else np.zeros(1)
+                world = np.array([rot @ _contact_pose(mode, j, float(t))[1] for t in thetas])
+                err = _angles(world, -normals)  # (thetas, surfaces)
+                best = err.argmin(axis=0)
+                ok = err[best, np.arange(len(pruned))] <= delta
+                edge = mode.edge(first, j)
+                if edge is not None:
+                    ok &= (dmin_a <= edge.max_distance) & (dmax_a >= edge.min_distance)
+                options.append([(int(s), float(thetas[best[s]])) for s in np.flatnonzero(ok)])
+            if any(not o for o in options):
+                continue
+            for combo in itertools.product(*options):
+                mapping = tuple(s for s, _ in combo)
+                angles = tuple(t for _, t in combo)
+                key = (mapping, angles, tuple(np.round(rot @ mode.contacts[0].normal, 6)),
+                       tuple(np.round(rot[:, 0], 6)) if k > 2 or any(mode.contacts[j].rotation for j in range(k))
+                       else ())
+                if key in seen:
+                    continue
+                seen.add(key)
+                out.append(_Candidate(mapping, rot, angles))
+                if len(out) >= params.max_assignments:
+                    return out
+    return out
+
+
+def _refine(mode: GraspMode, cand: _Candidate, pruned: Sequence[PrunedSurface], radius: float,
+            params: ConstraintParameters) -> list[BaseGeometry] | None:
+    """Pairwise SWEEP + INTERSECT until stable; None when some contact has nowhere left to go."""
+    k = len(mode.contacts)
+    surf = [pruned[s] for s in cand.mapping]
+    regions: list[BaseGeometry] = [s.region for s in surf]
+    pos = [cand.rotation @ _contact_pose(mode, j, cand.angles[j])[0] for j in range(k)]
+    for _ in range(params.passes):
+        before = [r.area for r in regions]
+        for i, j in itertools.permutations(range(k), 2):
+            edge = mode.edge(i, j)
+            if edge is None:
+                continue
+            d = pos[i] - pos[j]
+            norm = float(np.linalg.norm(d))
+            if norm < 1e-9:
+                continue
+            sd = d / norm
+            if abs(float(surf[i].normal @ sd)) < params.min_sweep_cosine:
+                continue  # both contacts on (nearly) one plane: the distance is not a sweep constraint
+            swept = sweep_onto(surf[j].frame, regions[j], surf[i].frame, sd, edge.min_distance, edge.max_distance)
+            regions[i] = EMPTY if swept.is_empty else regions[i].intersection(swept)
+            if regions[i].is_empty:
+                return None
+        # only places where a whole contact disk fits count (opening shrinks, so checking per pass is exact)
+        regions = [open_region(r, radius) for r in regions]
+        if any(r.is_empty for r in regions):
+            return None
+        if all(abs(r.area - b) <= 1e-12 for r, b in zip(regions, before, strict=False)):
+            break
+    return regions
+
+
+def satisfy_constraints(
+    object_id: str,
+    pose: RigidTransform,
+    pruned: Sequence[PrunedSurface],
+    effector: EndEffector,
+    params: ConstraintParameters,
+) -> tuple[GraspableSubsurface, ...]:
+    """Alg. 2 for one object and one end-effector: every mode's graspable subsurfaces, grouped by assignment."""
+    if not pruned:
+        return ()
+    delta = effector.normal_tolerance if effector.normal_tolerance is not None else params.normal_tolerance
+    out: list[GraspableSubsurface] = []
+    for mode in effector.modes:
+        merged: dict[tuple[int, ...], list[BaseGeometry]] = {}
+        for cand in _match(mode, pruned, delta, params):
+            regions = _refine(mode, cand, pruned, effector.contact_radius, params)
+            if regions is None:
+                continue
+            have = merged.get(cand.mapping)
+            if have is not None:
+                regions = [a.union(b) for a, b in zip(have, regions, strict=True)]
+            merged[cand.mapping] = regions
+        for assignment_id, mapping in enumerate(sorted(merged)):
+            for ci, (s_idx, region) in enumerate(zip(mapping, merged[mapping], strict=False)):
+                p = pruned[s_idx]
+                tris = clip_triangles_to_region(p.surface.tri2d, pose.apply(p.surface.triangles), region)
+                if tris.shape[0] == 0:
+                    continue
+                tris.setflags(write=False)
+                out.append(GraspableSubsurface(
+                    object_id, effector.name, mode.name, ci, assignment_id, p.surface.index, p.normal,
+                    float(triangle_areas(tris).sum()), tris, region, p.frame,
+                    region.buffer(-effector.contact_radius, quad_segs=4),
+                ))
+    return tuple(out)

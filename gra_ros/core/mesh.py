@@ -1,0 +1,139 @@
+"""Validated triangle meshes: the only way geometry enters the core.
+
+python-fcl segfaults on an empty BVH and misreads bad indices, and trimesh silently drops NaN faces, so every
+mesh is checked here first and rejected with a typed error that names the problem.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+
+from .errors import EmptyMeshError, FaceIndexError, MeshShapeError, NonFiniteVertexError, TooManyFacesError
+from .transforms import RigidTransform
+
+DEFAULT_MAX_FACES = 2_000_000
+DEGENERATE_AREA = 1e-14  # m^2; faces at or below this are masked out
+
+
+@dataclass(frozen=True, eq=False)
+class TriangleMesh:
+    """Vertices (V, 3) in metres and faces (F, 3) of vertex indices, read-only; every face has a non-zero area."""
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    dropped_degenerate: int = 0
+
+    @cached_property
+    def triangles(self) -> np.ndarray:
+        """(F, 3, 3) corner coordinates."""
+        return self.vertices[self.faces]
+
+    @cached_property
+    def _cross(self) -> np.ndarray:
+        t = self.triangles
+        return np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+
+    @cached_property
+    def face_areas(self) -> np.ndarray:
+        return 0.5 * np.linalg.norm(self._cross, axis=1)
+
+    @cached_property
+    def face_normals(self) -> np.ndarray:
+        """Unit normals by the right-hand rule of each face's winding (outward for a well-wound mesh)."""
+        return self._cross / (2.0 * self.face_areas[:, None])
+
+    @cached_property
+    def area(self) -> float:
+        return float(self.face_areas.sum())
+
+    @cached_property
+    def bounds(self) -> np.ndarray:
+        """(2, 3): min and max corner of the axis-aligned bounding box of the used vertices."""
+        used = self.vertices[np.unique(self.faces)]
+        return np.stack([used.min(axis=0), used.max(axis=0)])
+
+    @cached_property
+    def content_hash(self) -> str:
+        """Digest of the geometry: equal meshes share clustering results whatever their pose or id."""
+        h = hashlib.blake2b(digest_size=16)
+        h.update(np.ascontiguousarray(self.vertices).tobytes())
+        h.update(np.ascontiguousarray(self.faces).tobytes())
+        return h.hexdigest()
+
+    @property
+    def face_count(self) -> int:
+        return int(self.faces.shape[0])
+
+    def transformed(self, transform: RigidTransform) -> TriangleMesh:
+        """The same mesh with its vertices moved by ``transform`` (validation is preserved by rigid motions)."""
+        v = transform.apply(self.vertices)
+        v.setflags(write=False)
+        return TriangleMesh(v, self.faces, self.dropped_degenerate)
+
+
+def mesh_from_arrays(vertices: object, faces: object, max_faces: int = DEFAULT_MAX_FACES) -> TriangleMesh:
+    """Validate raw arrays into a TriangleMesh; raise a MeshError subclass that names what is wrong."""
+    try:
+        v = np.asarray(vertices, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise MeshShapeError(f"vertices are not numeric: {exc}") from None
+    try:
+        f_raw = np.asarray(faces)
+    except (TypeError, ValueError) as exc:
+        raise MeshShapeError(f"faces are not an array: {exc}") from None
+    if v.size == 0 or f_raw.size == 0:
+        raise EmptyMeshError(f"mesh is empty ({v.reshape(-1, 3).shape[0] if v.size % 3 == 0 else v.size} vertices, "
+                             f"{f_raw.size // 3 if f_raw.ndim else 0} faces)")
+    if v.ndim != 2 or v.shape[1] != 3:
+        raise MeshShapeError(f"vertices must have shape (V, 3), got {v.shape}")
+    if f_raw.ndim != 2 or f_raw.shape[1] != 3:
+        raise MeshShapeError(f"faces must have shape (F, 3) (triangles), got {f_raw.shape}")
+    if not np.issubdtype(f_raw.dtype, np.integer):
+        if not np.issubdtype(f_raw.dtype, np.number):
+            raise MeshShapeError(f"face indices must be integers, got dtype {f_raw.dtype}")
+        ff = f_raw.astype(np.float64)
+        if not np.all(np.isfinite(ff)) or np.any(ff != np.round(ff)):
+            raise FaceIndexError("face indices must be whole numbers")
+    f = f_raw.astype(np.int64)
+    if f.shape[0] > max_faces:
+        raise TooManyFacesError(f"mesh has {f.shape[0]} faces, more than max_faces={max_faces}")
+    bad_v = ~np.all(np.isfinite(v), axis=1)
+    if bad_v.any():
+        first = int(np.flatnonzero(bad_v)[0])
+        raise NonFiniteVertexError(
+            f"{int(bad_v.sum())} vertices have NaN or infinite coordinates "
+            f"(first: vertex {first} = {v[first].tolist()})"
+        )
+    bad_f = np.any((f < 0) | (f >= v.shape[0]), axis=1)
+    if bad_f.any():
+        first = int(np.flatnonzero(bad_f)[0])
+        raise FaceIndexError(
+            f"{int(bad_f.sum())} faces index vertices outside 0..{v.shape[0] - 1} "
+            f"(first: face {first} = {f[first].tolist()})"
+        )
+    tri = v[f]
+    areas = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    repeated = (f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 0] == f[:, 2])
+    keep = (areas > DEGENERATE_AREA) & ~repeated
+    if not keep.any():
+        raise EmptyMeshError(f"all {f.shape[0]} faces are degenerate (zero area)")
+    v.setflags(write=False)
+    fk = np.ascontiguousarray(f[keep])
+    fk.setflags(write=False)
+    return TriangleMesh(v, fk, int((~keep).sum()))
+
+
+def load_mesh(path: str | Path, max_faces: int = DEFAULT_MAX_FACES, scale: float = 1.0) -> TriangleMesh:
+    """Read a mesh file (OBJ, STL, PLY, ...) without any trimesh repair, then validate it."""
+    import trimesh
+
+    p = Path(path)
+    if not p.is_file():
+        raise EmptyMeshError(f"mesh file not found: {p}")
+    loaded = trimesh.load(str(p), force="mesh", process=False)
+    return mesh_from_arrays(np.asarray(loaded.vertices) * scale, np.asarray(loaded.faces), max_faces)

@@ -1,0 +1,205 @@
+"""Plane frames and the 2-D region algebra shared by clustering, pruning and constraint satisfaction.
+
+A surface is near-planar (its normals lie within epsilon), so it gets a plane frame and a 2-D region in that
+plane; shapely does the difference / intersection / erosion there. Results go back to 3-D by clipping the
+surface's own mesh triangles to the 2-D region and lifting each piece onto its triangle, so every output point
+lies on the mesh, curved or flat.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import shapely
+from shapely.geometry.base import BaseGeometry
+
+from .transforms import RigidTransform
+
+EMPTY = shapely.Polygon()
+MIN_PIECE_AREA = 1e-12  # m^2, 2-D pieces smaller than this are numerical dust
+
+
+@dataclass(frozen=True, eq=False)
+class PlaneFrame:
+    """Origin and orthonormal axes (rows u, v, n): local (x, y, h) = axes @ (p - origin)."""
+
+    origin: np.ndarray
+    axes: np.ndarray
+
+    @staticmethod
+    def from_normal(origin: np.ndarray, normal: np.ndarray) -> PlaneFrame:
+        n = np.asarray(normal, dtype=np.float64)
+        n = n / np.linalg.norm(n)
+        helper = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+        u = np.cross(helper, n)
+        u /= np.linalg.norm(u)
+        v = np.cross(n, u)
+        return PlaneFrame(np.asarray(origin, dtype=np.float64), np.stack([u, v, n]))
+
+    @property
+    def normal(self) -> np.ndarray:
+        return self.axes[2]
+
+    def to_local(self, points: np.ndarray) -> np.ndarray:
+        return (np.asarray(points) - self.origin) @ self.axes.T
+
+    def to_world(self, local: np.ndarray) -> np.ndarray:
+        loc = np.asarray(local, dtype=np.float64)
+        if loc.shape[-1] == 2:
+            loc = np.concatenate([loc, np.zeros((*loc.shape[:-1], 1))], axis=-1)
+        return loc @ self.axes + self.origin
+
+    def transformed(self, transform: RigidTransform) -> PlaneFrame:
+        """The frame carried by a rigid motion: 2-D regions expressed in it stay valid unchanged."""
+        return PlaneFrame(transform.apply(self.origin), self.axes @ transform.rotation.T)
+
+
+def polygon_areas(coords: np.ndarray) -> np.ndarray:
+    """Signed shoelace areas of polygons given as (N, M, 2) vertex arrays (padding by repeating a vertex is fine)."""
+    x, y = coords[..., 0], coords[..., 1]
+    return 0.5 * np.sum(x * np.roll(y, -1, axis=-1) - np.roll(x, -1, axis=-1) * y, axis=-1)
+
+
+def polygons_from_coords(coords: np.ndarray) -> np.ndarray:
+    """shapely Polygons from (N, M, 2) rings, dropping ones of (numerically) zero area."""
+    if coords.shape[0] == 0:
+        return np.empty(0, dtype=object)
+    keep = np.abs(polygon_areas(coords)) > MIN_PIECE_AREA
+    if not keep.any():
+        return np.empty(0, dtype=object)
+    return shapely.polygons(np.ascontiguousarray(coords[keep]))
+
+
+def union(polygons: np.ndarray) -> BaseGeometry:
+    """Union of an array of polygons; empty input gives an empty polygon."""
+    if len(polygons) == 0:
+        return EMPTY
+    out = shapely.union_all(polygons)
+    return out if out.is_valid else shapely.make_valid(out)
+
+
+def coverage_union(polygons: np.ndarray) -> BaseGeometry:
+    """Union of edge-to-edge polygons (projected mesh triangles): the fast coverage path, checked."""
+    if len(polygons) == 0:
+        return EMPTY
+    try:
+        out = shapely.coverage_union_all(polygons)
+    except shapely.errors.GEOSException:  # scans are not always noded edge-to-edge
+        return union(polygons)
+    if not out.is_valid or abs(out.area - float(shapely.area(polygons).sum())) > 1e-6 * max(out.area, 1e-12):
+        out = union(polygons)
+    return out
+
+
+def clip_convex_by_halfspace(
+    poly: np.ndarray, count: np.ndarray, value: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Sutherland-Hodgman for many convex polygons at once: keep the part where the affine ``value`` >= 0.
+
+    poly (N, M, D) vertices, count (N,) vertices used, value (N, M) the half-space function at each vertex.
+    Returns (N, M + 1, D) vertices and counts; polygons wholly outside get count 0.
+    """
+    n, m, d = poly.shape
+    out = np.zeros((n, m + 1, d))
+    out_val_count = np.zeros(n, dtype=np.int64)
+    rows = np.arange(n)
+    for i in range(m):
+        active = i < count
+        j = np.where(active, (i + 1) % np.maximum(count, 1), 0)
+        vi, vj = poly[rows, i], poly[rows, j]
+        si, sj = value[rows, i], value[rows, j]
+        inside_i, inside_j = si >= 0, sj >= 0
+        emit_i = active & inside_i
+        out[rows[emit_i], out_val_count[emit_i]] = vi[emit_i]
+        out_val_count += emit_i
+        cross = active & (inside_i != inside_j)
+        if cross.any():
+            t = (si[cross] / (si[cross] - sj[cross]))[:, None]
+            out[rows[cross], out_val_count[cross]] = vi[cross] + t * (vj[cross] - vi[cross])
+            out_val_count += cross
+    # pad unused slots with the last emitted vertex so every ring is a valid (degenerate-padded) ring
+    last = out[rows, np.maximum(out_val_count - 1, 0)]
+    slot = np.arange(m + 1)[None, :]
+    out = np.where((slot >= out_val_count[:, None])[..., None], last[:, None, :], out)
+    return out, out_val_count
+
+
+def slab_shadow(local_triangles: np.ndarray, low: float, high: float) -> BaseGeometry:
+    """2-D footprint (x, y) of the parts of triangles, given in a plane frame, whose height h is in [low, high]."""
+    t = np.asarray(local_triangles, dtype=np.float64)
+    if t.shape[0] == 0:
+        return EMPTY
+    h = t[:, :, 2]
+    touching = (h.max(axis=1) >= low) & (h.min(axis=1) <= high)
+    t = t[touching]
+    if t.shape[0] == 0:
+        return EMPTY
+    count = np.full(t.shape[0], 3, dtype=np.int64)
+    poly, count = clip_convex_by_halfspace(t, count, t[:, :, 2] - low)
+    poly, count = clip_convex_by_halfspace(poly, count, high - poly[:, :, 2])
+    ok = count >= 3
+    return union(polygons_from_coords(poly[ok][:, :, :2]))
+
+
+def region_parts(region: BaseGeometry) -> list[shapely.Polygon]:
+    """The polygons of a (multi)polygon or collection, ignoring lines and points."""
+    if region.is_empty:
+        return []
+    return [g for g in shapely.get_parts(region) if isinstance(g, shapely.Polygon) and not g.is_empty]
+
+
+def open_region(region: BaseGeometry, radius: float) -> BaseGeometry:
+    """Morphological opening by a disk: the part of ``region`` that a contact disk of ``radius`` can cover."""
+    if region.is_empty:
+        return EMPTY
+    eroded = region.buffer(-radius, quad_segs=4)
+    if eroded.is_empty:
+        return EMPTY
+    opened = eroded.buffer(radius, quad_segs=4).intersection(region)
+    return shapely.Polygon() if opened.is_empty else opened
+
+
+def clip_triangles_to_region(
+    tri2d: np.ndarray, tri3d: np.ndarray, region: BaseGeometry
+) -> np.ndarray:
+    """The parts of mesh triangles whose 2-D projection lies in ``region``, as 3-D triangles on those triangles.
+
+    Triangles wholly inside are kept as they are; boundary triangles are intersected with the region,
+    re-triangulated, and each new vertex is lifted onto its source triangle by barycentric coordinates.
+    """
+    if region.is_empty or tri2d.shape[0] == 0:
+        return np.empty((0, 3, 3))
+    polys = shapely.polygons(np.ascontiguousarray(tri2d))
+    shapely.prepare(region)
+    hit = shapely.intersects(region, polys)
+    inside = np.zeros_like(hit)
+    inside[hit] = shapely.contains_properly(region, polys[hit])
+    out = [tri3d[inside]]
+    border = np.flatnonzero(hit & ~inside)
+    if border.size:
+        pieces = shapely.intersection(polys[border], region)
+        tris = shapely.constrained_delaunay_triangles(pieces)
+        parts, src = shapely.get_parts(tris, return_index=True)
+        if len(parts):
+            ring = shapely.get_coordinates(shapely.get_exterior_ring(parts)).reshape(len(parts), 4, 2)[:, :3]
+            ok = np.abs(polygon_areas(ring)) > MIN_PIECE_AREA
+            ring, owner = ring[ok], border[src[ok]]
+            a2, b2, c2 = tri2d[owner, 0], tri2d[owner, 1], tri2d[owner, 2]
+            m = np.stack([b2 - a2, c2 - a2], axis=-1)  # (K, 2, 2): columns are edge vectors
+            inv = np.linalg.inv(m)
+            lam = np.einsum("kij,kpj->kpi", inv, ring - a2[:, None, :])  # (K, 3, 2) barycentric (l1, l2)
+            a3, b3, c3 = tri3d[owner, 0], tri3d[owner, 1], tri3d[owner, 2]
+            lifted = (
+                a3[:, None, :]
+                + lam[..., 0:1] * (b3 - a3)[:, None, :]
+                + lam[..., 1:2] * (c3 - a3)[:, None, :]
+            )
+            out.append(lifted)
+    return np.concatenate(out, axis=0) if out else np.empty((0, 3, 3))
+
+
+def triangle_areas(tri3d: np.ndarray) -> np.ndarray:
+    if tri3d.shape[0] == 0:
+        return np.zeros(0)
+    return 0.5 * np.linalg.norm(np.cross(tri3d[:, 1] - tri3d[:, 0], tri3d[:, 2] - tri3d[:, 0]), axis=1)

@@ -1,0 +1,66 @@
+"""Surfaces (clusters of one mesh, object frame) and graspable subsurfaces (results, scene frame)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+from shapely.geometry.base import BaseGeometry
+
+from .planar import PlaneFrame
+
+
+@dataclass(frozen=True, eq=False)
+class Surface:
+    """A cluster of triangles of one mesh with similar normals (paper Sec. IV-A), in the object frame.
+
+    ``region`` is the union of its triangles projected into ``frame`` (2-D); ``eroded`` is where a contact
+    centre can sit so that the whole contact disk lies on the surface.
+    """
+
+    index: int
+    face_indices: np.ndarray
+    normal: np.ndarray
+    frame: PlaneFrame
+    region: BaseGeometry
+    area: float
+    epsilon: float
+    triangles: np.ndarray  # (T, 3, 3) object frame
+    tri2d: np.ndarray  # (T, 3, 2) in frame
+
+    @cached_property
+    def bounds(self) -> np.ndarray:
+        return np.stack([self.triangles.reshape(-1, 3).min(axis=0), self.triangles.reshape(-1, 3).max(axis=0)])
+
+
+@dataclass(frozen=True, eq=False)
+class SurfaceSet:
+    """All surfaces of one mesh for one contact radius, plus what clustering did (for reports and tests)."""
+
+    mesh_hash: str
+    contact_radius: float
+    surfaces: tuple[Surface, ...]
+    labels: np.ndarray  # (F,) surface index of each face, -1 for faces in no surface
+    candidate_count: int  # clusters before narrow-strip / small-area removal
+    final_epsilon: float  # rad
+    rounds: int
+    time_s: float
+
+
+@dataclass(frozen=True, eq=False)
+class GraspableSubsurface:
+    """Where one contact of one grasp mode can be placed, for one contact->surface assignment (scene frame)."""
+
+    object_id: str
+    end_effector: str
+    grasp_mode: str
+    contact_index: int
+    assignment_id: int
+    surface_index: int
+    normal: np.ndarray  # unit, scene frame
+    area: float  # m^2 of ``triangles``
+    triangles: np.ndarray  # (K, 3, 3) scene frame, on the object's mesh
+    region: BaseGeometry  # 2-D, in ``frame``
+    frame: PlaneFrame  # the parent surface's plane frame, scene frame
+    contact_region: BaseGeometry  # 2-D: where the contact centre may go (region eroded by the contact radius)

@@ -1,0 +1,148 @@
+"""Rigid transforms (rotation + translation) and quaternion handling, ROS convention (x, y, z, w)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from .errors import PoseError
+
+
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a = np.array(a, dtype=np.float64)
+    a.setflags(write=False)
+    return a
+
+
+def quaternion_to_matrix(q: Sequence[float]) -> np.ndarray:
+    """Rotation matrix of a quaternion (x, y, z, w); normalised here, zero or non-finite rejected."""
+    qa = np.asarray(q, dtype=np.float64)
+    if qa.shape != (4,) or not np.all(np.isfinite(qa)):
+        raise PoseError(f"quaternion must be 4 finite numbers (x, y, z, w), got {list(np.ravel(qa))}")
+    norm = float(np.linalg.norm(qa))
+    if norm < 1e-9:
+        raise PoseError("quaternion has zero length; use (0, 0, 0, 1) for no rotation")
+    x, y, z, w = qa / norm
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def matrix_to_quaternion(r: np.ndarray) -> np.ndarray:
+    """Unit quaternion (x, y, z, w) of a rotation matrix, with w >= 0."""
+    m = np.asarray(r, dtype=np.float64)
+    tr = m[0, 0] + m[1, 1] + m[2, 2]
+    if tr > 0:
+        s = np.sqrt(tr + 1.0) * 2
+        q = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s]
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2]) * 2
+        q = [0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s]
+    elif m[1, 1] > m[2, 2]:
+        s = np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2]) * 2
+        q = [(m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s]
+    else:
+        s = np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2
+        q = [(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s]
+    qa = np.array(q)
+    qa /= np.linalg.norm(qa)
+    return -qa if qa[3] < 0 else qa
+
+
+def rotation_about_axis(axis: Sequence[float], angle: float) -> np.ndarray:
+    """Rodrigues rotation matrix: ``angle`` radians about the unit vector ``axis``."""
+    a = np.asarray(axis, dtype=np.float64)
+    a = a / np.linalg.norm(a)
+    k = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+    return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * (k @ k)
+
+
+def rotation_between(a: Sequence[float], b: Sequence[float]) -> np.ndarray:
+    """The smallest rotation taking unit vector ``a`` onto unit vector ``b`` (antiparallel: a half turn)."""
+    av = np.asarray(a, dtype=np.float64) / np.linalg.norm(a)
+    bv = np.asarray(b, dtype=np.float64) / np.linalg.norm(b)
+    c = float(np.dot(av, bv))
+    axis = np.cross(av, bv)
+    s = float(np.linalg.norm(axis))
+    if s < 1e-12:
+        if c > 0:
+            return np.eye(3)
+        helper = np.array([1.0, 0, 0]) if abs(av[0]) < 0.9 else np.array([0, 1.0, 0])
+        return rotation_about_axis(np.cross(av, helper), np.pi)
+    return rotation_about_axis(axis / s, float(np.arctan2(s, c)))
+
+
+def rpy_to_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """Rotation of fixed-axis roll (x), pitch (y), yaw (z), as in URDF: R = Rz(yaw) Ry(pitch) Rx(roll)."""
+    rz = rotation_about_axis((0, 0, 1), yaw)
+    return rz @ rotation_about_axis((0, 1, 0), pitch) @ rotation_about_axis((1, 0, 0), roll)
+
+
+@dataclass(frozen=True, eq=False)
+class RigidTransform:
+    """x_world = rotation @ x_local + translation."""
+
+    rotation: np.ndarray
+    translation: np.ndarray
+
+    def __post_init__(self) -> None:
+        r = np.asarray(self.rotation, dtype=np.float64)
+        t = np.asarray(self.translation, dtype=np.float64)
+        if r.shape != (3, 3) or t.shape != (3,) or not (np.all(np.isfinite(r)) and np.all(np.isfinite(t))):
+            raise PoseError("a rigid transform needs a finite 3x3 rotation and a finite 3-vector translation")
+        object.__setattr__(self, "rotation", _readonly(r))
+        object.__setattr__(self, "translation", _readonly(t))
+
+    @staticmethod
+    def identity() -> RigidTransform:
+        return RigidTransform(np.eye(3), np.zeros(3))
+
+    @staticmethod
+    def from_pose(position: Sequence[float], quaternion_xyzw: Sequence[float]) -> RigidTransform:
+        """From a ROS-style pose; the quaternion is normalised, a non-finite position rejected."""
+        p = np.asarray(position, dtype=np.float64)
+        if p.shape != (3,) or not np.all(np.isfinite(p)):
+            raise PoseError(f"position must be 3 finite numbers, got {list(np.ravel(p))}")
+        return RigidTransform(quaternion_to_matrix(quaternion_xyzw), p)
+
+    @staticmethod
+    def from_matrix(m: np.ndarray) -> RigidTransform:
+        return RigidTransform(np.asarray(m)[:3, :3], np.asarray(m)[:3, 3])
+
+    @property
+    def matrix(self) -> np.ndarray:
+        m = np.eye(4)
+        m[:3, :3] = self.rotation
+        m[:3, 3] = self.translation
+        return m
+
+    @property
+    def quaternion(self) -> np.ndarray:
+        return matrix_to_quaternion(self.rotation)
+
+    def apply(self, points: np.ndarray) -> np.ndarray:
+        """Transform points of shape (..., 3)."""
+        return np.asarray(points) @ self.rotation.T + self.translation
+
+    def apply_vectors(self, vectors: np.ndarray) -> np.ndarray:
+        """Rotate direction vectors of shape (..., 3)."""
+        return np.asarray(vectors) @ self.rotation.T
+
+    def inverse(self) -> RigidTransform:
+        return RigidTransform(self.rotation.T, -self.rotation.T @ self.translation)
+
+    def compose(self, other: RigidTransform) -> RigidTransform:
+        """self ∘ other: apply ``other`` first."""
+        return RigidTransform(self.rotation @ other.rotation, self.rotation @ other.translation + self.translation)
+
+    def distance_to(self, other: RigidTransform) -> tuple[float, float]:
+        """(translation distance in m, rotation angle in rad) between two transforms."""
+        dt = float(np.linalg.norm(self.translation - other.translation))
+        c = (np.trace(self.rotation.T @ other.rotation) - 1.0) / 2.0
+        return dt, float(np.arccos(np.clip(c, -1.0, 1.0)))

@@ -1,0 +1,6 @@
+# Every graspable subsurface of the current scene, for every configured end-effector and grasp mode.
+
+std_msgs/Header header        # frame_id: the scene frame; stamp: when the analysis finished
+uint64 scene_version          # increases by one with every accepted scene change; the analysis is of this version
+float64 computation_time      # s, wall time of the analysis that produced this array
+GraspableSurface[] surfaces   # all regions, grouped by end_effector, grasp_mode, object_id, assignment_id

@@ -1,0 +1,50 @@
+"""Shared fixtures. Every process that starts ROS here runs on loopback, on a ROS domain of its own."""
+
+from __future__ import annotations
+
+import itertools
+import os
+from pathlib import Path
+
+import pytest
+
+# The network rule: DDS never leaves this machine, and each test process gets its own domain id.
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+_DOMAIN_BASE = 1 + (os.getpid() % 10) * 10
+os.environ["ROS_DOMAIN_ID"] = str(_DOMAIN_BASE)
+_domains = itertools.count()
+
+REPO = Path(__file__).resolve().parents[1]
+INSTALL = REPO / "install"
+SHARED_MESHES = REPO.parent / "shared" / "meshes"
+CONFIG = REPO / "config"
+END_EFFECTORS = [CONFIG / "end_effectors" / "parallel_gripper.yaml", CONFIG / "end_effectors" / "reflex_hand.yaml"]
+
+
+def next_domain_id() -> int:
+    """A fresh domain id (within 1..100) for one node test, distinct from other tests of this process."""
+    return _DOMAIN_BASE + 1 + next(_domains) % 9
+
+
+@pytest.fixture
+def ros_domain(monkeypatch: pytest.MonkeyPatch) -> int:
+    """Put this test (and the processes it starts) on a ROS domain of its own, loopback only."""
+    domain = next_domain_id()
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    return domain
+
+
+def shared_mesh(name: str) -> Path:
+    """A real mesh from ../shared/meshes, or a clean skip when the folder is absent."""
+    path = SHARED_MESHES / name
+    if not path.is_file():
+        pytest.skip(f"real mesh {name} not available (../shared/meshes absent)")
+    return path
+
+
+@pytest.fixture(scope="session")
+def end_effectors():
+    from gra_ros.core.mcg import load_end_effectors
+
+    return load_end_effectors(END_EFFECTORS)

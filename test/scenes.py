@@ -1,0 +1,25 @@
+"""Small analytic scenes for the core tests."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from gra_ros.core.scene import SceneObject, SceneSnapshot
+from gra_ros.core.scene_files import primitive_mesh
+from gra_ros.core.transforms import RigidTransform
+
+TABLE_TOP = 0.0
+
+
+def table() -> SceneObject:
+    return SceneObject("table", primitive_mesh({"box": [1.0, 1.0, 0.05]}),
+                       RigidTransform(np.eye(3), [0, 0, TABLE_TOP - 0.025]), True)
+
+
+def box_on_table(oid: str, extents, x: float = 0.0, y: float = 0.0) -> SceneObject:
+    return SceneObject(oid, primitive_mesh({"box": list(extents)}),
+                       RigidTransform(np.eye(3), [x, y, TABLE_TOP + extents[2] / 2]))
+
+
+def scene(*objects: SceneObject) -> SceneSnapshot:
+    return SceneSnapshot.of([table(), *objects])

@@ -1,0 +1,188 @@
+"""GRA core on analytic scenes: clustering, pruning and constraint satisfaction (paper Sec. IV)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scenes import box_on_table, scene
+
+from gra_ros.core.analysis import analyze
+from gra_ros.core.clustering import ClusteringCache, ClusteringParameters, cluster_mesh
+from gra_ros.core.errors import UnknownObjectError
+from gra_ros.core.scene import SceneObject, SceneSnapshot
+from gra_ros.core.scene_files import primitive_mesh
+from gra_ros.core.transforms import RigidTransform
+
+GRIPPER, HAND = "parallel_gripper", "reflex_hand"
+
+
+def normals_of(subs) -> set[tuple[int, int, int]]:
+    return {tuple(int(round(c)) for c in s.normal) for s in subs}
+
+
+def test_box_clusters_into_its_six_faces() -> None:
+    s = cluster_mesh(primitive_mesh({"box": [0.06, 0.06, 0.1]}), 0.008, ClusteringParameters())
+    assert len(s.surfaces) == 6
+    assert sorted(round(x.area * 1e4, 3) for x in s.surfaces) == [36.0, 36.0, 60.0, 60.0, 60.0, 60.0]
+
+
+def test_cylinder_side_is_split_into_curved_surfaces() -> None:
+    s = cluster_mesh(primitive_mesh({"cylinder": {"radius": 0.03, "height": 0.1, "sections": 64}}), 0.008,
+                     ClusteringParameters())
+    sides = [x for x in s.surfaces if abs(x.normal[2]) < 0.1]
+    assert len(sides) >= 4
+    # a side surface spans several facets: its triangles' normals spread, bounded by 2 * max_epsilon
+    for x in sides:
+        normals = primitive_mesh({"cylinder": {"radius": 0.03, "height": 0.1, "sections": 64}}).face_normals
+        spread = np.degrees(np.arccos(np.clip(normals[x.face_indices] @ x.normal, -1, 1))).max()
+        assert 3 < spread <= 30.0 + 1e-6
+
+
+def test_narrow_strips_are_removed() -> None:
+    # a 12 mm thin plate: its 12 mm side faces cannot hold a 16 mm contact disk
+    s = cluster_mesh(primitive_mesh({"box": [0.1, 0.1, 0.012]}), 0.008, ClusteringParameters())
+    assert len(s.surfaces) == 2 and all(abs(x.normal[2]) > 0.99 for x in s.surfaces)
+
+
+def test_clustering_cached_by_mesh_not_pose(end_effectors) -> None:
+    cache = ClusteringCache()
+    a = box_on_table("a", (0.06, 0.06, 0.1))
+    moved = SceneObject("a", a.mesh, RigidTransform(np.eye(3), [0.2, 0.1, 0.05]))
+    analyze(scene(a), end_effectors[:1], cache=cache)
+    misses = cache.misses
+    analyze(scene(moved), end_effectors[:1], cache=cache)
+    assert cache.misses == misses and cache.hits >= 1
+
+
+def test_box_graspable_across_6cm_not_10cm_and_bottom_pruned(end_effectors) -> None:
+    """6 x 6 x 10 cm box, gripper opening 0..8.5 cm: the 6 cm pairs are graspable, the 10 cm pair is not."""
+    r = analyze(scene(box_on_table("box", (0.06, 0.06, 0.10))), end_effectors)
+    subs = r.subsurfaces(GRIPPER, "box")
+    assert normals_of(subs) == {(1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0)}
+    # the resting face is pruned by the table; the top survives pruning but has no partner within 8.5 cm
+    pruned_normals = {tuple(int(round(c)) for c in p.normal) for p in r.result(GRIPPER, "box").pruned}
+    assert (0, 0, -1) not in pruned_normals and (0, 0, 1) in pruned_normals
+    for s in subs:
+        assert 0.9 * 0.006 < s.area <= 0.006 + 1e-9  # nearly the whole 6 x 10 cm face (corners opened by r)
+
+
+def test_box_rotated_so_10cm_is_horizontal(end_effectors) -> None:
+    """A 10 x 6 x 6 box lying down: the x faces are 10 cm apart and must not be graspable."""
+    r = analyze(scene(box_on_table("box", (0.10, 0.06, 0.06))), end_effectors[:1])
+    assert normals_of(r.subsurfaces(GRIPPER, "box")) == {(0, 1, 0), (0, -1, 0)}
+
+
+def test_touching_boxes_lose_touching_faces_gap_wider_than_width_keeps_them(end_effectors) -> None:
+    gripper = end_effectors[0]
+    touching = analyze(scene(box_on_table("a", (0.06, 0.06, 0.1)), box_on_table("b", (0.06, 0.06, 0.1), x=0.06)),
+                       [gripper])
+    assert (1, 0, 0) not in normals_of(touching.subsurfaces(GRIPPER, "a"))
+    assert (-1, 0, 0) not in normals_of(touching.subsurfaces(GRIPPER, "b"))
+    gap = gripper.contact_width + 0.01
+    apart = analyze(scene(box_on_table("a", (0.06, 0.06, 0.1)), box_on_table("b", (0.06, 0.06, 0.1), x=0.06 + gap)),
+                    [gripper])
+    assert (1, 0, 0) in normals_of(apart.subsurfaces(GRIPPER, "a"))
+    assert (-1, 0, 0) in normals_of(apart.subsurfaces(GRIPPER, "b"))
+
+
+def test_partial_overlap_cuts_the_face_not_removes_it(end_effectors) -> None:
+    """A small block 3 mm from a big face removes exactly its footprint (plus the contact opening)."""
+    gripper = end_effectors[0]
+    r = analyze(scene(box_on_table("big", (0.06, 0.16, 0.1)), box_on_table("small", (0.04, 0.04, 0.05), x=0.053)),
+                [gripper], targets=["big"])
+    face = [p for p in r.result(GRIPPER, "big").pruned if p.normal[0] > 0.9]
+    assert len(face) == 1
+    full = 0.16 * 0.1
+    assert 0.04 * 0.05 * 0.9 < face[0].removed_area < 0.04 * 0.05 * 1.1 + 1e-9
+    assert 0.5 * full < face[0].region.area < full - 0.04 * 0.05
+
+
+def test_cylinder_curved_side_is_graspable(end_effectors) -> None:
+    can = SceneObject("can", primitive_mesh({"cylinder": {"radius": 0.033, "height": 0.12, "sections": 64}}),
+                      RigidTransform(np.eye(3), [0, 0, 0.06]))
+    r = analyze(scene(can), end_effectors)
+    for ee in (GRIPPER, HAND):
+        side = [s for s in r.subsurfaces(ee, "can") if abs(s.normal[2]) < 0.2]
+        assert side, ee
+        assert sum(s.area for s in side) > 0.005
+
+
+def test_tape_roll_outer_side_graspable(end_effectors) -> None:
+    tape = SceneObject("tape", primitive_mesh({"annulus": {"r_min": 0.038, "r_max": 0.0485, "height": 0.049}}),
+                       RigidTransform(np.eye(3), [0, 0, 0.0245]))
+    r = analyze(scene(tape), end_effectors[:1])
+    subs = r.subsurfaces(GRIPPER, "tape")
+    assert subs
+    # the gripper closes across the 9.7 cm outer diameter? no: too wide; it pinches the 1 cm wall instead
+    walls = {(round(float(np.linalg.norm(s.frame.origin[:2])), 2)) for s in subs}
+    assert min(walls) < 0.045 and max(walls) > 0.04
+
+
+def test_torus_is_graspable_by_the_hand(end_effectors) -> None:
+    torus = SceneObject("torus", primitive_mesh({"torus": {"major": 0.08, "minor": 0.03}}),
+                        RigidTransform(np.eye(3), [0, 0, 0.03]))
+    r = analyze(scene(torus), end_effectors)
+    assert r.subsurfaces(GRIPPER, "torus")
+    assert r.result(HAND, "torus").surface_count > 0
+
+
+def test_three_finger_hand_on_box_and_cylinder(end_effectors) -> None:
+    hand = end_effectors[1]
+    r = analyze(scene(box_on_table("box", (0.06, 0.06, 0.1))), [hand])
+    tripod = [s for s in r.subsurfaces(HAND, "box") if s.grasp_mode == "tripod"]
+    assert {s.contact_index for s in tripod} == {0, 1, 2}
+    for aid in {s.assignment_id for s in tripod}:
+        members = [s for s in tripod if s.assignment_id == aid]
+        assert {s.contact_index for s in members} == {0, 1, 2}
+        thumb = next(s for s in members if s.contact_index == 0)
+        fingers = [s for s in members if s.contact_index > 0]
+        assert all(np.dot(thumb.normal, f.normal) < -0.9 for f in fingers)  # thumb opposes the fingers
+    can = SceneObject("can", primitive_mesh({"cylinder": {"radius": 0.035, "height": 0.12, "sections": 64}}),
+                      RigidTransform(np.eye(3), [0, 0, 0.06]))
+    rc = analyze(scene(can), [hand])
+    assert any(s.grasp_mode == "tripod" and abs(s.normal[2]) < 0.2 for s in rc.subsurfaces(HAND, "can"))
+
+
+def test_subsurfaces_lie_on_their_mesh(end_effectors) -> None:
+    box = box_on_table("box", (0.06, 0.06, 0.1))
+    r = analyze(scene(box), end_effectors)
+    for s in r.subsurfaces():
+        local = box.pose.inverse().apply(s.triangles.reshape(-1, 3))
+        assert np.all(np.abs(local) <= np.array([0.03, 0.03, 0.05]) + 1e-6)
+        assert np.allclose(np.abs(local) @ np.abs(s.normal), [0.03, 0.03, 0.05] @ np.abs(s.normal), atol=1e-6)
+
+
+def test_incremental_recomputes_only_the_neighbourhood(end_effectors) -> None:
+    a, b = box_on_table("a", (0.06, 0.06, 0.1)), box_on_table("b", (0.06, 0.06, 0.1), x=0.3)
+    c = box_on_table("c", (0.06, 0.06, 0.1), x=-0.3)
+    first = analyze(scene(a, b, c), end_effectors[:1])
+    b_moved = box_on_table("b", (0.06, 0.06, 0.1), x=0.3, y=0.05)
+    second = analyze(scene(a, b_moved, c), end_effectors[:1], previous=first)
+    assert second.recomputed == {"b"}
+    assert second.result(GRIPPER, "a") is first.result(GRIPPER, "a")
+    # moving b next to a makes a dirty too, and a loses its +x face
+    b_close = box_on_table("b", (0.06, 0.06, 0.1), x=0.06)
+    third = analyze(scene(a, b_close, c), end_effectors[:1], previous=second)
+    assert third.recomputed == {"a", "b"}
+    assert (1, 0, 0) not in normals_of(third.subsurfaces(GRIPPER, "a"))
+    full = analyze(scene(a, b_close, c), end_effectors[:1])
+    assert normals_of(full.subsurfaces(GRIPPER, "a")) == normals_of(third.subsurfaces(GRIPPER, "a"))
+
+
+def test_unknown_target_raises(end_effectors) -> None:
+    with pytest.raises(UnknownObjectError, match="nope"):
+        analyze(scene(box_on_table("a", (0.05, 0.05, 0.05))), end_effectors, targets=["nope"])
+
+
+def test_obstacles_are_never_targets(end_effectors) -> None:
+    r = analyze(scene(box_on_table("a", (0.05, 0.05, 0.05))), end_effectors)
+    assert all(oid != "table" for _, oid in r.objects)
+
+
+def test_results_are_immutable(end_effectors) -> None:
+    r = analyze(SceneSnapshot.of([box_on_table("a", (0.05, 0.05, 0.05))]), end_effectors[:1])
+    with pytest.raises(TypeError):
+        r.objects[("x", "y")] = None  # type: ignore[index]
+    s = r.subsurfaces()[0]
+    with pytest.raises(ValueError):
+        s.triangles[0, 0, 0] = 1.0

@@ -1,0 +1,79 @@
+"""Mesh intake: every rejected input class raises its typed error, degenerate faces are masked, transforms work."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from gra_ros.core.errors import (
+    EmptyMeshError,
+    FaceIndexError,
+    MeshShapeError,
+    NonFiniteVertexError,
+    PoseError,
+    TooManyFacesError,
+)
+from gra_ros.core.mesh import mesh_from_arrays
+from gra_ros.core.transforms import RigidTransform, matrix_to_quaternion, quaternion_to_matrix
+
+V = [[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]]
+F = [[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]]
+
+
+def test_valid_tetrahedron() -> None:
+    m = mesh_from_arrays(V, F)
+    assert m.face_count == 4 and m.dropped_degenerate == 0
+    assert np.isclose(m.area, 1.5 + np.sqrt(3) / 2)
+    assert not m.vertices.flags.writeable and not m.faces.flags.writeable
+
+
+@pytest.mark.parametrize(
+    ("vertices", "faces", "error", "words"),
+    [
+        ([[0, 0, np.nan], [1, 0, 0], [0, 1, 0]], [[0, 1, 2]], NonFiniteVertexError, "NaN"),
+        ([[0, 0, np.inf], [1, 0, 0], [0, 1, 0]], [[0, 1, 2]], NonFiniteVertexError, "vertex 0"),
+        (V, [[0, 1, 7]], FaceIndexError, "outside 0..3"),
+        (V, [[0, -1, 2]], FaceIndexError, "face 0"),
+        (V, [[0, 1.5, 2]], FaceIndexError, "whole numbers"),
+        ([], [], EmptyMeshError, "empty"),
+        (V, np.zeros((0, 3), dtype=int), EmptyMeshError, "empty"),
+        ([[0, 0], [1, 0], [0, 1]], [[0, 1, 2]], MeshShapeError, "(V, 3)"),
+        (V, [[0, 1, 2, 3]], MeshShapeError, "(F, 3)"),
+        (V, [["a", "b", "c"]], MeshShapeError, "integers"),
+        ([[0, 0, 0], [1, 0, 0], [2, 0, 0]], [[0, 1, 2]], EmptyMeshError, "degenerate"),
+    ],
+)
+def test_rejected_inputs(vertices, faces, error, words) -> None:
+    with pytest.raises(error) as info:
+        mesh_from_arrays(vertices, faces)
+    assert words in str(info.value)
+
+
+def test_too_many_faces() -> None:
+    with pytest.raises(TooManyFacesError, match="max_faces=3"):
+        mesh_from_arrays(V, F, max_faces=3)
+
+
+def test_degenerate_faces_masked_not_fatal() -> None:
+    m = mesh_from_arrays(V, [*F, [0, 0, 1], [0, 1, 1]])
+    assert m.face_count == 4 and m.dropped_degenerate == 2
+
+
+def test_content_hash_ignores_pose() -> None:
+    m = mesh_from_arrays(V, F)
+    t = RigidTransform(quaternion_to_matrix([0.1, 0.2, 0.3, 0.9]), [1, 2, 3])
+    assert m.content_hash == mesh_from_arrays(V, F).content_hash
+    assert m.transformed(t).content_hash != m.content_hash
+    assert np.allclose(t.inverse().apply(m.transformed(t).vertices), m.vertices)
+
+
+@pytest.mark.parametrize("q", [[0, 0, 0, 0], [np.nan, 0, 0, 1], [0, 0, 1]])
+def test_bad_quaternions(q) -> None:
+    with pytest.raises(PoseError):
+        RigidTransform.from_pose([0, 0, 0], q)
+
+
+def test_quaternion_normalised_and_roundtrip() -> None:
+    t = RigidTransform.from_pose([0, 0, 0], [0, 0, 2, 2])
+    assert np.allclose(t.rotation @ [1, 0, 0], [0, 1, 0])
+    assert np.allclose(matrix_to_quaternion(t.rotation), [0, 0, np.sqrt(0.5), np.sqrt(0.5)])
