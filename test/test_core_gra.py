@@ -17,7 +17,7 @@ GRIPPER, HAND = "parallel_gripper", "reflex_hand"
 
 
 def normals_of(subs) -> set[tuple[int, int, int]]:
-    return {tuple(int(round(c)) for c in s.normal) for s in subs}
+    return {tuple(round(c) for c in s.normal) for s in subs}
 
 
 def test_box_clusters_into_its_six_faces() -> None:
@@ -60,7 +60,7 @@ def test_box_graspable_across_6cm_not_10cm_and_bottom_pruned(end_effectors) -> N
     subs = r.subsurfaces(GRIPPER, "box")
     assert normals_of(subs) == {(1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0)}
     # the resting face is pruned by the table; the top survives pruning but has no partner within 8.5 cm
-    pruned_normals = {tuple(int(round(c)) for c in p.normal) for p in r.result(GRIPPER, "box").pruned}
+    pruned_normals = {tuple(round(c) for c in p.normal) for p in r.result(GRIPPER, "box").pruned}
     assert (0, 0, -1) not in pruned_normals and (0, 0, 1) in pruned_normals
     for s in subs:
         assert 0.9 * 0.006 < s.area <= 0.006 + 1e-9  # nearly the whole 6 x 10 cm face (corners opened by r)

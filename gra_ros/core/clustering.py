@@ -33,7 +33,8 @@ class ClusteringParameters:
 
     A surface "meets the requirement" when its area is at least ``area_factor * pi * r^2`` and its width
     estimate at least 2r, and a disk of ``fit_margin * r`` fits in it (so that curved surfaces are not cut
-    into strips that only just hold one contact); ``target_ratio`` is the share of surfaces that must meet it before epsilon stops rising.
+    into strips that only just hold one contact);
+    ``target_ratio`` is the share of surfaces that must meet it before epsilon stops rising.
     """
 
     initial_epsilon: float = 0.0

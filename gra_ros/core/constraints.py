@@ -42,6 +42,7 @@ class ConstraintParameters:
     rotation_step: float = np.deg2rad(10.0)  # sampling of a contact's own rotation range
     min_sweep_cosine: float = 0.2  # skip a sweep that grazes the target plane (direction nearly in-plane)
     max_assignments: int = 5000  # per object, end-effector and mode
+    rotations_per_assignment: int = 6  # best-aligned hand rotations refined per contact->surface assignment
     passes: int = 3
 
 
@@ -103,6 +104,7 @@ class _Candidate:
     mapping: tuple[int, ...]  # surface index (into the pruned list) per contact
     rotation: np.ndarray  # hand rotation (scene frame)
     angles: tuple[float, ...]  # each contact's own rotation
+    error: float  # sum of the contacts' normal mismatches, rad
 
 
 def _contact_pose(mode: GraspMode, k: int, angle: float) -> tuple[np.ndarray, np.ndarray]:
@@ -136,7 +138,7 @@ def _match(mode: GraspMode, pruned: Sequence[PrunedSurface], delta: float,
             options: list[list[tuple[int, float]]] = []
             for j in range(k):
                 if j == first:
-                    options.append([(a, 0.0)])
+                    options.append([(a, 0.0, 0.0)])
                     continue
                 c = mode.contacts[j]
                 thetas = c.rotation.samples(params.rotation_step) if c.rotation else np.zeros(1)
@@ -147,22 +149,29 @@ def _match(mode: GraspMode, pruned: Sequence[PrunedSurface], delta: float,
                 edge = mode.edge(first, j)
                 if edge is not None:
                     ok &= (dmin_a <= edge.max_distance) & (dmax_a >= edge.min_distance)
-                options.append([(int(s), float(thetas[best[s]])) for s in np.flatnonzero(ok)])
+                options.append([(int(s), float(thetas[best[s]]), float(err[best[s], s])) for s in np.flatnonzero(ok)])
             if any(not o for o in options):
                 continue
             for combo in itertools.product(*options):
-                mapping = tuple(s for s, _ in combo)
-                angles = tuple(t for _, t in combo)
+                mapping = tuple(s for s, _, _ in combo)
+                angles = tuple(t for _, t, _ in combo)
                 key = (mapping, angles, tuple(np.round(rot @ mode.contacts[0].normal, 6)),
                        tuple(np.round(rot[:, 0], 6)) if k > 2 or any(mode.contacts[j].rotation for j in range(k))
                        else ())
                 if key in seen:
                     continue
                 seen.add(key)
-                out.append(_Candidate(mapping, rot, angles))
-                if len(out) >= params.max_assignments:
-                    return out
-    return out
+                out.append(_Candidate(mapping, rot, angles, float(sum(e for _, _, e in combo))))
+                if len(out) >= params.max_assignments * params.rotations_per_assignment:
+                    break
+    # per assignment, refine only the best-aligned few rotations (their union is the assignment's region)
+    by_mapping: dict[tuple[int, ...], list[_Candidate]] = {}
+    for c in sorted(out, key=lambda c: c.error):
+        group = by_mapping.setdefault(c.mapping, [])
+        if len(group) < params.rotations_per_assignment:
+            group.append(c)
+    kept = [c for m in sorted(by_mapping)[: params.max_assignments] for c in by_mapping[m]]
+    return kept
 
 
 def _refine(mode: GraspMode, cand: _Candidate, pruned: Sequence[PrunedSurface], radius: float,

@@ -18,6 +18,7 @@ from .transforms import RigidTransform
 
 EMPTY = shapely.Polygon()
 MIN_PIECE_AREA = 1e-12  # m^2, 2-D pieces smaller than this are numerical dust
+SIMPLIFY_TOLERANCE = 2e-4  # m: opened regions are simplified to this; keeps scan boundaries cheap to process
 
 
 @dataclass(frozen=True, eq=False)
@@ -150,14 +151,18 @@ def region_parts(region: BaseGeometry) -> list[shapely.Polygon]:
 
 
 def open_region(region: BaseGeometry, radius: float) -> BaseGeometry:
-    """Morphological opening by a disk: the part of ``region`` that a contact disk of ``radius`` can cover."""
+    """Morphological opening by a disk: the part of ``region`` that a contact disk of ``radius`` can cover.
+
+    The eroded region is simplified by SIMPLIFY_TOLERANCE first, so the result may exceed ``region`` by at most
+    that much; it has few vertices however ragged the (scanned) input boundary was.
+    """
     if region.is_empty:
         return EMPTY
     eroded = region.buffer(-radius, quad_segs=4)
     if eroded.is_empty:
         return EMPTY
-    opened = eroded.buffer(radius, quad_segs=4).intersection(region)
-    return shapely.Polygon() if opened.is_empty else opened
+    opened = eroded.simplify(SIMPLIFY_TOLERANCE).buffer(radius, quad_segs=4)
+    return EMPTY if opened.is_empty else opened
 
 
 def clip_triangles_to_region(

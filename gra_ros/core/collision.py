@@ -1,0 +1,98 @@
+"""End-effector collision checks against the scene with python-fcl (paper Sec. V-A: the end-effector alone).
+
+Each mesh's BVH is built once (cached by mesh content) and re-posed per scene; all objects go into a dynamic
+AABB tree (the broad phase); a grasp is the end-effector's boxes (palm fixed in the hand frame, fingers placed
+at their contacts with a small clearance) checked against that tree.
+"""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass
+
+import fcl
+import numpy as np
+
+from .mcg import EndEffector, GraspMode
+from .mesh import TriangleMesh
+from .scene import SceneSnapshot
+from .transforms import RigidTransform
+
+_BVH_CACHE: dict[str, fcl.BVHModel] = {}
+_BVH_LOCK = threading.Lock()
+
+
+def mesh_bvh(mesh: TriangleMesh) -> fcl.BVHModel:
+    """The BVH of a (validated, non-empty) mesh, built once per mesh content."""
+    with _BVH_LOCK:
+        bvh = _BVH_CACHE.get(mesh.content_hash)
+        if bvh is None:
+            bvh = fcl.BVHModel()
+            bvh.beginModel(mesh.vertices.shape[0], mesh.face_count)
+            bvh.addSubModel(np.ascontiguousarray(mesh.vertices, dtype=np.float64),
+                            np.ascontiguousarray(mesh.faces, dtype=np.int32))
+            bvh.endModel()
+            _BVH_CACHE[mesh.content_hash] = bvh
+        return bvh
+
+
+@dataclass(frozen=True)
+class PlacedBox:
+    name: str
+    size: np.ndarray
+    rotation: np.ndarray
+    center: np.ndarray
+
+
+def hand_pose(effector: EndEffector, mode: GraspMode, rotation: np.ndarray, contacts: np.ndarray) -> RigidTransform:
+    """The hand frame that puts the mean of the mode's contacts on the mean of the actual contact points."""
+    local_mean = np.mean([c.position for c in mode.contacts], axis=0)
+    return RigidTransform(rotation, contacts.mean(axis=0) - rotation @ local_mean)
+
+
+def place_boxes(
+    effector: EndEffector, mode: GraspMode, pose: RigidTransform, contacts: np.ndarray, pad_normals: np.ndarray
+) -> list[PlacedBox]:
+    """The collision boxes in the scene frame for a hand at ``pose`` touching ``contacts`` (pads facing
+    ``pad_normals``, unit, scene frame)."""
+    approach = pose.rotation @ effector.approach_axis
+    out: list[PlacedBox] = []
+    for b in effector.collision_for(mode):
+        if b.attached_to < 0:
+            out.append(PlacedBox(b.name, b.size, pose.rotation, pose.apply(b.center)))
+            continue
+        y = -pad_normals[b.attached_to]
+        z = approach - (approach @ y) * y
+        nz = float(np.linalg.norm(z))
+        z = z / nz if nz > 1e-9 else np.cross(y, pose.rotation[:, 0])
+        x = np.cross(y, z)
+        rot = np.stack([x, y, z], axis=1)
+        origin = contacts[b.attached_to] + y * effector.finger_clearance
+        out.append(PlacedBox(b.name, b.size, rot, origin + rot @ b.center))
+    return out
+
+
+class SceneCollisionChecker:
+    """Collision queries of end-effector boxes against every object of one scene snapshot."""
+
+    def __init__(self, scene: SceneSnapshot) -> None:
+        self._objects = []
+        for o in scene.objects.values():
+            obj = fcl.CollisionObject(mesh_bvh(o.mesh), fcl.Transform(o.pose.rotation, o.pose.translation))
+            self._objects.append(obj)
+        self._manager = fcl.DynamicAABBTreeCollisionManager()
+        self._manager.registerObjects(self._objects)
+        self._manager.setup()
+        self._lock = threading.Lock()  # fcl managers are not re-entrant
+        self.checks = 0
+
+    def boxes_collide(self, boxes: list[PlacedBox]) -> bool:
+        with self._lock:
+            for b in boxes:
+                self.checks += 1
+                query = fcl.CollisionObject(fcl.Box(*b.size), fcl.Transform(b.rotation, b.center))
+                data = fcl.CollisionData(request=fcl.CollisionRequest())
+                self._manager.collide(query, data, fcl.defaultCollisionCallback)
+                if data.result.is_collision:
+                    return True
+            return False

@@ -1,0 +1,367 @@
+"""Grasps from graspable subsurfaces (paper Sec. V-A), the RAND baseline (Sec. VI-A) and grasp-database
+pruning with its DATABASE baseline (Sec. V-B).
+
+Budget: ``n_samples`` is the number of grasp configurations evaluated (each rotation about the contact
+normal in steps of theta counts as one), the same for MCG and RAND, so their valid-grasp counts compare.
+
+Score of a grasp, in [0, 1]: 0.6 * alignment + 0.4 * centring, where alignment is the mean over contacts of
+max(0, -pad_normal . surface_normal) and centring is 1 - |aperture - mid| / half-range of the mode's aperture
+range (clipped to [0, 1]); higher is better.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import Sequence
+
+import numpy as np
+import shapely
+from scipy.spatial import cKDTree
+
+from .analysis import ObjectResult
+from .collision import SceneCollisionChecker, hand_pose, place_boxes
+from .constraints import _contact_pose
+from .mcg import EndEffector, GraspMode
+from .scene import SceneObject
+from .surfaces import GraspableSubsurface
+from .transforms import RigidTransform, rotation_about_axis, rotation_between
+
+
+@dataclass(frozen=True, eq=False)
+class Grasp:
+    end_effector: str
+    grasp_mode: str
+    pose: RigidTransform  # hand frame in the scene (or, for database entries, the object) frame
+    aperture: float  # m
+    contacts: np.ndarray  # (k, 3)
+    score: float
+
+
+@dataclass(frozen=True)
+class GraspRun:
+    """What one generation run produced and cost."""
+
+    grasps: tuple[Grasp, ...]
+    evaluated: int  # configurations tried (the budget)
+    time_s: float
+    time_to_first_s: float | None
+
+
+class RejectReason(StrEnum):
+    APERTURE = "aperture_out_of_range"
+    NO_SURFACE = "no_surface"
+    COLLISION = "collision"
+    UNKNOWN_MODE = "unknown_mode"
+
+
+@dataclass(frozen=True)
+class PruneResult:
+    kept: tuple[Grasp, ...]  # scene frame, collision-free, in the database's order
+    rejected: tuple[tuple[int, RejectReason], ...]  # (index in the database, reason)
+    time_s: float
+    time_to_first_s: float | None
+
+
+def ray_hits(origins: np.ndarray, direction: np.ndarray, triangles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Möller-Trumbore for rays (R, 3) sharing ``direction`` against triangles (T, 3, 3): distances (R, T), inf
+    where missed (hits behind the origin count as misses)."""
+    v0, e1, e2 = triangles[:, 0], triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0]
+    p = np.cross(direction, e2)
+    det = np.einsum("ij,ij->i", e1, p)
+    ok = np.abs(det) > 1e-14
+    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+    s = origins[:, None, :] - v0[None]
+    u = np.einsum("rtj,tj->rt", s, p) * inv
+    q = np.cross(s, e1[None])
+    v = np.einsum("j,rtj->rt", direction, q) * inv
+    t = np.einsum("rtj,tj->rt", q, e2) * inv
+    hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 1e-9)
+    return np.where(hit, t, np.inf), hit
+
+
+def _tri_normals(tris: np.ndarray) -> np.ndarray:
+    n = np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
+    return n / np.linalg.norm(n, axis=1, keepdims=True)
+
+
+def _score(mode: GraspMode, pads: np.ndarray, surface_normals: np.ndarray, aperture: float) -> float:
+    align = float(np.mean(np.maximum(0.0, -np.einsum("ij,ij->i", pads, surface_normals))))
+    lo, hi = mode.aperture_range
+    half = max((hi - lo) / 2, 1e-9)
+    centring = float(np.clip(1.0 - abs(aperture - (lo + hi) / 2) / half, 0.0, 1.0))
+    return 0.6 * align + 0.4 * centring
+
+
+def _aperture(contacts: np.ndarray) -> float:
+    if len(contacts) < 2:
+        return 0.0
+    d = np.linalg.norm(contacts[:, None] - contacts[None], axis=-1)
+    return float(d.max())
+
+
+def _sample_on(sub: GraspableSubsurface, rng: np.random.Generator, tries: int = 8) -> np.ndarray | None:
+    """A point on the subsurface where the whole contact disk fits (uniform by area, rejection on the eroded
+    region)."""
+    areas = np.linalg.norm(np.cross(sub.triangles[:, 1] - sub.triangles[:, 0],
+                                    sub.triangles[:, 2] - sub.triangles[:, 0]), axis=1)
+    if sub.contact_region.is_empty or areas.sum() <= 0:
+        return None
+    for _ in range(tries):
+        t = sub.triangles[rng.choice(len(areas), p=areas / areas.sum())]
+        a, b = rng.random(2)
+        if a + b > 1:
+            a, b = 1 - a, 1 - b
+        point = t[0] + a * (t[1] - t[0]) + b * (t[2] - t[0])
+        xy = sub.frame.to_local(point)[:2]
+        if shapely.contains_xy(sub.contact_region, xy[0], xy[1]):
+            return point
+    return None
+
+
+def _close_fingers(
+    mode: GraspMode, rot: np.ndarray, anchor_index: int, anchor: np.ndarray, delta: float,
+    targets: Sequence[np.ndarray],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """Other contacts fixed by the MCG: from the anchored contact, along each MCG direction, the first point on
+    that contact's target triangles within the edge's distance range and with an opposing normal."""
+    k = len(mode.contacts)
+    local = [_contact_pose(mode, j, 0.0) for j in range(k)]
+    contacts = np.zeros((k, 3))
+    pads = np.array([rot @ n for _, n in local])
+    normals = np.zeros((k, 3))
+    contacts[anchor_index] = anchor
+    for j in range(k):
+        if j == anchor_index:
+            continue
+        d = rot @ (local[j][0] - local[anchor_index][0])
+        nd = float(np.linalg.norm(d))
+        if nd < 1e-9:
+            return None
+        direction = d / nd
+        tris = targets[j]
+        if tris.shape[0] == 0:
+            return None
+        dist, _ = ray_hits(anchor[None], direction, tris)
+        best = int(np.argmin(dist[0]))
+        t = float(dist[0, best])
+        edge = mode.edge(anchor_index, j)
+        if not np.isfinite(t) or (edge is not None and not edge.min_distance <= t <= edge.max_distance):
+            return None
+        n = _tri_normals(tris[best:best + 1])[0]
+        if np.arccos(np.clip(-pads[j] @ n, -1, 1)) > delta:
+            return None
+        contacts[j] = anchor + t * direction
+        normals[j] = n
+    return contacts, pads, normals
+
+
+def generate_grasps(
+    result: ObjectResult, target: SceneObject, effector: EndEffector, checker: SceneCollisionChecker,
+    n_samples: int = 500, theta: float = np.deg2rad(15.0), rng: np.random.Generator | None = None,
+    delta: float = np.deg2rad(20.0),
+) -> GraspRun:
+    """Sec. V-A: sample a subsurface by area, a contact on it, the others by the MCG, rotations by theta."""
+    rng = rng or np.random.default_rng(0)
+    t0 = time.perf_counter()
+    first: float | None = None
+    subs = list(result.subsurfaces)
+    grasps: list[Grasp] = []
+    evaluated = 0
+    if not subs:
+        return GraspRun((), 0, time.perf_counter() - t0, None)
+    delta = effector.normal_tolerance if effector.normal_tolerance is not None else delta
+    by_assignment: dict[tuple[str, int], dict[int, GraspableSubsurface]] = {}
+    for s in subs:
+        by_assignment.setdefault((s.grasp_mode, s.assignment_id), {})[s.contact_index] = s
+    weights = np.array([s.area for s in subs])
+    steps = max(1, round(2 * np.pi / theta))
+    misses = 0
+    while evaluated < n_samples and misses < 50 * n_samples:
+        sub = subs[rng.choice(len(subs), p=weights / weights.sum())]
+        mode = effector.mode(sub.grasp_mode)
+        point = _sample_on(sub, rng)
+        if point is None:
+            misses += 1
+            continue
+        group = by_assignment[(sub.grasp_mode, sub.assignment_id)]
+        targets = [group[j].triangles if j in group else np.empty((0, 3, 3)) for j in range(len(mode.contacts))]
+        base = rotation_between(mode.contacts[sub.contact_index].normal, -sub.normal)
+        phase = rng.random() * 2 * np.pi
+        for step in range(steps):
+            if evaluated >= n_samples:
+                break
+            rot = rotation_about_axis(sub.normal, phase + step * theta) @ base
+            closed = _close_fingers(mode, rot, sub.contact_index, point, delta, targets)
+            evaluated += 1
+            if closed is None:
+                continue
+            contacts, pads, normals = closed
+            normals[sub.contact_index] = sub.normal
+            pose = hand_pose(effector, mode, rot, contacts)
+            if checker.boxes_collide(place_boxes(effector, mode, pose, contacts, pads)):
+                continue
+            aperture = _aperture(contacts)
+            grasps.append(Grasp(effector.name, mode.name, pose, aperture, contacts,
+                                _score(mode, pads, normals, aperture)))
+            if first is None:
+                first = time.perf_counter() - t0
+    grasps.sort(key=lambda g: -g.score)
+    return GraspRun(tuple(grasps), evaluated, time.perf_counter() - t0, first)
+
+
+def random_grasps(
+    target: SceneObject, effector: EndEffector, checker: SceneCollisionChecker, n_samples: int = 500,
+    rng: np.random.Generator | None = None, delta: float = np.deg2rad(20.0),
+) -> GraspRun:
+    """RAND (Sec. VI-A): hand poses around the target approaching its centre, no surfaces; same budget and checks.
+
+    The hand is placed with its contact centre near the target's centre (within its bounding box), a random
+    approach direction and spin, fingers open; each finger closes along its pad normal to the first surface of
+    the target; valid when every pad meets an opposing surface within its edges and the hand is collision-free.
+    """
+    rng = rng or np.random.default_rng(0)
+    delta = effector.normal_tolerance if effector.normal_tolerance is not None else delta
+    t0 = time.perf_counter()
+    first: float | None = None
+    tris = target.world_triangles
+    normals_all = _tri_normals(tris)
+    lo, hi = target.bounds
+    grasps: list[Grasp] = []
+    for _ in range(n_samples):
+        mode = effector.modes[rng.integers(len(effector.modes))]
+        q = rng.normal(size=4)
+        rot = RigidTransform.from_pose([0, 0, 0], q).rotation
+        centre = lo + rng.random(3) * (hi - lo)
+        local_mean = np.mean([c.position for c in mode.contacts], axis=0)
+        open_width = mode.aperture_range[1]
+        contacts, pads, surf_n = [], [], []
+        ok = True
+        for c in mode.contacts:
+            pad = rot @ c.normal
+            start = centre + rot @ (c.position - local_mean)  # the MCG positions are the open hand
+            dist, _ = ray_hits(start[None], pad, tris)
+            best = int(np.argmin(dist[0]))
+            t = float(dist[0, best])
+            if not np.isfinite(t) or t > open_width or np.arccos(np.clip(-pad @ normals_all[best], -1, 1)) > delta:
+                ok = False
+                break
+            contacts.append(start + t * pad)
+            pads.append(pad)
+            surf_n.append(normals_all[best])
+        if not ok:
+            continue
+        cp = np.array(contacts)
+        aperture = _aperture(cp)
+        amin, amax = mode.aperture_range
+        if not amin <= aperture <= amax:
+            continue
+        pose = hand_pose(effector, mode, rot, cp)
+        if checker.boxes_collide(place_boxes(effector, mode, pose, cp, np.array(pads))):
+            continue
+        grasps.append(Grasp(effector.name, mode.name, pose, aperture, cp, _score(mode, np.array(pads),
+                                                                                    np.array(surf_n), aperture)))
+        if first is None:
+            first = time.perf_counter() - t0
+    grasps.sort(key=lambda g: -g.score)
+    return GraspRun(tuple(grasps), n_samples, time.perf_counter() - t0, first)
+
+
+@dataclass
+class SurfaceIndex:
+    """Nearest-point queries against an end-effector's graspable subsurfaces on one object (scene frame)."""
+
+    subsurfaces: Sequence[GraspableSubsurface]
+    _by_mode: dict[str, tuple[cKDTree, np.ndarray, float]] = field(default_factory=dict)
+
+    def distance(self, mode: str, points: np.ndarray) -> np.ndarray:
+        import trimesh
+
+        if mode not in self._by_mode:
+            tris = [s.triangles for s in self.subsurfaces if s.grasp_mode == mode]
+            if not tris:
+                return np.full(len(points), np.inf)
+            all_tris = np.concatenate(tris)
+            centroids = all_tris.mean(axis=1)
+            reach = float(np.linalg.norm(all_tris - centroids[:, None], axis=-1).max())
+            self._by_mode[mode] = (cKDTree(centroids), all_tris, reach)
+        tree, all_tris, reach = self._by_mode[mode]
+        out = np.full(len(points), np.inf)
+        for i, p in enumerate(points):
+            near = tree.query_ball_point(p, reach + 0.01)
+            if near:
+                cp = trimesh.triangles.closest_point(all_tris[near], np.repeat(p[None], len(near), 0))
+                out[i] = float(np.linalg.norm(cp - p, axis=1).min())
+        return out
+
+
+def prune_database(
+    candidates: Sequence[Grasp], target: SceneObject, result: ObjectResult, effector: EndEffector,
+    checker: SceneCollisionChecker, tolerance: float = 0.005, stop_at_first: bool = False,
+) -> PruneResult:
+    """Sec. V-B: keep the database grasps (object frame) whose contacts lie within ``tolerance`` of a graspable
+    subsurface of their mode and that are collision-free in the scene; a reason for every rejection."""
+    t0 = time.perf_counter()
+    index = SurfaceIndex(result.subsurfaces)
+    kept: list[Grasp] = []
+    rejected: list[tuple[int, RejectReason]] = []
+    first: float | None = None
+    for i, g in enumerate(candidates):
+        try:
+            mode = effector.mode(g.grasp_mode)
+        except KeyError:
+            rejected.append((i, RejectReason.UNKNOWN_MODE))
+            continue
+        amin, amax = mode.aperture_range
+        if not amin - 1e-6 <= g.aperture <= amax + 1e-6:
+            rejected.append((i, RejectReason.APERTURE))
+            continue
+        contacts = target.pose.apply(g.contacts)
+        if np.any(index.distance(mode.name, contacts) > tolerance):
+            rejected.append((i, RejectReason.NO_SURFACE))
+            continue
+        world = _grasp_in_scene(g, target)
+        if _collides(world, effector, mode, checker):
+            rejected.append((i, RejectReason.COLLISION))
+            continue
+        kept.append(world)
+        if first is None:
+            first = time.perf_counter() - t0
+            if stop_at_first:
+                break
+    return PruneResult(tuple(kept), tuple(rejected), time.perf_counter() - t0, first)
+
+
+def walk_database(
+    candidates: Sequence[Grasp], target: SceneObject, effector: EndEffector, checker: SceneCollisionChecker,
+) -> PruneResult:
+    """DATABASE baseline: collision-check the grasps in order until one is valid."""
+    t0 = time.perf_counter()
+    rejected: list[tuple[int, RejectReason]] = []
+    for i, g in enumerate(candidates):
+        try:
+            mode = effector.mode(g.grasp_mode)
+        except KeyError:
+            rejected.append((i, RejectReason.UNKNOWN_MODE))
+            continue
+        world = _grasp_in_scene(g, target)
+        if _collides(world, effector, mode, checker):
+            rejected.append((i, RejectReason.COLLISION))
+            continue
+        elapsed = time.perf_counter() - t0
+        return PruneResult((world,), tuple(rejected), elapsed, elapsed)
+    return PruneResult((), tuple(rejected), time.perf_counter() - t0, None)
+
+
+def _grasp_in_scene(g: Grasp, target: SceneObject) -> Grasp:
+    return Grasp(g.end_effector, g.grasp_mode, target.pose.compose(g.pose), g.aperture,
+                 target.pose.apply(g.contacts), g.score)
+
+
+def pad_normals_of(g: Grasp, mode: GraspMode) -> np.ndarray:
+    return np.array([g.pose.rotation @ c.normal for c in mode.contacts])
+
+
+def _collides(g: Grasp, effector: EndEffector, mode: GraspMode, checker: SceneCollisionChecker) -> bool:
+    return checker.boxes_collide(place_boxes(effector, mode, g.pose, g.contacts, pad_normals_of(g, mode)))

@@ -1,0 +1,78 @@
+"""End-effector selection (paper Sec. V-C): a report per end-effector on one target, and a ranking.
+
+An end-effector with no graspable subsurface on the target is infeasible at once (no grasp is sampled);
+the others get collision-free grasps (generated, or a candidate database pruned) and are ranked by feasible,
+then valid grasp count, then graspable area.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from .analysis import AnalysisResult
+from .collision import SceneCollisionChecker
+from .grasps import Grasp, generate_grasps, prune_database
+from .mcg import EndEffector
+from .scene import SceneSnapshot
+
+
+@dataclass(frozen=True)
+class EndEffectorReport:
+    name: str
+    feasible: bool
+    reason: str
+    graspable_area: float  # m^2
+    surface_count: int
+    valid_grasp_count: int
+    computation_time: float  # s
+    grasps: tuple[Grasp, ...] = ()
+
+
+@dataclass(frozen=True)
+class Selection:
+    target_id: str
+    reports: tuple[EndEffectorReport, ...]  # best first
+    selected: str  # "" when none is feasible
+
+    @property
+    def grasps(self) -> tuple[Grasp, ...]:
+        return self.reports[0].grasps if self.selected else ()
+
+
+def select_end_effector(
+    scene: SceneSnapshot, analysis: AnalysisResult, target_id: str, effectors: Sequence[EndEffector],
+    n_samples: int = 500, theta: float = np.deg2rad(15.0), candidates: Sequence[Grasp] = (), seed: int = 0,
+    checker: SceneCollisionChecker | None = None,
+) -> Selection:
+    """Sec. V-C for ``target_id``; ``candidates`` (object frame) switch from generation to database pruning."""
+    target = scene.objects[target_id]
+    checker = checker or SceneCollisionChecker(scene)
+    reports: list[EndEffectorReport] = []
+    for effector in effectors:
+        t0 = time.perf_counter()
+        result = analysis.result(effector.name, target_id)
+        area, count = result.graspable_area, len(result.subsurfaces)
+        if count == 0:
+            reason = ("no graspable subsurface: every surface is pruned by neighbouring objects or has no partner "
+                      "surface within the end-effector's distance and normal constraints")
+            reports.append(EndEffectorReport(effector.name, False, reason, 0.0, 0, 0, time.perf_counter() - t0))
+            continue
+        mine = [g for g in candidates if g.end_effector in ("", effector.name)]
+        if candidates:
+            run = prune_database(mine, target, result, effector, checker)
+            grasps, reason_none = run.kept, "no candidate grasp lies on a graspable subsurface and is collision-free"
+        else:
+            rng = np.random.default_rng(seed)
+            gen = generate_grasps(result, target, effector, checker, n_samples, theta, rng)
+            grasps, reason_none = gen.grasps, (f"graspable subsurfaces exist ({count}), but none of {gen.evaluated} "
+                                               "sampled grasps is collision-free")
+        feasible = len(grasps) > 0
+        reports.append(EndEffectorReport(effector.name, feasible, "" if feasible else reason_none, area, count,
+                                         len(grasps), time.perf_counter() - t0, tuple(grasps)))
+    reports.sort(key=lambda r: (not r.feasible, -r.valid_grasp_count, -r.graspable_area))
+    selected = reports[0].name if reports and reports[0].feasible else ""
+    return Selection(target_id, tuple(reports), selected)
