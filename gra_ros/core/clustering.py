@@ -43,6 +43,8 @@ class ClusteringParameters:
     target_ratio: float = 0.8
     area_factor: float = 1.0  # minimum surface area = area_factor * pi * r^2
     fit_margin: float = 1.5  # while epsilon can still rise, a surface must hold a disk of fit_margin * r
+    smoothing_iterations: int = 2  # bilateral 1-ring filtering of the normals the epsilon test uses (scan noise)
+    smoothing_angle: float = np.deg2rad(20.0)  # only neighbours this close in normal are averaged (edges stay)
 
 
 @njit(cache=True)
@@ -109,6 +111,29 @@ def _cluster_widths(
     return np.sqrt(12.0 * np.maximum(eig[:, 1], 0.0))
 
 
+def _filtered_normals(mesh: TriangleMesh, faces: np.ndarray, params: ClusteringParameters) -> np.ndarray:
+    """Area-weighted average of each triangle's normal with its vertex-sharing neighbours within
+    ``smoothing_angle`` (a bilateral filter: scan noise goes, real edges between faces stay)."""
+    normals = np.ascontiguousarray(mesh.face_normals)
+    if params.smoothing_iterations <= 0:
+        return normals
+    from scipy import sparse
+
+    f = faces.shape[0]
+    incidence = sparse.csr_matrix((np.ones(3 * f), (np.repeat(np.arange(f), 3), faces.reshape(-1))))
+    adjacency = (incidence @ incidence.T).tocoo()  # triangles sharing at least one vertex (and themselves)
+    rows, cols = adjacency.row, adjacency.col
+    areas = mesh.face_areas
+    cos_limit = np.cos(params.smoothing_angle)
+    current = normals
+    for _ in range(params.smoothing_iterations):
+        agree = np.einsum("ij,ij->i", current[rows], current[cols]) >= cos_limit
+        w = sparse.csr_matrix((areas[cols[agree]], (rows[agree], cols[agree])), shape=(f, f))
+        summed = w @ current
+        current = summed / np.maximum(np.linalg.norm(summed, axis=1, keepdims=True), 1e-300)
+    return np.ascontiguousarray(current)
+
+
 def _make_surface(index: int, mesh: TriangleMesh, face_idx: np.ndarray, epsilon: float) -> Surface:
     areas = mesh.face_areas[face_idx]
     tris = mesh.triangles[face_idx]
@@ -127,7 +152,7 @@ def cluster_mesh(mesh: TriangleMesh, contact_radius: float, params: ClusteringPa
     t0 = time.perf_counter()
     faces = _welded_faces(mesh)
     ptr, idx = _vertex_face_csr(faces, int(faces.max()) + 1)
-    normals = np.ascontiguousarray(mesh.face_normals)
+    normals = _filtered_normals(mesh, faces, params)
     areas = mesh.face_areas
     min_area = params.area_factor * np.pi * contact_radius**2
     seeds_all = np.argsort(-areas, kind="stable")  # large, reliable triangles seed first

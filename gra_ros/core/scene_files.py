@@ -3,7 +3,8 @@
     frame_id: world
     objects:
       - id: table
-        mesh: pybullet_table.obj        # looked up next to the scene file, then in each mesh folder given
+        mesh: pybullet_table.obj        # looked up next to the scene file, in each mesh folder given, then in
+                                        # the package's data/meshes (../../data/meshes from config/scenes)
         obstacle: true
         pose: {position: [0, 0, 0], rpy_deg: [0, 0, 0]}     # or orientation: [x, y, z, w]
       - id: box_1
@@ -94,9 +95,8 @@ def load_scene(
         raise SceneConfigError(f"{p}: not valid YAML: {exc}") from None
     if not isinstance(data, dict) or not isinstance(data.get("objects"), list):
         raise SceneConfigError(f"{p}: must be a mapping with an 'objects' list")
-    dirs = [p.parent] + [Path(d) for d in mesh_dirs]
-    package_meshes = Path(__file__).resolve().parents[2] / "data" / "meshes"
-    dirs.append(package_meshes)
+    # config/scenes/x.yaml -> data/meshes/, both in the source tree and under share/gra_ros
+    dirs = [p.parent, *(Path(d) for d in mesh_dirs), p.resolve().parent.parent.parent / "data" / "meshes"]
     objects: list[SceneObject] = []
     for i, o in enumerate(data["objects"]):
         where = f"{p}: objects[{i}]"

@@ -4,3 +4,4 @@ std_msgs/Header header        # frame_id: the scene frame; stamp: when the analy
 uint64 scene_version          # increases by one with every accepted scene change; the analysis is of this version
 float64 computation_time      # s, wall time of the analysis that produced this array
 GraspableSurface[] surfaces   # all regions, grouped by end_effector, grasp_mode, object_id, assignment_id
+string[] object_ids           # every object (obstacles included) placed in the analysed scene; meshes still waiting for a pose are not

@@ -1,0 +1,77 @@
+"""ROS messages <-> core types: the only module that knows both."""
+
+from __future__ import annotations
+
+import numpy as np
+from geometry_msgs.msg import Point, Pose, Vector3
+from shape_msgs.msg import Mesh, MeshTriangle
+
+from gra_ros_interfaces.msg import Grasp as GraspMsg
+from gra_ros_interfaces.msg import GraspableSurface
+
+from .core.grasps import Grasp
+from .core.mesh import DEFAULT_MAX_FACES, TriangleMesh, mesh_from_arrays
+from .core.surfaces import GraspableSubsurface
+from .core.transforms import RigidTransform
+
+
+def mesh_from_msg(msg: Mesh, max_faces: int = DEFAULT_MAX_FACES) -> TriangleMesh:
+    """Validate a shape_msgs/Mesh (raises a MeshError subclass naming the problem)."""
+    if len(msg.triangles) > max_faces:
+        from .core.errors import TooManyFacesError
+
+        raise TooManyFacesError(f"mesh has {len(msg.triangles)} faces, more than max_faces={max_faces}")
+    vertices = np.array([[p.x, p.y, p.z] for p in msg.vertices], dtype=np.float64).reshape(-1, 3)
+    faces = np.array([list(t.vertex_indices) for t in msg.triangles], dtype=np.int64).reshape(-1, 3)
+    return mesh_from_arrays(vertices, faces, max_faces)
+
+
+def triangles_to_mesh_msg(triangles: np.ndarray) -> Mesh:
+    """(K, 3, 3) triangle soup -> shape_msgs/Mesh (3 vertices per triangle, as RViz TRIANGLE_LIST likes it)."""
+    msg = Mesh()
+    pts = triangles.reshape(-1, 3)
+    msg.vertices = [Point(x=float(x), y=float(y), z=float(z)) for x, y, z in pts]
+    msg.triangles = [MeshTriangle(vertex_indices=[3 * i, 3 * i + 1, 3 * i + 2]) for i in range(triangles.shape[0])]
+    return msg
+
+
+def mesh_to_msg(mesh: TriangleMesh) -> Mesh:
+    msg = Mesh()
+    msg.vertices = [Point(x=float(x), y=float(y), z=float(z)) for x, y, z in mesh.vertices]
+    msg.triangles = [MeshTriangle(vertex_indices=[int(a), int(b), int(c)]) for a, b, c in mesh.faces]
+    return msg
+
+
+def pose_from_msg(p: Pose) -> RigidTransform:
+    """A geometry_msgs/Pose as a transform; the quaternion is normalised, zero / NaN raise PoseError."""
+    o = p.orientation
+    return RigidTransform.from_pose([p.position.x, p.position.y, p.position.z], [o.x, o.y, o.z, o.w])
+
+
+def pose_to_msg(t: RigidTransform) -> Pose:
+    p = Pose()
+    p.position.x, p.position.y, p.position.z = (float(v) for v in t.translation)
+    q = t.quaternion
+    p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w = (float(v) for v in q)
+    return p
+
+
+def subsurface_to_msg(s: GraspableSubsurface) -> GraspableSurface:
+    return GraspableSurface(
+        object_id=s.object_id, end_effector=s.end_effector, grasp_mode=s.grasp_mode,
+        contact_index=int(s.contact_index), assignment_id=int(s.assignment_id),
+        normal=Vector3(x=float(s.normal[0]), y=float(s.normal[1]), z=float(s.normal[2])), area=float(s.area),
+        region=triangles_to_mesh_msg(s.triangles),
+    )
+
+
+def grasp_to_msg(g: Grasp) -> GraspMsg:
+    return GraspMsg(end_effector=g.end_effector, grasp_mode=g.grasp_mode, pose=pose_to_msg(g.pose),
+                    aperture=float(g.aperture),
+                    contacts=[Point(x=float(x), y=float(y), z=float(z)) for x, y, z in g.contacts],
+                    score=float(g.score))
+
+
+def grasp_from_msg(m: GraspMsg) -> Grasp:
+    contacts = np.array([[p.x, p.y, p.z] for p in m.contacts], dtype=np.float64).reshape(-1, 3)
+    return Grasp(m.end_effector, m.grasp_mode, pose_from_msg(m.pose), float(m.aperture), contacts, float(m.score))

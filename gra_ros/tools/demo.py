@@ -1,0 +1,114 @@
+"""The main job on the embedded default scene, end to end, the way a robot would run it:
+start gra_node, publish the scene like a perception system, wait for the surfaces, ask the
+select_end_effector service about a target, print the report, render the markers to a PNG.
+
+    python -m gra_ros.tools.demo [--target cracker_box] [--output out/graspable_surfaces.png] [--keep-running]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import rclpy
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+from gra_ros_interfaces.msg import GraspableSurfaceArray
+from gra_ros_interfaces.srv import SelectEndEffector
+
+from ..core.scene_files import load_scene
+
+
+def _exe(name: str) -> str:
+    from ament_index_python.packages import get_package_prefix
+
+    return str(Path(get_package_prefix("gra_ros")) / "lib" / "gra_ros" / name)
+
+
+def main(argv: list[str] | None = None) -> int:
+    from ament_index_python.packages import get_package_share_directory
+
+    share = Path(get_package_share_directory("gra_ros"))
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--scene", default=str(share / "config" / "scenes" / "default_tabletop.yaml"))
+    parser.add_argument("--target", default="cracker_box")
+    parser.add_argument("--output", default="out/graspable_surfaces.png")
+    parser.add_argument("--timeout", type=float, default=300.0)
+    parser.add_argument("--keep-running", action="store_true", help="leave node and publisher up (Ctrl-C stops)")
+    args = parser.parse_args(argv)
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    procs = [
+        subprocess.Popen([_exe("gra_node"), "--ros-args", "--params-file", str(share / "config" / "gra.yaml")]),
+        subprocess.Popen([_exe("scene_publisher"), args.scene]),
+    ]
+    rclpy.init()
+    node = rclpy.create_node("gra_demo")
+    latest: list[GraspableSurfaceArray] = []
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    node.create_subscription(GraspableSurfaceArray, "/gra/surfaces", latest.append, latched)
+    client = node.create_client(SelectEndEffector, "/gra/select_end_effector")
+    rc = 0
+    try:
+        t0 = time.monotonic()
+        wanted = set(load_scene(args.scene).objects)
+        print(f"[demo] waiting for the node's analysis of all {len(wanted)} objects ...", flush=True)
+        while time.monotonic() - t0 < args.timeout and not (latest and wanted <= set(latest[-1].object_ids)):
+            rclpy.spin_once(node, timeout_sec=0.5)
+            dead = [p for p in procs if p.poll() is not None]
+            if dead:
+                print(f"[demo] {dead[0].args[0]} exited with status {dead[0].returncode}", file=sys.stderr)
+                return 1
+        if not (latest and wanted <= set(latest[-1].object_ids)):
+            print("[demo] the analysis of the whole scene did not arrive in time", file=sys.stderr)
+            return 1
+        surf = latest[-1]
+        by_ee: dict[str, int] = {}
+        for s in surf.surfaces:
+            by_ee[s.end_effector] = by_ee.get(s.end_effector, 0) + 1
+        print(f"[demo] scene_version {surf.scene_version}: {len(surf.surfaces)} graspable subsurfaces "
+              f"{by_ee}, analysis {surf.computation_time:.2f} s")
+        client.wait_for_service(timeout_sec=30.0)
+        future = client.call_async(SelectEndEffector.Request(target_id=args.target, max_grasps=5))
+        rclpy.spin_until_future_complete(node, future, timeout_sec=120.0)
+        resp = future.result()
+        if resp is None:
+            print("[demo] service call timed out", file=sys.stderr)
+            return 1
+        print(f"[demo] select_end_effector('{args.target}'): success={resp.success} "
+              f"selected='{resp.selected_end_effector}' — {resp.message}")
+        print(f"  {'end-effector':<18}{'feasible':<10}{'area cm2':>9}{'surfaces':>10}{'grasps':>8}{'time s':>8}")
+        for r in resp.reports:
+            print(f"  {r.name:<18}{r.feasible!s:<10}{r.graspable_area * 1e4:>9.1f}{r.surface_count:>10}"
+                  f"{r.valid_grasp_count:>8}{r.computation_time:>8.2f}  {r.reason}")
+        for g in resp.grasps[:5]:
+            p = g.pose.position
+            print(f"  grasp {g.grasp_mode:<10} score {g.score:.2f} aperture {g.aperture * 100:.1f} cm "
+                  f"at ({p.x:.3f}, {p.y:.3f}, {p.z:.3f})")
+        Path(args.output).parent.mkdir(parents=True, exist_ok=True)
+        rc = subprocess.call([_exe("render_markers"), "--output", args.output, "--timeout", "30"])
+        if args.keep_running:
+            print("[demo] node and scene publisher keep running; Ctrl-C to stop", flush=True)
+            while True:
+                time.sleep(1.0)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+        for p in procs:
+            p.send_signal(signal.SIGINT)
+        for p in procs:
+            try:
+                p.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                p.kill()
+    return rc
+
+
+if __name__ == "__main__":
+    sys.exit(main())
