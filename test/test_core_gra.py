@@ -152,6 +152,15 @@ def test_subsurfaces_lie_on_their_mesh(end_effectors) -> None:
         assert np.allclose(np.abs(local) @ np.abs(s.normal), [0.03, 0.03, 0.05] @ np.abs(s.normal), atol=1e-6)
 
 
+def test_subsurface_triangles_keep_the_outward_winding(end_effectors) -> None:
+    """Every output triangle (also the re-triangulated border pieces) faces the way its surface does."""
+    r = analyze(scene(box_on_table("big", (0.06, 0.16, 0.1)), box_on_table("small", (0.04, 0.04, 0.05), x=0.053)),
+                end_effectors)
+    for s in r.subsurfaces():
+        n = np.cross(s.triangles[:, 1] - s.triangles[:, 0], s.triangles[:, 2] - s.triangles[:, 0])
+        assert np.all(n @ s.normal > 0), (s.object_id, s.end_effector)
+
+
 def test_incremental_recomputes_only_the_neighbourhood(end_effectors) -> None:
     a, b = box_on_table("a", (0.06, 0.06, 0.1)), box_on_table("b", (0.06, 0.06, 0.1), x=0.3)
     c = box_on_table("c", (0.06, 0.06, 0.1), x=-0.3)

@@ -200,6 +200,11 @@ def clip_triangles_to_region(
                 + lam[..., 0:1] * (b3 - a3)[:, None, :]
                 + lam[..., 1:2] * (c3 - a3)[:, None, :]
             )
+            # the triangulation's winding is arbitrary: give each piece its source triangle's orientation
+            src_n = np.cross(b3 - a3, c3 - a3)
+            new_n = np.cross(lifted[:, 1] - lifted[:, 0], lifted[:, 2] - lifted[:, 0])
+            flip = np.einsum("ij,ij->i", src_n, new_n) < 0
+            lifted[flip] = lifted[flip][:, ::-1]
             out.append(lifted)
     return np.concatenate(out, axis=0) if out else np.empty((0, 3, 3))
 

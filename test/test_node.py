@@ -1,0 +1,265 @@
+"""gra_node as users run it: a real process, real DDS on loopback, real meshes in, markers/surfaces/service out."""
+
+from __future__ import annotations
+
+import math
+import signal
+import time
+
+import numpy as np
+import pytest
+from node_harness import GraHarness, box_mesh, pose, table_and_boxes, vertices_of
+from visualization_msgs.msg import Marker
+
+from gra_ros_interfaces.msg import Grasp
+
+pytestmark = pytest.mark.ros
+
+
+@pytest.fixture
+def gra(tmp_path, ros_domain):
+    h = GraHarness(tmp_path, {"max_faces": 5000})
+    yield h
+    h.close()
+
+
+def test_scene_in_markers_and_surfaces_out(gra: GraHarness) -> None:
+    table_and_boxes(gra, {"a": (0.0, 0.0), "b": (0.3, 0.0)})
+    msg = gra.wait_version_covering({"table", "a", "b"})
+    assert msg.header.frame_id == "world" and msg.scene_version >= 3 and msg.computation_time > 0
+    ees = {s.end_effector for s in msg.surfaces}
+    assert ees == {"parallel_gripper", "reflex_hand"}
+    assert {s.object_id for s in msg.surfaces} == {"a", "b"}  # the table is an obstacle, never a target
+    for s in msg.surfaces:
+        v = np.array([[p.x, p.y, p.z] for p in s.region.vertices])
+        assert len(s.region.triangles) * 3 == len(v) and s.area > 0
+        assert abs(math.hypot(s.normal.x, s.normal.y, s.normal.z) - 1) < 1e-6
+        assert v[:, 2].min() > -1e-6  # nothing below the table top: the bottom faces are pruned
+    gra.wait_for(lambda: gra.markers and len(gra.markers[-1].markers) == len(msg.surfaces) + 1, 10, "markers")
+    markers = gra.markers[-1].markers
+    assert markers[0].action == Marker.DELETEALL
+    assert all(m.type == Marker.TRIANGLE_LIST and m.header.frame_id == "world" for m in markers[1:])
+    assert {m.ns.split("/")[0] for m in markers[1:]} == ees
+    colours = {m.ns.split("/")[0]: (round(m.color.r, 2), round(m.color.g, 2), round(m.color.b, 2))
+               for m in markers[1:] if m.id == 0}
+    assert len(set(colours.values())) == 2
+    assert len({(m.ns, m.id) for m in markers[1:]}) == len(markers) - 1  # unique ids per namespace
+
+
+def test_moved_object_gives_new_version_within_a_second(gra: GraHarness) -> None:
+    table_and_boxes(gra, {"a": (0.0, 0.0), "b": (0.3, 0.0)})
+    before = gra.wait_version_covering({"table", "a", "b"})
+    old_b = vertices_of(before, "b")
+    t0 = time.monotonic()
+    gra.move({"b": pose(0.3, 0.2, 0.05)})
+    elapsed = gra.wait_for(lambda: gra.surfaces[-1].scene_version > before.scene_version, 5, "a new version")
+    assert elapsed < 1.0, f"pose -> new surfaces took {elapsed:.2f} s"
+    after = gra.latest_surfaces()
+    new_b = vertices_of(after, "b")
+    assert np.allclose(new_b[:, 1].mean() - old_b[:, 1].mean(), 0.2, atol=0.01)
+    assert np.allclose(np.sort(vertices_of(after, "a"), axis=0), np.sort(vertices_of(before, "a"), axis=0))
+    assert time.monotonic() - t0 < 5
+
+
+def test_late_subscriber_gets_latched_outputs(gra: GraHarness) -> None:
+    table_and_boxes(gra, {"a": (0.0, 0.0)})
+    first = gra.wait_version_covering({"table", "a"})
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from visualization_msgs.msg import MarkerArray
+
+    from gra_ros_interfaces.msg import GraspableSurfaceArray
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    node = rclpy.create_node("late", context=ctx)
+    got: dict[str, object] = {}
+    from node_harness import LATCHED
+
+    node.create_subscription(GraspableSurfaceArray, "/gra/surfaces", lambda m: got.__setitem__("s", m), LATCHED)
+    node.create_subscription(MarkerArray, "/gra/graspable_surfaces", lambda m: got.__setitem__("m", m), LATCHED)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    end = time.monotonic() + 15
+    while len(got) < 2 and time.monotonic() < end:
+        ex.spin_once(timeout_sec=0.1)
+    ex.shutdown()
+    node.destroy_node()
+    rclpy.shutdown(context=ctx)
+    assert got["s"].scene_version == first.scene_version
+    assert len(got["m"].markers) == len(first.surfaces) + 1
+
+
+def test_service_for_both_end_effectors(gra: GraHarness) -> None:
+    table_and_boxes(gra, {"a": (0.0, 0.0)})
+    gra.wait_version_covering({"table", "a"})
+    resp = gra.call(target_id="a", max_grasps=7)
+    assert resp.success, resp.message
+    assert {r.name for r in resp.reports} == {"parallel_gripper", "reflex_hand"}
+    assert resp.selected_end_effector == resp.reports[0].name and resp.reports[0].feasible
+    assert 0 < len(resp.grasps) <= 7
+    assert all(g.end_effector == resp.selected_end_effector for g in resp.grasps)
+    scores = [g.score for g in resp.grasps]
+    assert scores == sorted(scores, reverse=True)
+    for g in resp.grasps:  # contacts on the 6 x 6 x 10 cm box at the origin
+        for c in g.contacts:
+            assert abs(c.x) <= 0.0301 and abs(c.y) <= 0.0301 and -1e-6 <= c.z <= 0.1001
+    only = gra.call(target_id="a", end_effectors=["parallel_gripper"])
+    assert only.success and [r.name for r in only.reports] == ["parallel_gripper"]
+
+
+def test_service_prunes_candidate_grasps(gra: GraHarness) -> None:
+    table_and_boxes(gra, {"a": (0.0, 0.0)})
+    gra.wait_version_covering({"table", "a"})
+    generated = gra.call(target_id="a", end_effectors=["parallel_gripper"], max_grasps=3)
+    assert generated.grasps
+    # the same grasps as a database in the object frame (box at z = 0.05), plus one floating in the air
+    db = []
+    for g in generated.grasps:
+        g.pose.position.z -= 0.05
+        for c in g.contacts:
+            c.z -= 0.05
+        db.append(g)
+    air = Grasp(end_effector="parallel_gripper", grasp_mode="fingertip", pose=pose(0.5, 0.5, 0.5), aperture=0.06)
+    air.contacts = [type(db[0].contacts[0])(x=0.5, y=0.47, z=0.5), type(db[0].contacts[0])(x=0.5, y=0.53, z=0.5)]
+    resp = gra.call(target_id="a", end_effectors=["parallel_gripper"], candidate_grasps=[*db, air])
+    assert resp.success, resp.message
+    assert resp.reports[0].valid_grasp_count == len(db)
+    assert all(abs(g.pose.position.x) < 0.2 for g in resp.grasps)
+
+
+@pytest.mark.parametrize(
+    ("fields", "words"),
+    [
+        ({"target_id": "nope"}, "unknown target_id 'nope'"),
+        ({"target_id": "table"}, "is an obstacle"),
+        ({"target_id": "a", "end_effectors": ["suction_cup"]}, "unknown end-effectors ['suction_cup']"),
+    ],
+)
+def test_service_rejects_bad_requests(gra: GraHarness, fields, words) -> None:
+    table_and_boxes(gra, {"a": (0.0, 0.0)})
+    gra.wait_version_covering({"table", "a"})
+    resp = gra.call(**fields)
+    assert not resp.success and words in resp.message, resp.message
+
+
+def test_service_on_empty_scene(gra: GraHarness) -> None:
+    resp = gra.call(target_id="a")
+    assert not resp.success and "scene is empty" in resp.message
+
+
+def _bad_meshes():
+    from geometry_msgs.msg import Point
+    from shape_msgs.msg import Mesh, MeshTriangle
+
+    nan = box_mesh([0.05, 0.05, 0.05])
+    nan.vertices[3] = Point(x=float("nan"), y=0.0, z=0.0)
+    out_of_range = box_mesh([0.05, 0.05, 0.05])
+    out_of_range.triangles[2] = MeshTriangle(vertex_indices=[0, 1, 99])
+    too_many = box_mesh([0.05, 0.05, 0.05], faces_per_side=5)  # 12 * 4^4 = 3072 faces > max_faces=1000
+    return {"nan": (nan, "NaN"), "index": (out_of_range, "outside 0..7"), "empty": (Mesh(), "empty"),
+                  "too_many": (too_many, "more than max_faces")}
+
+
+@pytest.mark.parametrize("kind", ["nan", "index", "empty", "too_many"])
+def test_bad_meshes_rejected_scene_kept(tmp_path, ros_domain, kind) -> None:
+    h = GraHarness(tmp_path, {"max_faces": 1000})
+    try:
+        table_and_boxes(h, {"a": (0.0, 0.0)})
+        before = h.wait_version_covering({"table", "a"})
+        mesh, words = _bad_meshes()[kind]
+        h.add("a", mesh, pose(0.0, 0.0, 0.05))  # tries to replace the good 'a'
+        h.wait_for(lambda: any(words in e for e in h.errors), 10, f"an input error naming '{words}'")
+        assert any("'a'" in e and "previous scene is kept" in e for e in h.errors)
+        assert words in h.log()  # logged, not only published
+        resp = h.call(target_id="a", end_effectors=["parallel_gripper"], max_grasps=1)
+        assert resp.success and resp.scene_version == before.scene_version, resp.message
+        assert h.proc.poll() is None
+    finally:
+        assert h.close() == 0
+
+
+@pytest.mark.parametrize(
+    ("kind", "words"),
+    [
+        ("zero_quaternion", "zero length"),
+        ("nan_quaternion", "finite"),
+        ("wrong_frame", "frame 'camera' but this node works in frame 'world'"),
+        ("unknown_pose", "pose for unknown object 'ghost'"),
+        ("unknown_remove", "REMOVE of unknown object 'ghost'"),
+        ("mismatched", "2 ids but 1 poses"),
+    ],
+)
+def test_bad_poses_and_ids_rejected(gra: GraHarness, kind, words) -> None:
+    table_and_boxes(gra, {"a": (0.0, 0.0)})
+    before = gra.wait_version_covering({"table", "a"})
+    if kind == "zero_quaternion":
+        gra.move({"a": pose(0.1, 0, 0.05, (0.0, 0.0, 0.0, 0.0))})
+    elif kind == "nan_quaternion":
+        gra.move({"a": pose(0.1, 0, 0.05, (float("nan"), 0.0, 0.0, 1.0))})
+    elif kind == "wrong_frame":
+        gra.move({"a": pose(0.1, 0, 0.05)}, frame="camera")
+    elif kind == "unknown_pose":
+        gra.move({"ghost": pose(0.1, 0, 0.05)})
+    elif kind == "unknown_remove":
+        gra.remove("ghost")
+    else:
+        from gra_ros_interfaces.msg import ObjectPoses
+
+        gra.poses.publish(ObjectPoses(ids=["a", "table"], poses=[pose()]))
+    gra.wait_for(lambda: any(words in e for e in gra.errors), 10, f"an input error naming '{words}'")
+    time.sleep(0.3)
+    assert gra.latest_surfaces().scene_version == before.scene_version  # nothing changed
+    resp = gra.call(target_id="a", end_effectors=["parallel_gripper"], max_grasps=1)
+    assert resp.success and resp.scene_version == before.scene_version
+
+
+def test_add_replaces_remove_removes_and_pose_waits_for_mesh(gra: GraHarness) -> None:
+    table_and_boxes(gra, {"a": (0.0, 0.0)})
+    gra.wait_version_covering({"table", "a"})
+    gra.move({"late": pose(0.3, 0.0, 0.05)})  # the pose first ...
+    gra.wait_for(lambda: any("'late'" in e for e in gra.errors), 10, "the held-pose notice")
+    gra.add("late", box_mesh([0.06, 0.06, 0.1]))  # ... then the mesh, without a pose: it takes the held one
+    msg = gra.wait_version_covering({"table", "a", "late"})
+    assert abs(vertices_of(msg, "late")[:, 0].mean() - 0.3) < 0.01
+    gra.add("a", box_mesh([0.04, 0.04, 0.1]), pose(0.0, 0.0, 0.05))  # replace 'a' with a thinner box
+    gra.wait_for(lambda: np.abs(vertices_of(gra.surfaces[-1], "a")[:, :2]).max() < 0.0201, 30, "the replaced 'a'")
+    gra.remove("late")
+    gra.wait_version_covering({"table", "a"})
+
+
+def test_bad_parameter_rejected_old_value_kept(gra: GraHarness) -> None:
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import GetParameters, SetParameters
+
+    set_client = gra.node.create_client(SetParameters, "/gra/set_parameters")
+    get_client = gra.node.create_client(GetParameters, "/gra/get_parameters")
+    assert set_client.wait_for_service(timeout_sec=10)
+
+    def call(client, req):
+        fut = client.call_async(req)
+        end = time.monotonic() + 10
+        while not fut.done() and time.monotonic() < end:
+            time.sleep(0.01)
+        return fut.result()
+
+    bad = [Parameter(name="theta_deg", value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=500.0)),
+           Parameter(name="max_epsilon_deg",
+                     value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=-1.0)),
+           Parameter(name="end_effector_files", value=ParameterValue(
+               type=ParameterType.PARAMETER_STRING_ARRAY, string_array_value=["/no/such/file.yaml"]))]
+    for p in bad:
+        result = call(set_client, SetParameters.Request(parameters=[p])).results[0]
+        assert not result.successful and result.reason, p.name
+    values = call(get_client, GetParameters.Request(names=["theta_deg", "end_effector_files"])).values
+    assert values[0].double_value == 15.0 and list(values[1].string_array_value) == [""]
+    good = Parameter(name="theta_deg", value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=30.0))
+    assert call(set_client, SetParameters.Request(parameters=[good])).results[0].successful
+
+
+def test_sigint_exits_cleanly(tmp_path, ros_domain) -> None:
+    h = GraHarness(tmp_path)
+    table_and_boxes(h, {"a": (0.0, 0.0)})
+    h.wait_version_covering({"table", "a"})
+    assert h.close(signal.SIGINT) == 0
+    assert "Traceback" not in h.log()
