@@ -26,10 +26,10 @@ from shapely import affinity
 from shapely.geometry.base import BaseGeometry
 
 from .mcg import EndEffector, GraspMode
-from .planar import EMPTY, PlaneFrame, clip_triangles_to_region, open_region, triangle_areas
+from .planar import EMPTY, PlaneFrame, clip_triangles_to_region, open_region, snap, triangle_areas
 from .pruning import PrunedSurface
 from .surfaces import GraspableSubsurface
-from .transforms import RigidTransform, rotation_about_axis, rotation_between
+from .transforms import RigidTransform, rotation_about_axis
 
 
 @dataclass(frozen=True)
@@ -85,7 +85,26 @@ def sweep_onto(
     b, e = ey - o
     if abs(a * e - b * d) < 1e-12:
         return EMPTY  # the source plane is seen edge-on along the sweep
-    return affinity.affine_transform(part, [a, b, d, e, o[0], o[1]])
+    return snap(affinity.affine_transform(part, [a, b, d, e, o[0], o[1]]))
+
+
+def _perpendicular(v: np.ndarray) -> np.ndarray:
+    helper = np.array([1.0, 0.0, 0.0]) if abs(v[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    p = np.cross(helper, v)
+    return p / np.linalg.norm(p)
+
+
+def align_contact(contact_normal: np.ndarray, surface_frame: PlaneFrame) -> np.ndarray:
+    """The hand rotation that turns a pad normal onto -n of a surface, with spin zero defined by the surface's
+    own plane frame (which moves with its object), so results are covariant with the scene's pose."""
+    z_h = contact_normal / np.linalg.norm(contact_normal)
+    x_h = _perpendicular(z_h)
+    hand = np.stack([x_h, np.cross(z_h, x_h), z_h], axis=1)
+    z_t = -surface_frame.normal
+    x_t = surface_frame.axes[0] - (surface_frame.axes[0] @ z_t) * z_t
+    x_t /= np.linalg.norm(x_t)
+    target = np.stack([x_t, np.cross(z_t, x_t), z_t], axis=1)
+    return target @ hand.T
 
 
 def _angles(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -105,6 +124,7 @@ class _Candidate:
     rotation: np.ndarray  # hand rotation (scene frame)
     angles: tuple[float, ...]  # each contact's own rotation
     error: float  # sum of the contacts' normal mismatches, rad
+    order: tuple[int, int, int, int]  # (first contact, surface, spin, tilt) sample indices: pose-free tie-break
 
 
 def _contact_pose(mode: GraspMode, k: int, angle: float) -> tuple[np.ndarray, np.ndarray]:
@@ -126,14 +146,14 @@ def _match(mode: GraspMode, pruned: Sequence[PrunedSurface], delta: float,
     out: list[_Candidate] = []
     tilt = params.tilt_fraction * delta
     for first, a in itertools.product(range(k), range(len(pruned))):
-        base = rotation_between(mode.contacts[first].normal, -normals[a])
-        dmin_a, dmax_a = _box_distance_range(bounds[a], bounds)
         frame_a = pruned[a].frame
+        base = align_contact(mode.contacts[first].normal, frame_a)
+        dmin_a, dmax_a = _box_distance_range(bounds[a], bounds)
         # within delta the pad need not be exactly anti-parallel to the surface: tilt the hand a little too
         tilts = [np.eye(3)]
         if tilt > 0:
             tilts += [rotation_about_axis(ax, sign * tilt) for ax in frame_a.axes[:2] for sign in (1.0, -1.0)]
-        for phi, tilt_rot in itertools.product(spins, tilts):
+        for (spin_i, phi), (tilt_i, tilt_rot) in itertools.product(enumerate(spins), enumerate(tilts)):
             rot = tilt_rot @ rotation_about_axis(normals[a], phi) @ base
             options: list[list[tuple[int, float]]] = []
             for j in range(k):
@@ -161,12 +181,13 @@ def _match(mode: GraspMode, pruned: Sequence[PrunedSurface], delta: float,
                 if key in seen:
                     continue
                 seen.add(key)
-                out.append(_Candidate(mapping, rot, angles, float(sum(e for _, _, e in combo))))
+                out.append(_Candidate(mapping, rot, angles, float(sum(e for _, _, e in combo)),
+                                      (first, a, spin_i, tilt_i)))
                 if len(out) >= params.max_assignments * params.rotations_per_assignment:
                     break
     # per assignment, refine only the best-aligned few rotations (their union is the assignment's region)
     by_mapping: dict[tuple[int, ...], list[_Candidate]] = {}
-    for c in sorted(out, key=lambda c: c.error):
+    for c in sorted(out, key=lambda c: (round(c.error, 6), c.order)):  # rounding: ties must not depend on pose
         group = by_mapping.setdefault(c.mapping, [])
         if len(group) < params.rotations_per_assignment:
             group.append(c)

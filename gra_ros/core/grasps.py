@@ -22,11 +22,11 @@ from scipy.spatial import cKDTree
 
 from .analysis import ObjectResult
 from .collision import SceneCollisionChecker, hand_pose, place_boxes
-from .constraints import _contact_pose
+from .constraints import _contact_pose, align_contact
 from .mcg import EndEffector, GraspMode
 from .scene import SceneObject
 from .surfaces import GraspableSubsurface
-from .transforms import RigidTransform, rotation_about_axis, rotation_between
+from .transforms import RigidTransform, rotation_about_axis
 
 
 @dataclass(frozen=True, eq=False)
@@ -187,7 +187,7 @@ def generate_grasps(
             continue
         group = by_assignment[(sub.grasp_mode, sub.assignment_id)]
         targets = [group[j].triangles if j in group else np.empty((0, 3, 3)) for j in range(len(mode.contacts))]
-        base = rotation_between(mode.contacts[sub.contact_index].normal, -sub.normal)
+        base = align_contact(mode.contacts[sub.contact_index].normal, sub.frame)
         phase = rng.random() * 2 * np.pi
         for step in range(steps):
             if evaluated >= n_samples:

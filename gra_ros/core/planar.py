@@ -19,6 +19,13 @@ from .transforms import RigidTransform
 EMPTY = shapely.Polygon()
 MIN_PIECE_AREA = 1e-12  # m^2, 2-D pieces smaller than this are numerical dust
 SIMPLIFY_TOLERANCE = 2e-4  # m: opened regions are simplified to this; keeps scan boundaries cheap to process
+GRID = 1e-6  # m: 2-D results computed from scene-frame data are snapped to this grid (see ``snap``)
+
+
+def snap(geom: BaseGeometry) -> BaseGeometry:
+    """Snap to a 1 um grid. Regions computed through the scene frame carry 1e-16 noise that a rigid motion of the
+    scene changes; simplification would amplify it. Snapped, the same scene at another pose gives the same input."""
+    return geom if geom.is_empty else shapely.set_precision(geom, GRID)
 
 
 @dataclass(frozen=True, eq=False)
@@ -140,7 +147,7 @@ def slab_shadow(local_triangles: np.ndarray, low: float, high: float) -> BaseGeo
     poly, count = clip_convex_by_halfspace(t, count, t[:, :, 2] - low)
     poly, count = clip_convex_by_halfspace(poly, count, high - poly[:, :, 2])
     ok = count >= 3
-    return union(polygons_from_coords(poly[ok][:, :, :2]))
+    return snap(union(polygons_from_coords(poly[ok][:, :, :2])))
 
 
 def region_parts(region: BaseGeometry) -> list[shapely.Polygon]:
@@ -161,8 +168,8 @@ def open_region(region: BaseGeometry, radius: float) -> BaseGeometry:
     eroded = region.buffer(-radius, quad_segs=4)
     if eroded.is_empty:
         return EMPTY
-    opened = eroded.simplify(SIMPLIFY_TOLERANCE).buffer(radius, quad_segs=4)
-    return EMPTY if opened.is_empty else opened
+    opened = snap(eroded).simplify(SIMPLIFY_TOLERANCE).buffer(radius, quad_segs=4)
+    return EMPTY if opened.is_empty else snap(opened)
 
 
 def clip_triangles_to_region(

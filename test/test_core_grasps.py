@@ -1,0 +1,160 @@
+"""Grasp generation, RAND, database pruning and end-effector selection (paper Sec. V), checked independently."""
+
+from __future__ import annotations
+
+import fcl
+import numpy as np
+import pytest
+from scenes import box_on_table, scene
+
+from gra_ros.core.analysis import analyze
+from gra_ros.core.collision import SceneCollisionChecker
+from gra_ros.core.grasps import Grasp, RejectReason, generate_grasps, prune_database, random_grasps, walk_database
+from gra_ros.core.scene import SceneObject, SceneSnapshot
+from gra_ros.core.scene_files import primitive_mesh
+from gra_ros.core.selection import select_end_effector
+from gra_ros.core.transforms import RigidTransform
+
+GRIPPER, HAND = "parallel_gripper", "reflex_hand"
+
+
+def independent_collision(snapshot: SceneSnapshot, effector, grasp: Grasp) -> bool:
+    """Re-derive the hand's boxes from the YAML model and check each against each object with plain fcl."""
+    mode = effector.mode(grasp.grasp_mode)
+    rot = grasp.pose.rotation
+    approach = rot @ effector.approach_axis
+    pads = [rot @ c.normal for c in mode.contacts]
+    meshes = []
+    for o in snapshot.objects.values():
+        bvh = fcl.BVHModel()
+        bvh.beginModel(len(o.mesh.vertices), len(o.mesh.faces))
+        bvh.addSubModel(o.mesh.vertices, o.mesh.faces.astype(np.int32))
+        bvh.endModel()
+        meshes.append(fcl.CollisionObject(bvh, fcl.Transform(o.pose.rotation, o.pose.translation)))
+    for box in effector.collision_for(mode):
+        if box.attached_to < 0:
+            r, centre = rot, grasp.pose.apply(box.center)
+        else:
+            y = -pads[box.attached_to]
+            z = approach - (approach @ y) * y
+            z /= np.linalg.norm(z)
+            r = np.stack([np.cross(y, z), y, z], axis=1)
+            centre = grasp.contacts[box.attached_to] + y * effector.finger_clearance + r @ box.center
+        q = fcl.CollisionObject(fcl.Box(*box.size), fcl.Transform(r, centre))
+        for m in meshes:
+            if fcl.collide(q, m, fcl.CollisionRequest(), fcl.CollisionResult()):
+                return True
+    return False
+
+
+def on_mesh_distance(obj: SceneObject, points: np.ndarray) -> np.ndarray:
+    import trimesh
+
+    local = obj.pose.inverse().apply(points)
+    tm = trimesh.Trimesh(obj.mesh.vertices, obj.mesh.faces, process=False)
+    _, dist, _ = trimesh.proximity.closest_point(tm, local)
+    return dist
+
+
+def clutter() -> SceneSnapshot:
+    return scene(box_on_table("target", (0.06, 0.06, 0.1)), box_on_table("left", (0.05, 0.05, 0.12), y=0.11),
+                 box_on_table("right", (0.05, 0.05, 0.12), x=0.12))
+
+
+@pytest.mark.parametrize("ee_index", [0, 1])
+def test_generated_grasps_are_valid(end_effectors, ee_index) -> None:
+    effector = end_effectors[ee_index]
+    snap = clutter()
+    r = analyze(snap, [effector], targets=["target"])
+    run = generate_grasps(r.result(effector.name, "target"), snap.objects["target"], effector,
+                          SceneCollisionChecker(snap), 500, np.deg2rad(15), np.random.default_rng(1))
+    assert run.evaluated == 500 and len(run.grasps) > 0
+    for g in run.grasps:
+        assert not independent_collision(snap, effector, g), g
+        assert np.all(on_mesh_distance(snap.objects["target"], g.contacts) < 1e-6)
+        lo, hi = effector.mode(g.grasp_mode).aperture_range
+        assert lo - 1e-9 <= g.aperture <= hi + 1e-9
+        assert 0.0 <= g.score <= 1.0
+    assert [g.score for g in run.grasps] == sorted((g.score for g in run.grasps), reverse=True)
+
+
+def test_fixed_seed_gives_identical_output(end_effectors) -> None:
+    snap = clutter()
+    r = analyze(snap, end_effectors[:1], targets=["target"])
+    runs = [generate_grasps(r.result(GRIPPER, "target"), snap.objects["target"], end_effectors[0],
+                            SceneCollisionChecker(snap), 200, np.deg2rad(15), np.random.default_rng(7))
+            for _ in range(2)]
+    assert len(runs[0].grasps) == len(runs[1].grasps) > 0
+    for a, b in zip(runs[0].grasps, runs[1].grasps, strict=True):
+        assert np.array_equal(a.pose.matrix, b.pose.matrix) and np.array_equal(a.contacts, b.contacts)
+
+
+def test_rand_grasps_are_valid_too(end_effectors) -> None:
+    snap = clutter()
+    effector = end_effectors[0]
+    run = random_grasps(snap.objects["target"], effector, SceneCollisionChecker(snap), 2000,
+                        np.random.default_rng(3))
+    assert run.evaluated == 2000
+    for g in run.grasps:
+        assert not independent_collision(snap, effector, g)
+        assert np.all(on_mesh_distance(snap.objects["target"], g.contacts) < 1e-6)
+
+
+def boxed_in() -> SceneSnapshot:
+    """A 6 cm cube with walls 5 mm away on all four sides: no finger fits beside it; the top stays open."""
+    walls = [SceneObject(f"wall{i}", primitive_mesh({"box": list(ext)}), RigidTransform(np.eye(3), pos), True)
+             for i, (ext, pos) in enumerate([
+                 ((0.02, 0.2, 0.12), (0.045, 0, 0.06)), ((0.02, 0.2, 0.12), (-0.045, 0, 0.06)),
+                 ((0.2, 0.02, 0.12), (0, 0.045, 0.06)), ((0.2, 0.02, 0.12), (0, -0.045, 0.06))])]
+    return scene(box_on_table("target", (0.06, 0.06, 0.06)), *walls)
+
+
+def test_boxed_in_target_makes_the_gripper_infeasible_with_a_reason(end_effectors) -> None:
+    snap = boxed_in()
+    r = analyze(snap, end_effectors, targets=["target"])
+    sel = select_end_effector(snap, r, "target", end_effectors, 300)
+    gripper = next(x for x in sel.reports if x.name == GRIPPER)
+    assert not gripper.feasible and gripper.valid_grasp_count == 0
+    assert "no graspable subsurface" in gripper.reason
+    assert r.result(GRIPPER, "target").subsurfaces == ()
+
+
+def test_hand_feasible_where_the_gripper_is_not(end_effectors) -> None:
+    """A 10 cm cube: wider than the gripper's 8.5 cm opening, within the hand's 13 cm thumb-finger range."""
+    snap = scene(box_on_table("target", (0.1, 0.1, 0.1)))
+    r = analyze(snap, end_effectors, targets=["target"])
+    sel = select_end_effector(snap, r, "target", end_effectors, 400)
+    reports = {x.name: x for x in sel.reports}
+    assert not reports[GRIPPER].feasible and "no graspable subsurface" in reports[GRIPPER].reason
+    assert reports[HAND].feasible and reports[HAND].valid_grasp_count > 0, reports[HAND].reason
+    assert sel.selected == HAND and sel.reports[0].name == HAND
+    for g in sel.grasps:
+        assert g.end_effector == HAND and not independent_collision(snap, end_effectors[1], g)
+
+
+def test_database_pruning_never_keeps_a_colliding_grasp(end_effectors) -> None:
+    effector = end_effectors[0]
+    alone = scene(box_on_table("target", (0.06, 0.06, 0.1)))
+    r_alone = analyze(alone, [effector])
+    target = alone.objects["target"]
+    db_run = generate_grasps(r_alone.result(GRIPPER, "target"), target, effector, SceneCollisionChecker(alone),
+                             1500, np.deg2rad(15), np.random.default_rng(5))
+    inv = target.pose.inverse()
+    database = [Grasp(g.end_effector, g.grasp_mode, inv.compose(g.pose), g.aperture, inv.apply(g.contacts), g.score)
+                for g in db_run.grasps]
+    database.append(Grasp(GRIPPER, "fingertip", RigidTransform.identity(), 0.2, np.zeros((2, 3)), 0.0))
+    database.append(Grasp(GRIPPER, "fingertip", RigidTransform(np.eye(3), [0.3, 0, 0]), 0.05,
+                          np.array([[0.3, 0.0, 0.0], [0.35, 0.0, 0.0]]), 0.0))
+    snap = clutter()
+    r = analyze(snap, [effector], targets=["target"])
+    checker = SceneCollisionChecker(snap)
+    pruned = prune_database(database, snap.objects["target"], r.result(GRIPPER, "target"), effector, checker)
+    reasons = dict(pruned.rejected)
+    assert reasons[len(database) - 2] == RejectReason.APERTURE
+    assert reasons[len(database) - 1] == RejectReason.NO_SURFACE
+    assert RejectReason.COLLISION in reasons.values() or RejectReason.NO_SURFACE in reasons.values()
+    assert len(pruned.kept) + len(pruned.rejected) == len(database) and pruned.kept
+    for g in pruned.kept:
+        assert not independent_collision(snap, effector, g)
+    baseline = walk_database(database, snap.objects["target"], effector, checker)
+    assert baseline.kept and not independent_collision(snap, effector, baseline.kept[0])
