@@ -211,6 +211,7 @@ class GraNode(Node):
         for o in snap.objects.values():
             self._scene.add(o.id, o.mesh, o.is_obstacle, o.pose)
         self.get_logger().info(f"loaded scene file {p}: {len(snap.objects)} objects")
+        self._request_analysis()
 
     # ---------------------------------------------------------------- inputs
     def _reject(self, reason: str) -> None:

@@ -257,6 +257,21 @@ def test_bad_parameter_rejected_old_value_kept(gra: GraHarness) -> None:
     assert call(set_client, SetParameters.Request(parameters=[good])).results[0].successful
 
 
+def test_scene_file_parameter_loads_and_analyses_at_start(tmp_path, ros_domain) -> None:
+    scene = tmp_path / "two_boxes.yaml"
+    scene.write_text(
+        "frame_id: world\nobjects:\n"
+        "  - {id: table, primitive: {box: [1.0, 1.0, 0.05]}, obstacle: true, pose: {position: [0, 0, -0.025]}}\n"
+        "  - {id: box, primitive: {box: [0.06, 0.06, 0.1]}, pose: {position: [0.1, 0, 0.05]}}\n")
+    h = GraHarness(tmp_path, {"scene_file": str(scene)})
+    try:
+        msg = h.wait_version_covering({"table", "box"})
+        assert {s.object_id for s in msg.surfaces} == {"box"}
+        assert "loaded scene file" in h.log()
+    finally:
+        assert h.close() == 0
+
+
 def test_sigint_exits_cleanly(tmp_path, ros_domain) -> None:
     h = GraHarness(tmp_path)
     table_and_boxes(h, {"a": (0.0, 0.0)})
