@@ -43,7 +43,7 @@ class ConstraintParameters:
     min_sweep_cosine: float = 0.2  # skip a sweep that grazes the target plane (direction nearly in-plane)
     max_assignments: int = 5000  # per object, end-effector and mode
     rotations_per_assignment: int = 6  # best-aligned hand rotations refined per contact->surface assignment
-    passes: int = 3
+    passes: int = 2
 
 
 def sweep_onto(
@@ -135,6 +135,15 @@ def _contact_pose(mode: GraspMode, k: int, angle: float) -> tuple[np.ndarray, np
     return c.rotation.pivot + rot @ (c.position - c.rotation.pivot), rot @ c.normal
 
 
+def _contact_normal_options(mode: GraspMode, params: ConstraintParameters) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Per contact: its own rotation samples and the pad normal (end-effector frame) at each."""
+    out = []
+    for j, c in enumerate(mode.contacts):
+        thetas = c.rotation.samples(params.rotation_step) if c.rotation else np.zeros(1)
+        out.append((thetas, np.array([_contact_pose(mode, j, float(t))[1] for t in thetas])))
+    return out
+
+
 def _match(mode: GraspMode, pruned: Sequence[PrunedSurface], delta: float,
            params: ConstraintParameters) -> list[_Candidate]:
     """MATCH SURFACE for every first contact and surface: the assignments whose normals can all be met."""
@@ -142,67 +151,73 @@ def _match(mode: GraspMode, pruned: Sequence[PrunedSurface], delta: float,
     bounds = np.array([p.world_bounds for p in pruned])
     k = len(mode.contacts)
     spins = np.arange(0.0, 2 * np.pi - 1e-9, params.spin_step)
+    normal_options = _contact_normal_options(mode, params)
+    any_rotation = k > 2 or any(c.rotation for c in mode.contacts)
     seen: set[tuple] = set()
     out: list[_Candidate] = []
     tilt = params.tilt_fraction * delta
-    for first, a in itertools.product(range(k), range(len(pruned))):
+    surface_ids = np.arange(len(pruned))
+    for a in range(len(pruned)):
         frame_a = pruned[a].frame
-        base = align_contact(mode.contacts[first].normal, frame_a)
         dmin_a, dmax_a = _box_distance_range(bounds[a], bounds)
         # within delta the pad need not be exactly anti-parallel to the surface: tilt the hand a little too
         tilts = [np.eye(3)]
         if tilt > 0:
             tilts += [rotation_about_axis(ax, sign * tilt) for ax in frame_a.axes[:2] for sign in (1.0, -1.0)]
-        for (spin_i, phi), (tilt_i, tilt_rot) in itertools.product(enumerate(spins), enumerate(tilts)):
-            rot = tilt_rot @ rotation_about_axis(normals[a], phi) @ base
-            options: list[list[tuple[int, float]]] = []
-            for j in range(k):
-                if j == first:
-                    options.append([(a, 0.0, 0.0)])
+        spin_rots = [rotation_about_axis(normals[a], phi) for phi in spins]
+        turns = [(si, ti, tr @ sr) for (si, sr), (ti, tr) in itertools.product(enumerate(spin_rots), enumerate(tilts))]
+        for first in range(k):
+            base = align_contact(mode.contacts[first].normal, frame_a)
+            for spin_i, tilt_i, turn in turns:
+                rot = turn @ base
+                options: list[list[tuple[int, float, float]]] = []
+                for j in range(k):
+                    if j == first:
+                        options.append([(a, 0.0, 0.0)])
+                        continue
+                    thetas, local_normals = normal_options[j]
+                    err = _angles(local_normals @ rot.T, -normals)  # (thetas, surfaces)
+                    best = err.argmin(axis=0)
+                    best_err = err[best, surface_ids]
+                    ok = best_err <= delta
+                    edge = mode.edge(first, j)
+                    if edge is not None:
+                        ok &= (dmin_a <= edge.max_distance) & (dmax_a >= edge.min_distance)
+                    options.append([(int(s), float(thetas[best[s]]), float(best_err[s])) for s in np.flatnonzero(ok)])
+                if any(not o for o in options):
                     continue
-                c = mode.contacts[j]
-                thetas = c.rotation.samples(params.rotation_step) if c.rotation else np.zeros(1)
-                world = np.array([rot @ _contact_pose(mode, j, float(t))[1] for t in thetas])
-                err = _angles(world, -normals)  # (thetas, surfaces)
-                best = err.argmin(axis=0)
-                ok = err[best, np.arange(len(pruned))] <= delta
-                edge = mode.edge(first, j)
-                if edge is not None:
-                    ok &= (dmin_a <= edge.max_distance) & (dmax_a >= edge.min_distance)
-                options.append([(int(s), float(thetas[best[s]]), float(err[best[s], s])) for s in np.flatnonzero(ok)])
-            if any(not o for o in options):
-                continue
-            for combo in itertools.product(*options):
-                mapping = tuple(s for s, _, _ in combo)
-                angles = tuple(t for _, t, _ in combo)
-                key = (mapping, angles, tuple(np.round(rot @ mode.contacts[0].normal, 6)),
-                       tuple(np.round(rot[:, 0], 6)) if k > 2 or any(mode.contacts[j].rotation for j in range(k))
-                       else ())
-                if key in seen:
-                    continue
-                seen.add(key)
-                out.append(_Candidate(mapping, rot, angles, float(sum(e for _, _, e in combo)),
-                                      (first, a, spin_i, tilt_i)))
-                if len(out) >= params.max_assignments * params.rotations_per_assignment:
-                    break
+                for combo in itertools.product(*options):
+                    mapping = tuple(s for s, _, _ in combo)
+                    angles = tuple(t for _, t, _ in combo)
+                    key = (mapping, angles, tuple(np.round(rot @ mode.contacts[0].normal, 6)),
+                           tuple(np.round(rot[:, 0], 6)) if any_rotation else ())
+                    if key in seen:
+                        continue
+                    seen.add(key)
+                    out.append(_Candidate(mapping, rot, angles, float(sum(e for _, _, e in combo)),
+                                          (first, a, spin_i, tilt_i)))
+                    if len(out) >= params.max_assignments * params.rotations_per_assignment:
+                        break
     # per assignment, refine only the best-aligned few rotations (their union is the assignment's region)
     by_mapping: dict[tuple[int, ...], list[_Candidate]] = {}
     for c in sorted(out, key=lambda c: (round(c.error, 6), c.order)):  # rounding: ties must not depend on pose
         group = by_mapping.setdefault(c.mapping, [])
         if len(group) < params.rotations_per_assignment:
             group.append(c)
-    kept = [c for m in sorted(by_mapping)[: params.max_assignments] for c in by_mapping[m]]
-    return kept
+    return [c for m in sorted(by_mapping)[: params.max_assignments] for c in by_mapping[m]]
 
 
 def _refine(mode: GraspMode, cand: _Candidate, pruned: Sequence[PrunedSurface], radius: float,
-            params: ConstraintParameters) -> list[BaseGeometry] | None:
-    """Pairwise SWEEP + INTERSECT until stable; None when some contact has nowhere left to go."""
+            params: ConstraintParameters, sweeps: dict | None = None) -> list[BaseGeometry] | None:
+    """Pairwise SWEEP + INTERSECT until stable; None when some contact has nowhere left to go.
+
+    ``sweeps`` caches first-pass sweeps of whole pruned surfaces, which many assignments share.
+    """
     k = len(mode.contacts)
     surf = [pruned[s] for s in cand.mapping]
     regions: list[BaseGeometry] = [s.region for s in surf]
     pos = [cand.rotation @ _contact_pose(mode, j, cand.angles[j])[0] for j in range(k)]
-    for _ in range(params.passes):
+    for pass_index in range(params.passes):
         before = [r.area for r in regions]
         for i, j in itertools.permutations(range(k), 2):
             edge = mode.edge(i, j)
@@ -215,7 +230,14 @@ def _refine(mode: GraspMode, cand: _Candidate, pruned: Sequence[PrunedSurface], 
             sd = d / norm
             if abs(float(surf[i].normal @ sd)) < params.min_sweep_cosine:
                 continue  # both contacts on (nearly) one plane: the distance is not a sweep constraint
-            swept = sweep_onto(surf[j].frame, regions[j], surf[i].frame, sd, edge.min_distance, edge.max_distance)
+            untouched = pass_index == 0 and regions[j] is surf[j].region
+            key = (cand.mapping[j], cand.mapping[i], tuple(np.round(sd, 9)), edge.min_distance, edge.max_distance)
+            swept = sweeps.get(key) if (sweeps is not None and untouched) else None
+            if swept is None:
+                swept = sweep_onto(surf[j].frame, regions[j], surf[i].frame, sd, edge.min_distance,
+                                   edge.max_distance)
+                if sweeps is not None and untouched:
+                    sweeps[key] = swept
             regions[i] = EMPTY if swept.is_empty else regions[i].intersection(swept)
             if regions[i].is_empty:
                 return None
@@ -226,6 +248,32 @@ def _refine(mode: GraspMode, cand: _Candidate, pruned: Sequence[PrunedSurface], 
         if all(abs(r.area - b) <= 1e-12 for r, b in zip(regions, before, strict=False)):
             break
     return regions
+
+
+def _mcg_signature(mode: GraspMode) -> tuple:
+    """Everything about a mode that constraint satisfaction depends on (not its name or collision model)."""
+    contacts = tuple(
+        (tuple(c.position), tuple(c.normal),
+         None if c.rotation is None else (tuple(c.rotation.axis), tuple(c.rotation.pivot), c.rotation.min_angle,
+                                          c.rotation.max_angle))
+        for c in mode.contacts)
+    return contacts, tuple((e.i, e.j, e.min_distance, e.max_distance) for e in mode.edges)
+
+
+def _solve_mode(mode: GraspMode, pruned: Sequence[PrunedSurface], radius: float, delta: float,
+                params: ConstraintParameters) -> dict[tuple[int, ...], list[BaseGeometry]]:
+    """Each feasible assignment's per-contact regions, the union over its refined rotations."""
+    merged: dict[tuple[int, ...], list[BaseGeometry]] = {}
+    sweeps: dict = {}
+    for cand in _match(mode, pruned, delta, params):
+        regions = _refine(mode, cand, pruned, radius, params, sweeps)
+        if regions is None:
+            continue
+        have = merged.get(cand.mapping)
+        if have is not None:
+            regions = [a.union(b) for a, b in zip(have, regions, strict=True)]
+        merged[cand.mapping] = regions
+    return merged
 
 
 def satisfy_constraints(
@@ -240,16 +288,12 @@ def satisfy_constraints(
         return ()
     delta = effector.normal_tolerance if effector.normal_tolerance is not None else params.normal_tolerance
     out: list[GraspableSubsurface] = []
+    solved: dict[tuple, dict[tuple[int, ...], list[BaseGeometry]]] = {}
     for mode in effector.modes:
-        merged: dict[tuple[int, ...], list[BaseGeometry]] = {}
-        for cand in _match(mode, pruned, delta, params):
-            regions = _refine(mode, cand, pruned, effector.contact_radius, params)
-            if regions is None:
-                continue
-            have = merged.get(cand.mapping)
-            if have is not None:
-                regions = [a.union(b) for a, b in zip(have, regions, strict=True)]
-            merged[cand.mapping] = regions
+        signature = _mcg_signature(mode)
+        if signature not in solved:  # modes that differ only in their collision model share one solve
+            solved[signature] = _solve_mode(mode, pruned, effector.contact_radius, delta, params)
+        merged = solved[signature]
         for assignment_id, mapping in enumerate(sorted(merged)):
             for ci, (s_idx, region) in enumerate(zip(mapping, merged[mapping], strict=False)):
                 p = pruned[s_idx]

@@ -133,8 +133,10 @@ def clip_convex_by_halfspace(
     return out, out_val_count
 
 
-def slab_shadow(local_triangles: np.ndarray, low: float, high: float) -> BaseGeometry:
-    """2-D footprint (x, y) of the parts of triangles, given in a plane frame, whose height h is in [low, high]."""
+def slab_shadow(local_triangles: np.ndarray, low: float, high: float,
+                within: BaseGeometry | None = None) -> BaseGeometry:
+    """2-D footprint (x, y) of the parts of triangles, given in a plane frame, whose height h is in [low, high];
+    with ``within``, only the pieces that touch that region (the rest cannot change a difference with it)."""
     t = np.asarray(local_triangles, dtype=np.float64)
     if t.shape[0] == 0:
         return EMPTY
@@ -147,7 +149,11 @@ def slab_shadow(local_triangles: np.ndarray, low: float, high: float) -> BaseGeo
     poly, count = clip_convex_by_halfspace(t, count, t[:, :, 2] - low)
     poly, count = clip_convex_by_halfspace(poly, count, high - poly[:, :, 2])
     ok = count >= 3
-    return snap(union(polygons_from_coords(poly[ok][:, :, :2])))
+    pieces = polygons_from_coords(poly[ok][:, :, :2])
+    if within is not None and len(pieces):
+        shapely.prepare(within)
+        pieces = pieces[shapely.intersects(within, pieces)]
+    return snap(union(pieces))
 
 
 def region_parts(region: BaseGeometry) -> list[shapely.Polygon]:

@@ -1,0 +1,206 @@
+#!/usr/bin/env python3
+"""GRA benchmark (a benchmark, not a test): the paper's Table I scenes, a YCB dense scene, a scaling series.
+
+    scripts/bench_gra [--json PATH] [--quick]
+
+Table I: the timed work is what the paper timed, the goal object's graspable surfaces for its end-effector with
+every object of the scene clustered, cold (empty clustering cache). Our CT is printed beside the paper's (their
+machine: Xeon E5-1650 3.5 GHz; ours: this one), with the ratio. YCB dense: all objects, both end-effectors, cold
+and after one object moves 1 cm (incremental). Scaling: two subdivided boxes on a table at growing resolution, one
+fresh process each (peak RSS), time per triangle relative to the smallest.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # run from a checkout; scripts/bench_gra sources the installed package first
+
+from gra_ros.core.analysis import analyze  # noqa: E402
+from gra_ros.core.clustering import ClusteringCache  # noqa: E402
+from gra_ros.core.mcg import load_end_effectors  # noqa: E402
+from gra_ros.core.scene import SceneObject  # noqa: E402
+from gra_ros.core.scene_files import load_scene, primitive_mesh  # noqa: E402
+from gra_ros.core.transforms import RigidTransform  # noqa: E402
+
+SHARED = ROOT.parent / "shared" / "meshes"
+EE_FILES = {n: ROOT / "config" / "end_effectors" / f"{n}.yaml" for n in ("parallel_gripper", "reflex_hand")}
+
+
+def warm_up() -> None:
+    """Compile the numba kernels once so no benchmark row pays for JIT."""
+    ees = load_end_effectors(list(EE_FILES.values()))
+    scene = load_scene(ROOT / "config" / "scenes" / "paper_sparse_crayola.yaml")
+    analyze(scene, ees, cache=ClusteringCache())
+
+
+def table_one(repeats: int) -> list[dict]:
+    import yaml
+
+    rows = []
+    for path in sorted((ROOT / "config" / "scenes").glob("paper_*.yaml")):
+        meta = yaml.safe_load(path.read_text())["benchmark"]
+        try:
+            scene = load_scene(path, [SHARED])
+        except Exception as exc:  # the APC meshes live in ../shared/meshes
+            print(f"skip {path.name}: {exc}", file=sys.stderr)
+            continue
+        ee = load_end_effectors([EE_FILES[meta["end_effector"]]])
+        times, warm = [], []
+        for _ in range(repeats):
+            cache = ClusteringCache()
+            t0 = time.perf_counter()
+            result = analyze(scene, ee, targets=[meta["goal"]], cache=cache)
+            times.append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            analyze(scene, ee, targets=[meta["goal"]], cache=cache)
+            warm.append(time.perf_counter() - t0)
+        r = ee[0].contact_radius
+        from gra_ros.core.clustering import ClusteringParameters
+
+        surfaces = {o.id: len(cache.get(o.mesh, r, ClusteringParameters()).surfaces)
+                    for o in scene.objects.values() if not o.is_obstacle}
+        goal = scene.objects[meta["goal"]]
+        rows.append({
+            "name": path.stem, "id": meta["id"], "goal": meta["goal"], "end_effector": meta["end_effector"],
+            "clutter": meta["clutter"], "triangles": int(sum(o.mesh.face_count for o in scene.objects.values())),
+            "surfaces": int(sum(surfaces.values())), "goal_surfaces": surfaces[meta["goal"]],
+            "goal_triangles": goal.mesh.face_count,
+            "graspable_subsurfaces": len(result.subsurfaces(meta["end_effector"], meta["goal"])),
+            "time_s": float(np.median(times)), "warm_time_s": float(np.median(warm)),
+            "paper_time_s": meta["paper"]["computation_time_s"],
+            "paper_goal": [meta["paper"]["goal_surfaces"], meta["paper"]["goal_triangles"]],
+            "paper_scene": [meta["paper"]["scene_surfaces"], meta["paper"]["scene_triangles"]],
+            "stages_s": {k: float(v) for k, v in result.timings.items()},
+        })
+    return rows
+
+
+def ycb_dense() -> list[dict]:
+    path = ROOT / "config" / "scenes" / "ycb_dense.yaml"
+    try:
+        scene = load_scene(path, [SHARED])
+    except Exception as exc:
+        print(f"skip ycb_dense: {exc}", file=sys.stderr)
+        return []
+    ees = load_end_effectors(list(EE_FILES.values()))
+    cache = ClusteringCache()
+    t0 = time.perf_counter()
+    cold = analyze(scene, ees, cache=cache)
+    t_cold = time.perf_counter() - t0
+    moved_id = sorted(scene.targets)[3]
+    o = scene.objects[moved_id]
+    moved = SceneObject(o.id, o.mesh, RigidTransform(o.pose.rotation, o.pose.translation + np.array([0.01, 0.0, 0.0])),
+                        o.is_obstacle)
+    scene2 = type(scene)({**scene.objects, moved_id: moved}, scene.frame_id, scene.version + 1)
+    t0 = time.perf_counter()
+    inc = analyze(scene2, ees, previous=cold, cache=cache)
+    t_inc = time.perf_counter() - t0
+    tris = int(sum(x.mesh.face_count for x in scene.objects.values()))
+    surfaces = int(sum(r.surface_count for r in cold.objects.values()))
+    return [
+        {"name": "ycb_dense_cold", "triangles": tris, "surfaces": surfaces, "time_s": t_cold,
+         "stages_s": dict(cold.timings), "objects": len(scene.objects)},
+        {"name": "ycb_dense_one_moved", "triangles": tris, "surfaces": surfaces, "time_s": t_inc,
+         "stages_s": dict(inc.timings), "moved": moved_id, "recomputed": sorted(inc.recomputed)},
+    ]
+
+
+def scaling_point(level: int) -> dict:
+    """One scaling measurement (run in its own process): two boxes subdivided ``level`` times on a table."""
+    import trimesh
+
+    from gra_ros.core.mesh import mesh_from_arrays
+    from gra_ros.core.scene import SceneSnapshot
+
+    def box(ext, level):
+        m = trimesh.creation.box(extents=ext)
+        for _ in range(level):
+            m = m.subdivide()
+        return mesh_from_arrays(m.vertices, m.faces)
+
+    warm_up()
+    a, b = box([0.06, 0.06, 0.1], level), box([0.05, 0.07, 0.08], level)
+    scene = SceneSnapshot.of([
+        SceneObject("table", primitive_mesh({"box": [1.0, 1.0, 0.05]}), RigidTransform(np.eye(3), [0, 0, -0.025]),
+                    True),
+        SceneObject("a", a, RigidTransform(np.eye(3), [0, 0, 0.05])),
+        SceneObject("b", b, RigidTransform(np.eye(3), [0.0605, 0, 0.04])),
+    ])
+    ees = load_end_effectors([EE_FILES["parallel_gripper"]])
+    t0 = time.perf_counter()
+    result = analyze(scene, ees, cache=ClusteringCache())
+    elapsed = time.perf_counter() - t0
+    return {"triangles": int(a.face_count + b.face_count + 12), "time_s": elapsed,
+            "peak_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+            "stages_s": dict(result.timings)}
+
+
+def scaling(levels: list[int]) -> list[dict]:
+    rows = []
+    for level in levels:
+        out = subprocess.run([sys.executable, __file__, "--scaling-point", str(level)], capture_output=True,
+                             text=True, timeout=3600)
+        if out.returncode != 0:
+            print(out.stderr, file=sys.stderr)
+            continue
+        rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
+    base = rows[0]["time_s"] / rows[0]["triangles"] if rows else 1.0
+    for r in rows:
+        r["time_per_triangle_us"] = r["time_s"] / r["triangles"] * 1e6
+        r["per_triangle_vs_smallest"] = (r["time_s"] / r["triangles"]) / base
+    return rows
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--json", help="write the results here")
+    parser.add_argument("--quick", action="store_true", help="one repeat, scaling up to ~100k triangles")
+    parser.add_argument("--scaling-point", type=int, help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.scaling_point is not None:
+        print(json.dumps(scaling_point(args.scaling_point)))
+        return 0
+    warm_up()
+    scenes = table_one(1 if args.quick else 3)
+    print(f"\nTable I (paper CT on a Xeon E5-1650; ours on this machine, cold, median of {1 if args.quick else 3})")
+    print(f"{'id':5} {'scene':24} {'goal s/t':>10} {'paper':>9} {'scene s/t':>11} {'paper':>10} "
+          f"{'subsurf':>7} {'ours s':>8} {'warm s':>7} {'paper s':>8} {'paper/ours':>10}")
+    for r in scenes:
+        print(f"{r['id']:5} {r['name']:24} {r['goal_surfaces']:>4}/{r['goal_triangles']:<5} "
+              f"{r['paper_goal'][0]:>3}/{r['paper_goal'][1]:<5} {r['surfaces']:>4}/{r['triangles']:<6} "
+              f"{r['paper_scene'][0]:>4}/{r['paper_scene'][1]:<5} {r['graspable_subsurfaces']:>7} "
+              f"{r['time_s']:>8.3f} {r['warm_time_s']:>7.3f} {r['paper_time_s']:>8.3f} "
+              f"{r['paper_time_s'] / r['time_s']:>9.1f}x")
+    dense = ycb_dense()
+    scenes += dense
+    if dense:
+        print("\nYCB dense scene (both end-effectors, all objects)")
+        for r in dense:
+            print(f"  {r['name']:22} {r['triangles']:>7} triangles {r['surfaces']:>5} surfaces  {r['time_s']:.3f} s  "
+                  + " ".join(f"{k}={v:.3f}" for k, v in r["stages_s"].items()))
+    levels = [3, 5, 6, 7] if args.quick else [3, 4, 5, 6, 7, 8]
+    series = scaling(levels)
+    print("\nScaling (two subdivided boxes on a table, parallel gripper, cold, own process)")
+    print(f"  {'triangles':>10} {'time s':>9} {'us/tri':>8} {'vs smallest':>11} {'peak MiB':>9}")
+    for r in series:
+        print(f"  {r['triangles']:>10} {r['time_s']:>9.3f} {r['time_per_triangle_us']:>8.2f} "
+              f"{r['per_triangle_vs_smallest']:>10.2f}x {r['peak_mib']:>9.0f}")
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps({"scenes": scenes, "scaling": series}, indent=2))
+        print(f"\nwrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
