@@ -29,16 +29,25 @@ def mesh_from_msg(msg: Mesh, max_faces: int = DEFAULT_MAX_FACES) -> TriangleMesh
 def triangles_to_mesh_msg(triangles: np.ndarray) -> Mesh:
     """(K, 3, 3) triangle soup -> shape_msgs/Mesh (3 vertices per triangle, as RViz TRIANGLE_LIST likes it)."""
     msg = Mesh()
-    pts = triangles.reshape(-1, 3)
-    msg.vertices = [Point(x=float(x), y=float(y), z=float(z)) for x, y, z in pts]
+    msg.vertices = [Point(x=x, y=y, z=z) for x, y, z in triangles.reshape(-1, 3).tolist()]
     msg.triangles = [MeshTriangle(vertex_indices=[3 * i, 3 * i + 1, 3 * i + 2]) for i in range(triangles.shape[0])]
+    return msg
+
+
+def indexed_mesh_msg(triangles: np.ndarray) -> Mesh:
+    """(K, 3, 3) triangles -> shape_msgs/Mesh with shared vertices (coincident corners merged)."""
+    flat = triangles.reshape(-1, 3)
+    unique, inverse = np.unique(np.round(flat, 9), axis=0, return_inverse=True)
+    msg = Mesh()
+    msg.vertices = [Point(x=x, y=y, z=z) for x, y, z in unique.tolist()]
+    msg.triangles = [MeshTriangle(vertex_indices=t) for t in inverse.reshape(-1, 3).tolist()]
     return msg
 
 
 def mesh_to_msg(mesh: TriangleMesh) -> Mesh:
     msg = Mesh()
-    msg.vertices = [Point(x=float(x), y=float(y), z=float(z)) for x, y, z in mesh.vertices]
-    msg.triangles = [MeshTriangle(vertex_indices=[int(a), int(b), int(c)]) for a, b, c in mesh.faces]
+    msg.vertices = [Point(x=x, y=y, z=z) for x, y, z in mesh.vertices.tolist()]
+    msg.triangles = [MeshTriangle(vertex_indices=f) for f in mesh.faces.tolist()]
     return msg
 
 
@@ -61,7 +70,7 @@ def subsurface_to_msg(s: GraspableSubsurface) -> GraspableSurface:
         object_id=s.object_id, end_effector=s.end_effector, grasp_mode=s.grasp_mode,
         contact_index=int(s.contact_index), assignment_id=int(s.assignment_id),
         normal=Vector3(x=float(s.normal[0]), y=float(s.normal[1]), z=float(s.normal[2])), area=float(s.area),
-        region=triangles_to_mesh_msg(s.triangles),
+        region=indexed_mesh_msg(s.triangles),
     )
 
 

@@ -48,7 +48,7 @@ except ImportError:  # pragma: no cover - exercised only on a broken install
     raise
 
 from .conversions import grasp_from_msg, grasp_to_msg, mesh_from_msg, pose_from_msg, subsurface_to_msg
-from .markers import result_to_markers
+from .markers import result_to_markers, subsurface_marker
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
                      history=HistoryPolicy.KEEP_LAST)
@@ -120,6 +120,10 @@ class GraNode(Node):
                                  math.radians(self._param("pose_tolerance_deg")),
                                  self._param("pending_pose_timeout_s"))
         self._cache = ClusteringCache()
+        # converted messages per subsurface, kept while its ObjectResult is reused (worker thread only)
+        self._msg_cache: dict[int, tuple[object, object, object]] = {}
+        self._checker: tuple[int, SceneCollisionChecker] | None = None
+        self._checker_lock = threading.Lock()
         self._latest: Published | None = None
         self._latest_lock = threading.Lock()
         self._wake = threading.Condition()
@@ -306,14 +310,26 @@ class GraNode(Node):
             f"recomputed {sorted(result.recomputed)}, {result.timings['total'] * 1000:.0f} ms")
         return result
 
+    def _converted(self, s, ee_index: int):
+        """(GraspableSurface, Marker) for a subsurface, converted once while its result object lives."""
+        hit = self._msg_cache.get(id(s))
+        if hit is None or hit[0] is not s:
+            hit = (s, subsurface_to_msg(s), subsurface_marker(s, ee_index))
+            self._msg_cache[id(s)] = hit
+        return hit
+
     def _publish(self, result: AnalysisResult) -> None:
         header = Header(frame_id=result.frame_id)
         header.stamp = self.get_clock().now().to_msg()
         surfaces = GraspableSurfaceArray(header=header, scene_version=result.scene_version,
                                          computation_time=float(result.timings["total"]))
-        surfaces.surfaces = [subsurface_to_msg(s) for s in result.subsurfaces()]
+        index = {ee: i for i, ee in enumerate(result.end_effectors)}
+        surfaces.surfaces = [self._converted(s, index[s.end_effector])[1] for s in result.subsurfaces()]
         surfaces.object_ids = sorted(result.object_states)
-        markers = result_to_markers(result, header)
+        markers = result_to_markers(result, header, lambda s, i: self._converted(s, i)[2])
+        live = {id(s) for s in result.subsurfaces()}
+        for key in [k for k in self._msg_cache if k not in live]:
+            del self._msg_cache[key]
         self._markers_pub.publish(markers)
         self._surfaces_pub.publish(surfaces)
 
@@ -355,7 +371,7 @@ class GraNode(Node):
             selection = select_end_effector(
                 snapshot, result, request.target_id, chosen, int(self._param("n_samples")),
                 math.radians(self._param("theta_deg")), candidates, int(self._param("seed")),
-                SceneCollisionChecker(snapshot))
+                self._checker_for(snapshot))
         except GraError as exc:
             response.success = False
             response.message = f"request rejected: {exc}"
@@ -375,6 +391,13 @@ class GraNode(Node):
                             f"'{request.target_id}' here: " + "; ".join(f"{r.name}: {r.reason}"
                                                                       for r in selection.reports))
         return response
+
+    def _checker_for(self, snapshot) -> SceneCollisionChecker:
+        """One collision checker per scene version (BVHs are cached per mesh; this reuses the broad phase too)."""
+        with self._checker_lock:
+            if self._checker is None or self._checker[0] != snapshot.version:
+                self._checker = (snapshot.version, SceneCollisionChecker(snapshot))
+            return self._checker[1]
 
     def stop(self) -> None:
         with self._wake:

@@ -195,3 +195,21 @@ def test_results_are_immutable(end_effectors) -> None:
     s = r.subsurfaces()[0]
     with pytest.raises(ValueError):
         s.triangles[0, 0, 0] = 1.0
+
+
+def test_display_triangles_cover_the_region_just_above_the_mesh(end_effectors) -> None:
+    from gra_ros.core.planar import display_triangles, triangle_areas
+
+    can = SceneObject("can", primitive_mesh({"cylinder": {"radius": 0.033, "height": 0.12, "sections": 64}}),
+                      RigidTransform(np.eye(3), [0.1, 0, 0.06]))
+    r = analyze(scene(can, box_on_table("box", (0.06, 0.06, 0.1), x=-0.1)), end_effectors[:1])
+    for s in r.subsurfaces():
+        tris = display_triangles(s.region, s.frame, s.surface.tri2d, s.frame_triangles)
+        assert tris.shape[0] < max(s.triangles.shape[0], 8) * 4
+        assert abs(triangle_areas(tris).sum() - s.area) < 0.1 * s.area  # same region, lighter triangulation
+        obj = r.objects[(s.end_effector, s.object_id)]
+        local = (can if s.object_id == "can" else box_on_table("box", (0.06, 0.06, 0.1), x=-0.1)).pose.inverse()
+        pts = local.apply(tris.reshape(-1, 3))
+        if s.object_id == "can":  # 1 mm outside the side (or above the top), never inside
+            radial = np.linalg.norm(pts[:, :2], axis=1)
+            assert np.all((radial > 0.0325) & (radial < 0.0345)) or np.all(pts[:, 2] > 0.06), obj.object_id

@@ -32,7 +32,8 @@ def test_scene_in_markers_and_surfaces_out(gra: GraHarness) -> None:
     assert {s.object_id for s in msg.surfaces} == {"a", "b"}  # the table is an obstacle, never a target
     for s in msg.surfaces:
         v = np.array([[p.x, p.y, p.z] for p in s.region.vertices])
-        assert len(s.region.triangles) * 3 == len(v) and s.area > 0
+        idx = np.array([list(t.vertex_indices) for t in s.region.triangles])
+        assert s.area > 0 and idx.min() == 0 and idx.max() == len(v) - 1  # indexed, every vertex used
         assert abs(math.hypot(s.normal.x, s.normal.y, s.normal.z) - 1) < 1e-6
         assert v[:, 2].min() > -1e-6  # nothing below the table top: the bottom faces are pruned
     gra.wait_for(lambda: gra.markers and len(gra.markers[-1].markers) == len(msg.surfaces) + 1, 10, "markers")

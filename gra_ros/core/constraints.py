@@ -297,13 +297,14 @@ def satisfy_constraints(
         for assignment_id, mapping in enumerate(sorted(merged)):
             for ci, (s_idx, region) in enumerate(zip(mapping, merged[mapping], strict=False)):
                 p = pruned[s_idx]
-                tris = clip_triangles_to_region(p.surface.tri2d, pose.apply(p.surface.triangles), region)
+                parent = pose.apply(p.surface.triangles)
+                tris = clip_triangles_to_region(p.surface.tri2d, parent, region)
                 if tris.shape[0] == 0:
                     continue
                 tris.setflags(write=False)
                 out.append(GraspableSubsurface(
                     object_id, effector.name, mode.name, ci, assignment_id, p.surface.index, p.normal,
                     float(triangle_areas(tris).sum()), tris, region, p.frame,
-                    region.buffer(-effector.contact_radius, quad_segs=4),
+                    region.buffer(-effector.contact_radius, quad_segs=4), p.surface, parent,
                 ))
     return tuple(out)

@@ -226,3 +226,41 @@ def triangle_areas(tri3d: np.ndarray) -> np.ndarray:
     if tri3d.shape[0] == 0:
         return np.zeros(0)
     return 0.5 * np.linalg.norm(np.cross(tri3d[:, 1] - tri3d[:, 0], tri3d[:, 2] - tri3d[:, 0]), axis=1)
+
+
+def display_triangles(region: BaseGeometry, frame: PlaneFrame, tri2d: np.ndarray, tri3d: np.ndarray,
+                      lift: float = 1e-3) -> np.ndarray:
+    """A light triangulation of a 2-D region for display: constrained Delaunay of the region polygon, each vertex
+    lifted onto the surface's mesh (barycentric on the triangle under it, else the nearest triangle's plane) and
+    raised by ``lift`` along the normal so viewers draw it above the mesh. Not for geometry: use the exact
+    clipped triangles for that."""
+    if region.is_empty or tri2d.shape[0] == 0:
+        return np.empty((0, 3, 3))
+    tris = shapely.constrained_delaunay_triangles(region)
+    parts = shapely.get_parts(tris)
+    if len(parts) == 0:
+        return np.empty((0, 3, 3))
+    ring = shapely.get_coordinates(shapely.get_exterior_ring(parts)).reshape(len(parts), 4, 2)[:, :3]
+    from scipy.spatial import cKDTree
+
+    pts = ring.reshape(-1, 2)
+    k = min(8, tri2d.shape[0])
+    _, near = cKDTree(tri2d.mean(axis=1)).query(pts, k=k)  # candidate triangles under each point
+    near = near.reshape(len(pts), k)
+    a, b, c = tri2d[near, 0], tri2d[near, 1], tri2d[near, 2]  # (P, k, 2)
+    m = np.stack([b - a, c - a], axis=-1)
+    det = m[..., 0, 0] * m[..., 1, 1] - m[..., 0, 1] * m[..., 1, 0]
+    ok = np.abs(det) > 1e-18
+    safe = np.where(ok, det, 1.0)
+    d = pts[:, None, :] - a
+    l1 = (m[..., 1, 1] * d[..., 0] - m[..., 0, 1] * d[..., 1]) / safe
+    l2 = (-m[..., 1, 0] * d[..., 0] + m[..., 0, 0] * d[..., 1]) / safe
+    outside = np.maximum.reduce([-l1, -l2, l1 + l2 - 1.0])  # <= 0 inside
+    outside[~ok] = np.inf
+    pick = outside.argmin(axis=1)
+    rows = np.arange(len(pts))
+    best = near[rows, pick]
+    l1, l2 = l1[rows, pick], l2[rows, pick]
+    a3, b3, c3 = tri3d[best, 0], tri3d[best, 1], tri3d[best, 2]
+    on_plane = a3 + l1[:, None] * (b3 - a3) + l2[:, None] * (c3 - a3)  # extrapolates the plane when outside
+    return (on_plane + lift * frame.normal).reshape(-1, 3, 3)

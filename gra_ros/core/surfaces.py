@@ -64,3 +64,5 @@ class GraspableSubsurface:
     region: BaseGeometry  # 2-D, in ``frame``
     frame: PlaneFrame  # the parent surface's plane frame, scene frame
     contact_region: BaseGeometry  # 2-D: where the contact centre may go (region eroded by the contact radius)
+    surface: Surface | None = None  # the parent surface (object frame)
+    frame_triangles: np.ndarray | None = None  # the parent surface's triangles in the scene frame

@@ -8,4 +8,4 @@ uint32 contact_index          # which MCG contact this region is for (0-based, o
 uint32 assignment_id          # regions sharing (object_id, end_effector, grasp_mode, assignment_id) belong to one assignment: place every contact on its region at once
 geometry_msgs/Vector3 normal  # area-weighted mean outward surface normal, unit vector, scene frame
 float64 area                  # region area in m^2
-shape_msgs/Mesh region        # the region as triangles on the object's mesh, vertices in the scene frame, m
+shape_msgs/Mesh region        # the region as triangles on the object's mesh (indexed, shared corners), vertices in the scene frame, m

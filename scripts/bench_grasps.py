@@ -1,0 +1,148 @@
+#!/usr/bin/env python3
+"""Grasp experiment (paper Sec. VI-A/B, Table II trends): MCG vs RAND generation, MCG-pruned database vs DATABASE.
+
+    scripts/bench_grasps [--json PATH] [--seeds 30] [--samples 500]
+
+Per scene and seed: MCG generates N grasp configurations from the goal's graspable subsurfaces (rotations by
+Theta = 15 deg); RAND evaluates the same N configurations sampled around the goal without surfaces; both with the
+same python-fcl check of the end-effector alone. Valid = collision-free with contacts on the goal. MCG's time
+includes its share of GRA (pruning + constraint satisfaction for the goal; clustering is per mesh and cached, as
+the node does). DATABASE walks the goal's grasp database (scripts/make_grasp_db.py, shuffled per seed) in order
+until the first collision-free grasp; MCG_DB skips the grasps whose contacts are not on graspable subsurfaces
+(nearest-neighbour query) and collision-checks the rest in the same order. For the database methods the time to
+the first valid grasp is reported without GRA (``time_to_first_valid_s_mean``: the node computes surfaces in the
+background, a query only prunes) and with it (``time_to_first_valid_with_gra_s_mean``), and so is the number of
+collision checks before the first valid grasp (``checks_to_first_valid_mean``): here one check is ~0.2 ms, in the
+paper each grasp cost an IK solve and an approach plan, so checks are what that cost multiplies.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "scripts"))
+
+from make_grasp_db import load_database, make  # noqa: E402
+
+from gra_ros.core.analysis import analyze  # noqa: E402
+from gra_ros.core.clustering import ClusteringCache  # noqa: E402
+from gra_ros.core.collision import SceneCollisionChecker  # noqa: E402
+from gra_ros.core.grasps import generate_grasps, prune_database, random_grasps, walk_database  # noqa: E402
+from gra_ros.core.mcg import load_end_effectors  # noqa: E402
+from gra_ros.core.scene_files import load_scene  # noqa: E402
+
+SHARED = ROOT.parent / "shared" / "meshes"
+PAPER_TRENDS = "paper Table II: MCG > RAND valid grasps and success in every benchmark; MCG-pruned DB faster than DB"
+
+
+def run_scene(path: Path, seeds: int, samples: int, db_dir: Path) -> list[dict]:
+    meta = yaml.safe_load(path.read_text())["benchmark"]
+    scene = load_scene(path, [SHARED])
+    effector = load_end_effectors([ROOT / "config" / "end_effectors" / f"{meta['end_effector']}.yaml"])[0]
+    goal = meta["goal"]
+    target = scene.objects[goal]
+    cache = ClusteringCache()
+    analyze(scene, [effector], targets=[goal], cache=cache)  # clustering: per mesh, offline
+    t0 = time.perf_counter()
+    result = analyze(scene, [effector], targets=[goal], cache=cache).result(effector.name, goal)
+    gra_time = time.perf_counter() - t0
+    checker = SceneCollisionChecker(scene)
+    db_path = db_dir / f"{goal}__{effector.name}.json"
+    if not db_path.is_file():
+        make(ROOT / "config" / "scenes" / f"paper_sparse_{goal}.yaml", db_dir, 3000)
+    _, database = load_database(db_path)
+    acc: dict[str, list[dict]] = {"MCG": [], "RAND": [], "DATABASE": [], "MCG_DB": []}
+    for seed in range(seeds):
+        rng = np.random.default_rng(seed)
+        mcg = generate_grasps(result, target, effector, checker, samples, np.deg2rad(15), rng)
+        acc["MCG"].append({"valid": len(mcg.grasps), "time": mcg.time_s + gra_time,
+                           "first": None if mcg.time_to_first_s is None else mcg.time_to_first_s + gra_time})
+        rand = random_grasps(target, effector, checker, samples, np.random.default_rng(seed))
+        acc["RAND"].append({"valid": len(rand.grasps), "time": rand.time_s, "first": rand.time_to_first_s})
+        order = np.random.default_rng(1000 + seed).permutation(len(database))
+        shuffled = [database[i] for i in order]
+        walk = walk_database(shuffled, target, effector, checker)
+        acc["DATABASE"].append({"valid": len(walk.kept), "time": walk.time_s, "first": walk.time_to_first_s,
+                                "first_with_gra": walk.time_to_first_s, "checks": len(walk.rejected) + 1})
+        before = checker.checks
+        t0 = time.perf_counter()
+        pruned = prune_database(shuffled, target, result, effector, checker, stop_at_first=True)
+        elapsed = time.perf_counter() - t0
+        first = pruned.time_to_first_s
+        checks = sum(1 for _, why in pruned.rejected if why.value == "collision") + (1 if pruned.kept else 0)
+        acc["MCG_DB"].append({"valid": len(pruned.kept), "time": elapsed, "first": first,
+                              "first_with_gra": None if first is None else first + gra_time, "checks": checks,
+                              "box_checks": checker.checks - before})
+    rows = []
+    for method, runs in acc.items():
+        firsts = [r["first"] for r in runs if r["first"] is not None]
+        rows.append({
+            "name": path.stem, "id": meta["id"], "clutter": meta["clutter"], "end_effector": effector.name,
+            "method": method, "valid_grasps_mean": float(np.mean([r["valid"] for r in runs])),
+            "time_s_mean": float(np.mean([r["time"] for r in runs])),
+            "time_to_first_valid_s_mean": float(np.mean(firsts)) if firsts else None,
+            "success_rate": len(firsts) / len(runs), "seeds": len(runs), "samples": samples,
+            "time_to_first_valid_with_gra_s_mean": (float(np.mean([r["first_with_gra"] for r in runs
+                                                                   if r.get("first_with_gra") is not None]))
+                                                    if any(r.get("first_with_gra") is not None for r in runs)
+                                                    else None),
+            "checks_to_first_valid_mean": (float(np.mean([r["checks"] for r in runs])) if "checks" in runs[0]
+                                           else None),
+            "gra_time_s": gra_time if method.startswith("MCG") else 0.0, "database_size": len(database),
+        })
+    return rows
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--json")
+    parser.add_argument("--seeds", type=int, default=30)
+    parser.add_argument("--samples", type=int, default=500)
+    parser.add_argument("--db-dir", default=str(ROOT / "out" / "grasp_db"))
+    args = parser.parse_args()
+    rows: list[dict] = []
+    print(f"{'id':5} {'scene':22} {'method':9} {'valid':>7} {'time s':>7} {'valid/s':>8} {'first s':>8} {'success':>7}")
+    for path in sorted((ROOT / "config" / "scenes").glob("paper_*.yaml")):
+        try:
+            scene_rows = run_scene(path, args.seeds, args.samples, Path(args.db_dir))
+        except Exception as exc:
+            print(f"skip {path.name}: {exc}", file=sys.stderr)
+            continue
+        for r in scene_rows:
+            rate = r["valid_grasps_mean"] / r["time_s_mean"] if r["time_s_mean"] > 0 else 0.0
+            first = f"{r['time_to_first_valid_s_mean']:.4f}" if r["time_to_first_valid_s_mean"] is not None else "-"
+            print(f"{r['id']:5} {r['name']:22} {r['method']:9} {r['valid_grasps_mean']:>7.1f} {r['time_s_mean']:>7.3f} "
+                  f"{rate:>8.1f} {first:>8} {r['success_rate']:>7.2f}", flush=True)
+        rows += scene_rows
+    print("\nMCG vs RAND (valid grasps per second, ratio) and MCG_DB vs DATABASE (time to first valid, ratio)")
+    by = {(r["name"], r["method"]): r for r in rows}
+    for name in sorted({r["name"] for r in rows}):
+        m, rd = by[(name, "MCG")], by[(name, "RAND")]
+        mr = m["valid_grasps_mean"] / m["time_s_mean"]
+        rr = rd["valid_grasps_mean"] / rd["time_s_mean"]
+        d, md = by[(name, "DATABASE")], by[(name, "MCG_DB")]
+        tf = (d["time_to_first_valid_s_mean"] or float("nan")) / (md["time_to_first_valid_s_mean"] or float("nan"))
+        ck = (d["checks_to_first_valid_mean"] or float("nan")) / (md["checks_to_first_valid_mean"] or float("nan"))
+        print(f"  {name:22} MCG/RAND valid per s {mr / rr if rr > 0 else float('inf'):>7.1f}x   valid "
+              f"{m['valid_grasps_mean']:.1f} vs {rd['valid_grasps_mean']:.1f}   DATABASE/MCG_DB: time to first "
+              f"{tf:>5.2f}x, checks to first {d['checks_to_first_valid_mean']:.1f} vs "
+              f"{md['checks_to_first_valid_mean']:.1f} ({ck:.1f}x)")
+    print(f"\n({PAPER_TRENDS})")
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps({"scenes": rows}, indent=2))
+        print(f"wrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

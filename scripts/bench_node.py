@@ -1,0 +1,229 @@
+#!/usr/bin/env python3
+"""gra_node benchmark on the default scene (a benchmark, not a test): a real node process, real DDS on loopback.
+
+    scripts/bench_node [--json PATH] [--moves 20] [--calls 20] [--flood-s 60] [--flood-hz 100]
+
+- pose -> markers: publish a 2 cm move of one object, time until the next MarkerArray arrives (p50, p95);
+- service: select_end_effector on a target with N = 500 (p50, p95);
+- flood: poses at 100 Hz for 60 s (the object walks half a circle, ending 6 cm from its start); afterwards: is the
+  final pose in the outputs, did a backlog build up (settling after the flood slower than two output cycles),
+  node RSS at start and end.
+The in-run baseline is the same node's cold analysis of the whole scene (ratios printed beside).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def rss_mib(pid: int) -> float:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024.0
+    return float("nan")
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--json")
+    parser.add_argument("--moves", type=int, default=20)
+    parser.add_argument("--calls", type=int, default=20)
+    parser.add_argument("--flood-s", type=float, default=60.0)
+    parser.add_argument("--flood-hz", type=float, default=100.0)
+    parser.add_argument("--object", default="gelatin_box")
+    parser.add_argument("--target", default="cracker_box")
+    args = parser.parse_args()
+
+    import rclpy
+    from ament_index_python.packages import get_package_prefix, get_package_share_directory
+    from geometry_msgs.msg import Pose
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from visualization_msgs.msg import MarkerArray
+
+    from gra_ros.core.scene_files import load_scene
+    from gra_ros_interfaces.msg import GraspableSurfaceArray, ObjectPoses
+    from gra_ros_interfaces.srv import SelectEndEffector
+
+    share = Path(get_package_share_directory("gra_ros"))
+    scene_file = share / "config" / "scenes" / "default_tabletop.yaml"
+    scene = load_scene(scene_file)
+    node_exe = Path(get_package_prefix("gra_ros")) / "lib" / "gra_ros" / "gra_node"
+    log = open(ROOT / "out" / "bench_node_gra.log", "w")  # noqa: SIM115
+    proc = subprocess.Popen([str(node_exe), "--ros-args", "-p", f"scene_file:={scene_file}"], stdout=log,
+                            stderr=subprocess.STDOUT)
+    rclpy.init()
+    node = rclpy.create_node("bench_node_client")
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    lock = threading.Lock()
+    marker_times: list[float] = []
+    surfaces: list[tuple[float, GraspableSurfaceArray]] = []
+
+    def on_markers(_msg: MarkerArray) -> None:
+        with lock:
+            marker_times.append(time.monotonic())
+
+    def on_surfaces(msg: GraspableSurfaceArray) -> None:
+        with lock:
+            surfaces.append((time.monotonic(), msg))
+
+    node.create_subscription(MarkerArray, "/gra/graspable_surfaces", on_markers, latched)
+    node.create_subscription(GraspableSurfaceArray, "/gra/surfaces", on_surfaces, latched)
+    poses_pub = node.create_publisher(ObjectPoses, "/object_poses", 10)
+    client = node.create_client(SelectEndEffector, "/gra/select_end_effector")
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    threading.Thread(target=executor.spin, daemon=True).start()
+
+    def wait(pred, timeout: float) -> bool:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            with lock:
+                if pred():
+                    return True
+            time.sleep(0.002)
+        return False
+
+    def publish(oid: str, xyz, q) -> None:
+        p = Pose()
+        p.position.x, p.position.y, p.position.z = (float(v) for v in xyz)
+        p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w = (float(v) for v in q)
+        msg = ObjectPoses(ids=[oid], poses=[p])
+        msg.header.frame_id = "world"
+        poses_pub.publish(msg)
+
+    def centroid(msg: GraspableSurfaceArray, oid: str) -> np.ndarray:
+        pts = [[v.x, v.y, v.z] for s in msg.surfaces if s.object_id == oid for v in s.region.vertices]
+        return np.mean(pts, axis=0) if pts else np.full(3, np.nan)
+
+    out: dict = {}
+    try:
+        t0 = time.monotonic()
+        if not wait(lambda: surfaces and set(scene.objects) <= set(surfaces[-1][1].object_ids), 600):
+            raise SystemExit("the node did not analyse the default scene")
+        cold = surfaces[-1][1].computation_time
+        print(f"cold analysis of the default scene: {cold:.2f} s (first output after {time.monotonic() - t0:.1f} s)")
+        rss_start = rss_mib(proc.pid)
+        obj = scene.objects[args.object]
+        base, q = obj.pose.translation.copy(), obj.pose.quaternion
+
+        latencies = []
+        for i in range(args.moves):
+            with lock:
+                n_before = len(marker_times)
+            offset = np.array([0.02 if i % 2 == 0 else 0.0, 0.0, 0.0])
+            t_pub = time.monotonic()
+            publish(args.object, base + offset, q)
+            if not wait(lambda n=n_before: len(marker_times) > n, 60):
+                raise SystemExit("no MarkerArray after a pose update")
+            latencies.append(marker_times[-1] - t_pub)
+            time.sleep(0.1)
+        out["pose_to_markers_p50_s"] = float(np.percentile(latencies, 50))
+        out["pose_to_markers_p95_s"] = float(np.percentile(latencies, 95))
+
+        assert client.wait_for_service(timeout_sec=30)
+        service = []
+        for _ in range(args.calls):
+            t_call = time.monotonic()
+            fut = client.call_async(SelectEndEffector.Request(target_id=args.target))
+            end = time.monotonic() + 120
+            while not fut.done() and time.monotonic() < end:
+                time.sleep(0.001)
+            res = fut.result()
+            if res is None or not res.success:
+                raise SystemExit(f"service failed: {res}")
+            service.append(time.monotonic() - t_call)
+        out["service_p50_s"] = float(np.percentile(service, 50))
+        out["service_p95_s"] = float(np.percentile(service, 95))
+
+        with lock:
+            n_flood_start = len(surfaces)
+        period = 1.0 / args.flood_hz
+        t_start = time.monotonic()
+        k = 0
+        final = base
+        while time.monotonic() - t_start < args.flood_s:
+            angle = math.pi * k / (args.flood_hz * args.flood_s)  # half a circle: it ends 6 cm from its start
+            final = base + np.array([0.03 * math.cos(angle) - 0.03, 0.03 * math.sin(angle), 0.0])
+            publish(args.object, final, q)
+            k += 1
+            time.sleep(max(0.0, t_start + k * period - time.monotonic()))
+        flood_end = time.monotonic()
+        sent_rate = k / (flood_end - t_start)
+        with lock:
+            durations = [m.computation_time for _, m in surfaces[n_flood_start:]]
+            arrivals = [t for t, _ in surfaces[n_flood_start:]]
+        cycles = np.diff(arrivals) if len(arrivals) > 1 else np.array([latencies[-1]])
+        expected_shift = final - base
+        reference = None
+        with lock:
+            for _, m in surfaces:
+                if m.scene_version <= surfaces[0][1].scene_version:
+                    reference = m
+        ref_centroid = centroid(reference, args.object)
+
+        def reflected() -> bool:
+            c = centroid(surfaces[-1][1], args.object)
+            return bool(np.all(np.abs((c - ref_centroid) - expected_shift) < 0.003))
+
+        settled = wait(reflected, 60)
+        settle = time.monotonic() - flood_end
+        longest = max(durations) if durations else cold
+        # no backlog: after the flood the node needs at most the cycle in progress plus one more
+        longest_cycle = float(max(cycles.max(), max(latencies)))
+        out["flood"] = {
+            "rate_hz": sent_rate, "duration_s": flood_end - t_start, "final_pose_reflected": settled,
+            "backlog_grew": (not settled) or settle > 2 * longest_cycle + 0.5, "rss_start_mib": rss_start,
+            "longest_cycle_s": longest_cycle,
+            "rss_end_mib": rss_mib(proc.pid), "analyses_during_flood": len(durations),
+            "settle_after_flood_s": settle, "longest_analysis_s": longest,
+        }
+        out["baseline_cold_analysis_s"] = cold
+        out["pose_to_markers_p50_vs_cold"] = out["pose_to_markers_p50_s"] / cold
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+        proc.send_signal(signal.SIGINT)
+        try:
+            out["node_exit_code"] = proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+        log.close()
+
+    print(f"{'metric':28} {'value':>10}  target")
+    print(f"{'pose -> markers p50 s':28} {out['pose_to_markers_p50_s']:>10.3f}")
+    print(f"{'pose -> markers p95 s':28} {out['pose_to_markers_p95_s']:>10.3f}  <= 0.100")
+    print(f"{'service p50 s (N=500)':28} {out['service_p50_s']:>10.3f}")
+    print(f"{'service p95 s (N=500)':28} {out['service_p95_s']:>10.3f}  <= 0.200")
+    f = out["flood"]
+    print(f"{'flood rate Hz / s':28} {f['rate_hz']:>10.1f}  {f['duration_s']:.0f} s, {f['analyses_during_flood']} "
+          "analyses")
+    print(f"{'final pose reflected':28} {f['final_pose_reflected']!s:>10}  settle {f['settle_after_flood_s']:.2f} s")
+    print(f"{'backlog grew':28} {f['backlog_grew']!s:>10}")
+    print(f"{'node RSS MiB start / end':28} {f['rss_start_mib']:>5.0f} / {f['rss_end_mib']:.0f}")
+    print(f"{'baseline: cold analysis s':28} {out['baseline_cold_analysis_s']:>10.2f}  "
+          f"(pose->markers p50 = {out['pose_to_markers_p50_vs_cold']:.3f} of it)")
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(out, indent=2))
+        print(f"wrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    sys.exit(main())
