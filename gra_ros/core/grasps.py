@@ -302,8 +302,22 @@ def prune_database(
 ) -> PruneResult:
     """Sec. V-B: keep the database grasps (object frame) whose contacts lie within ``tolerance`` of a graspable
     subsurface of their mode and that are collision-free in the scene; a reason for every rejection."""
+    return _walk(candidates, target, effector, checker, SurfaceIndex(result.subsurfaces), tolerance, stop_at_first)
+
+
+def walk_database(
+    candidates: Sequence[Grasp], target: SceneObject, effector: EndEffector, checker: SceneCollisionChecker,
+) -> PruneResult:
+    """DATABASE baseline: check the grasps in order, without the surfaces, until one is valid."""
+    return _walk(candidates, target, effector, checker, None, 0.0, True)
+
+
+def _walk(
+    candidates: Sequence[Grasp], target: SceneObject, effector: EndEffector, checker: SceneCollisionChecker,
+    index: SurfaceIndex | None, tolerance: float, stop_at_first: bool,
+) -> PruneResult:
+    """Evaluate database grasps in order: mode, aperture, (with ``index``) contacts on surfaces, collisions."""
     t0 = time.perf_counter()
-    index = SurfaceIndex(result.subsurfaces)
     kept: list[Grasp] = []
     rejected: list[tuple[int, RejectReason]] = []
     first: float | None = None
@@ -317,8 +331,7 @@ def prune_database(
         if not amin - 1e-6 <= g.aperture <= amax + 1e-6:
             rejected.append((i, RejectReason.APERTURE))
             continue
-        contacts = target.pose.apply(g.contacts)
-        if np.any(index.distance(mode.name, contacts) > tolerance):
+        if index is not None and np.any(index.distance(mode.name, target.pose.apply(g.contacts)) > tolerance):
             rejected.append((i, RejectReason.NO_SURFACE))
             continue
         world = _grasp_in_scene(g, target)
@@ -331,27 +344,6 @@ def prune_database(
             if stop_at_first:
                 break
     return PruneResult(tuple(kept), tuple(rejected), time.perf_counter() - t0, first)
-
-
-def walk_database(
-    candidates: Sequence[Grasp], target: SceneObject, effector: EndEffector, checker: SceneCollisionChecker,
-) -> PruneResult:
-    """DATABASE baseline: collision-check the grasps in order until one is valid."""
-    t0 = time.perf_counter()
-    rejected: list[tuple[int, RejectReason]] = []
-    for i, g in enumerate(candidates):
-        try:
-            mode = effector.mode(g.grasp_mode)
-        except KeyError:
-            rejected.append((i, RejectReason.UNKNOWN_MODE))
-            continue
-        world = _grasp_in_scene(g, target)
-        if _collides(world, effector, mode, checker):
-            rejected.append((i, RejectReason.COLLISION))
-            continue
-        elapsed = time.perf_counter() - t0
-        return PruneResult((world,), tuple(rejected), elapsed, elapsed)
-    return PruneResult((), tuple(rejected), time.perf_counter() - t0, None)
 
 
 def _grasp_in_scene(g: Grasp, target: SceneObject) -> Grasp:
