@@ -108,7 +108,10 @@ def align_contact(contact_normal: np.ndarray, surface_frame: PlaneFrame) -> np.n
 
 
 def _angles(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return np.arccos(np.clip(a @ b.T, -1.0, 1.0))
+    """Angles between each row of ``a`` and each row of ``b`` (unit vectors), as atan2(|a x b|, a . b): unlike
+    arccos it stays accurate near 0, so a rigid motion of the scene cannot reorder near-equal candidates."""
+    cross = np.linalg.norm(np.cross(a[:, None, :], b[None, :, :]), axis=-1)
+    return np.round(np.arctan2(cross, a @ b.T), 9)
 
 
 def _box_distance_range(b1: np.ndarray, b2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -298,7 +301,7 @@ def satisfy_constraints(
             for ci, (s_idx, region) in enumerate(zip(mapping, merged[mapping], strict=False)):
                 p = pruned[s_idx]
                 parent = pose.apply(p.surface.triangles)
-                tris = clip_triangles_to_region(p.surface.tri2d, parent, region)
+                tris = clip_triangles_to_region(p.surface.tri2d, parent, region, p.surface.polygons)
                 if tris.shape[0] == 0:
                     continue
                 tris.setflags(write=False)

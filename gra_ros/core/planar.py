@@ -151,7 +151,8 @@ def slab_shadow(local_triangles: np.ndarray, low: float, high: float,
     ok = count >= 3
     pieces = polygons_from_coords(poly[ok][:, :, :2])
     if within is not None and len(pieces):
-        shapely.prepare(within)
+        if not shapely.is_prepared(within):
+            shapely.prepare(within)
         pieces = pieces[shapely.intersects(within, pieces)]
     return snap(union(pieces))
 
@@ -167,7 +168,8 @@ def open_region(region: BaseGeometry, radius: float) -> BaseGeometry:
     """Morphological opening by a disk: the part of ``region`` that a contact disk of ``radius`` can cover.
 
     The eroded region is simplified by SIMPLIFY_TOLERANCE first, so the result may exceed ``region`` by at most
-    that much; it has few vertices however ragged the (scanned) input boundary was.
+    that much; it has few vertices however ragged the (scanned) input boundary was. The eroded region and the
+    result are snapped to the grid: that absorbs sub-micron slivers whose presence depends on the scene's pose.
     """
     if region.is_empty:
         return EMPTY
@@ -179,7 +181,7 @@ def open_region(region: BaseGeometry, radius: float) -> BaseGeometry:
 
 
 def clip_triangles_to_region(
-    tri2d: np.ndarray, tri3d: np.ndarray, region: BaseGeometry
+    tri2d: np.ndarray, tri3d: np.ndarray, region: BaseGeometry, polys: np.ndarray | None = None
 ) -> np.ndarray:
     """The parts of mesh triangles whose 2-D projection lies in ``region``, as 3-D triangles on those triangles.
 
@@ -188,7 +190,8 @@ def clip_triangles_to_region(
     """
     if region.is_empty or tri2d.shape[0] == 0:
         return np.empty((0, 3, 3))
-    polys = shapely.polygons(np.ascontiguousarray(tri2d))
+    if polys is None:
+        polys = shapely.polygons(np.ascontiguousarray(tri2d))
     shapely.prepare(region)
     hit = shapely.intersects(region, polys)
     inside = np.zeros_like(hit)

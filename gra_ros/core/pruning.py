@@ -82,7 +82,7 @@ def prune_object(
         local = frame.to_local(tris[sel])
         # the plane sits at the surface's mean; a curved surface dips below it by ``depth``
         depth = max(0.0, -float(s.frame.to_local(s.triangles)[:, :, 2].min()))
-        shadow = slab_shadow(local, -(tolerance + depth), contact_width, within=s.region)
+        shadow = slab_shadow(local, -(tolerance + depth), contact_width, within=s.reach)
         region = s.region if shadow.is_empty else s.region.difference(shadow)
         removed = s.region.area - region.area
         opened = open_region(region, contact_radius)

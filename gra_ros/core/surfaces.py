@@ -33,6 +33,23 @@ class Surface:
     def bounds(self) -> np.ndarray:
         return np.stack([self.triangles.reshape(-1, 3).min(axis=0), self.triangles.reshape(-1, 3).max(axis=0)])
 
+    @cached_property
+    def reach(self) -> BaseGeometry:
+        """The region grown by 10 um: pieces that touch the region's boundary (neighbours share its edges) test
+        as touching it whatever rounding noise the scene's pose adds."""
+        import shapely
+
+        grown = self.region.buffer(1e-5, quad_segs=2)
+        shapely.prepare(grown)
+        return grown
+
+    @cached_property
+    def polygons(self) -> np.ndarray:
+        """The 2-D triangles as shapely polygons, built once (every assignment that uses the surface clips them)."""
+        import shapely
+
+        return shapely.polygons(np.ascontiguousarray(self.tri2d))
+
 
 @dataclass(frozen=True, eq=False)
 class SurfaceSet:
