@@ -267,10 +267,15 @@ class GraNode(Node):
                 poses[oid] = pose_from_msg(p)
             except GraError as exc:
                 self._reject(f"pose of '{oid}': {exc}; its last good pose is kept")
-        moved, waiting = self._scene.set_poses(poses)
-        for oid in waiting:
-            self._reject(f"pose for unknown object '{oid}': held for up to "
-                         f"{self._scene.pending_timeout:.0f} s waiting for its ObjectMesh")
+        moved, waiting, expired = self._scene.set_poses(poses)
+        for oid in waiting:  # normal at start-up (poses may overtake meshes): a notice, not a warning
+            notice = (f"pose for unknown object '{oid}': held for up to {self._scene.pending_timeout:.0f} s "
+                      "waiting for its ObjectMesh")
+            self.get_logger().info(notice, throttle_duration_sec=5.0)
+            self._input_errors.publish(String(data=notice))
+        for oid in expired:
+            self._reject(f"pose for '{oid}' dropped: no ObjectMesh with that id arrived within "
+                         f"{self._scene.pending_timeout:.0f} s")
         if moved:
             self._request_analysis()
 

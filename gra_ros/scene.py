@@ -76,8 +76,9 @@ class SceneModel:
             self._version += 1
             return True
 
-    def set_poses(self, poses: dict[str, RigidTransform]) -> tuple[list[str], list[str]]:
-        """Apply poses; returns (moved ids, ids held waiting for their mesh). One version bump for the batch."""
+    def set_poses(self, poses: dict[str, RigidTransform]) -> tuple[list[str], list[str], list[str]]:
+        """Apply poses; returns (moved ids, ids held waiting for their mesh, held poses that expired and were
+        dropped). One version bump for the batch."""
         moved, waiting = [], []
         now = time.monotonic()
         with self._lock:
@@ -98,8 +99,8 @@ class SceneModel:
                     moved.append(oid)
             if moved:
                 self._version += 1
-            self._expire_pending(now)
-        return moved, waiting
+            expired = self._expire_pending(now)
+        return moved, waiting, expired
 
     def _expire_pending(self, now: float) -> list[str]:
         expired = [k for k, p in self._pending.items() if now - p.received > self.pending_timeout]
