@@ -26,14 +26,6 @@ def mesh_from_msg(msg: Mesh, max_faces: int = DEFAULT_MAX_FACES) -> TriangleMesh
     return mesh_from_arrays(vertices, faces, max_faces)
 
 
-def triangles_to_mesh_msg(triangles: np.ndarray) -> Mesh:
-    """(K, 3, 3) triangle soup -> shape_msgs/Mesh (3 vertices per triangle, as RViz TRIANGLE_LIST likes it)."""
-    msg = Mesh()
-    msg.vertices = [Point(x=x, y=y, z=z) for x, y, z in triangles.reshape(-1, 3).tolist()]
-    msg.triangles = [MeshTriangle(vertex_indices=[3 * i, 3 * i + 1, 3 * i + 2]) for i in range(triangles.shape[0])]
-    return msg
-
-
 def indexed_mesh_msg(triangles: np.ndarray) -> Mesh:
     """(K, 3, 3) triangles -> shape_msgs/Mesh with shared vertices (coincident corners merged)."""
     flat = triangles.reshape(-1, 3)

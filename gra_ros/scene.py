@@ -110,10 +110,6 @@ class SceneModel:
             del self._pending[min(self._pending, key=lambda k: self._pending[k].received)]
         return expired
 
-    def expire_pending(self) -> list[str]:
-        with self._lock:
-            return self._expire_pending(time.monotonic())
-
     def ids(self) -> list[str]:
         """Every known object id, placed or waiting for its pose."""
         with self._lock:

@@ -157,13 +157,6 @@ def slab_shadow(local_triangles: np.ndarray, low: float, high: float,
     return snap(union(pieces))
 
 
-def region_parts(region: BaseGeometry) -> list[shapely.Polygon]:
-    """The polygons of a (multi)polygon or collection, ignoring lines and points."""
-    if region.is_empty:
-        return []
-    return [g for g in shapely.get_parts(region) if isinstance(g, shapely.Polygon) and not g.is_empty]
-
-
 def open_region(region: BaseGeometry, radius: float) -> BaseGeometry:
     """Morphological opening by a disk: the part of ``region`` that a contact disk of ``radius`` can cover.
 

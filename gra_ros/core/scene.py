@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import cached_property
 from types import MappingProxyType
 from typing import Iterable, Mapping
@@ -51,7 +51,6 @@ class SceneSnapshot:
     objects: Mapping[str, SceneObject]
     frame_id: str = "world"
     version: int = 0
-    _frozen: bool = field(default=False, repr=False)
 
     def __post_init__(self) -> None:
         if not isinstance(self.objects, MappingProxyType):

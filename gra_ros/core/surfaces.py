@@ -30,10 +30,6 @@ class Surface:
     tri2d: np.ndarray  # (T, 3, 2) in frame
 
     @cached_property
-    def bounds(self) -> np.ndarray:
-        return np.stack([self.triangles.reshape(-1, 3).min(axis=0), self.triangles.reshape(-1, 3).max(axis=0)])
-
-    @cached_property
     def reach(self) -> BaseGeometry:
         """The region grown by 10 um: pieces that touch the region's boundary (neighbours share its edges) test
         as touching it whatever rounding noise the scene's pose adds."""
