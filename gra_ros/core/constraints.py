@@ -289,7 +289,7 @@ def satisfy_constraints(
     """Alg. 2 for one object and one end-effector: every mode's graspable subsurfaces, grouped by assignment."""
     if not pruned:
         return ()
-    delta = effector.normal_tolerance if effector.normal_tolerance is not None else params.normal_tolerance
+    delta = effector.tolerance(params.normal_tolerance)
     out: list[GraspableSubsurface] = []
     solved: dict[tuple, dict[tuple[int, ...], list[BaseGeometry]]] = {}
     for mode in effector.modes:

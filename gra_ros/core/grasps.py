@@ -171,7 +171,7 @@ def generate_grasps(
     evaluated = 0
     if not subs:
         return GraspRun((), 0, time.perf_counter() - t0, None)
-    delta = effector.normal_tolerance if effector.normal_tolerance is not None else delta
+    delta = effector.tolerance(delta)
     by_assignment: dict[tuple[str, int], dict[int, GraspableSubsurface]] = {}
     for s in subs:
         by_assignment.setdefault((s.grasp_mode, s.assignment_id), {})[s.contact_index] = s
@@ -222,7 +222,7 @@ def random_grasps(
     the target; valid when every pad meets an opposing surface within its edges and the hand is collision-free.
     """
     rng = rng or np.random.default_rng(0)
-    delta = effector.normal_tolerance if effector.normal_tolerance is not None else delta
+    delta = effector.tolerance(delta)
     t0 = time.perf_counter()
     first: float | None = None
     tris = target.world_triangles

@@ -92,6 +92,10 @@ class EndEffector:
     finger_clearance: float = 0.002  # m between a pad and the object's surface when placed for a check
     source: str = ""
 
+    def tolerance(self, default: float) -> float:
+        """delta (rad): this end-effector's own normal tolerance, else ``default``."""
+        return self.normal_tolerance if self.normal_tolerance is not None else default
+
     def collision_for(self, mode: GraspMode) -> tuple[CollisionBox, ...]:
         return self.collision if mode.collision is None else mode.collision
 
