@@ -33,11 +33,7 @@ class PrunedSurface:
     normal: np.ndarray  # scene frame
     region: BaseGeometry  # 2-D in ``frame``, opened by the contact radius
     removed_area: float  # m^2 of the parent region that pruning took away (before opening)
-
-    @property
-    def world_bounds(self) -> np.ndarray:
-        pts = self.frame.to_world(self.surface.tri2d.reshape(-1, 2))
-        return np.stack([pts.min(axis=0), pts.max(axis=0)])
+    world_bounds: np.ndarray  # (2, 3) scene-frame bounds of the parent surface's triangles
 
 
 def _surface_world_bounds(surface: Surface, obj: SceneObject) -> np.ndarray:
@@ -88,5 +84,5 @@ def prune_object(
         opened = open_region(region, contact_radius)
         if opened.is_empty or opened.area <= 0:
             continue
-        out.append(PrunedSurface(target.id, s, frame, target.pose.apply_vectors(s.normal), opened, removed))
+        out.append(PrunedSurface(target.id, s, frame, target.pose.apply_vectors(s.normal), opened, removed, sb))
     return tuple(out)
