@@ -14,7 +14,6 @@ import os
 import sys
 import threading
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import rclpy
@@ -100,14 +99,6 @@ PARAMETERS: dict[str, tuple[object, ParameterDescriptor]] = {
 }
 
 
-@dataclass(frozen=True)
-class Published:
-    """The latest analysis and the snapshot it was computed for (immutable, swapped atomically)."""
-
-    result: AnalysisResult
-    scene_version: int
-
-
 class GraNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__("gra", **kwargs)
@@ -124,7 +115,7 @@ class GraNode(Node):
         self._msg_cache: dict[int, tuple[object, object, object]] = {}
         self._checker: tuple[int, SceneCollisionChecker] | None = None
         self._checker_lock = threading.Lock()
-        self._latest: Published | None = None
+        self._latest: AnalysisResult | None = None  # immutable, swapped atomically under _latest_lock
         self._latest_lock = threading.Lock()
         self._wake = threading.Condition()
         self._dirty = False
@@ -307,7 +298,7 @@ class GraNode(Node):
             effectors, params = self._effectors, self._params
         result = analyze(snapshot, effectors, params, previous=previous, cache=self._cache)
         with self._latest_lock:
-            self._latest = Published(result, snapshot.version)
+            self._latest = result
         self._publish(result)
         counts = {e: len(result.subsurfaces(e)) for e in result.end_effectors}
         self.get_logger().info(
@@ -366,7 +357,7 @@ class GraNode(Node):
             return response
         chosen = [known[n] for n in request.end_effectors] if request.end_effectors else list(effectors)
         with self._latest_lock:
-            latest = self._latest.result if self._latest else None
+            latest = self._latest
         try:
             candidates = [grasp_from_msg(g) for g in request.candidate_grasps]
             # incremental on the worker's latest result: cheap when it is current, correct when it is not
