@@ -73,9 +73,17 @@ class GraHarness:
         self.client = self.node.create_client(SelectEndEffector, "/gra/select_end_effector")
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
-        self._spin = threading.Thread(target=self.executor.spin, daemon=True)
+        self._spinning = threading.Event()
+        self._spinning.set()
+        self._spin = threading.Thread(target=self._spin_until_closed, daemon=True)
         self._spin.start()
         assert self.client.wait_for_service(timeout_sec=30.0), "gra_node did not come up:\n" + self.log()
+
+    def _spin_until_closed(self) -> None:
+        """Spin in short steps so close() can stop the thread before anything it uses is destroyed (rclpy does not
+        support destroying a node or context that another thread is still waiting on)."""
+        while self._spinning.is_set() and self.context.ok():
+            self.executor.spin_once(timeout_sec=0.05)
 
     def _add(self, store: list, item) -> None:
         with self.lock:
@@ -132,17 +140,24 @@ class GraHarness:
         return self.latest_surfaces()
 
     def close(self, sig: int = signal.SIGINT) -> int:
-        self.executor.shutdown(timeout_sec=1.0)
-        self.node.destroy_node()
-        rclpy.shutdown(context=self.context)
-        if self.proc.poll() is None:
-            self.proc.send_signal(sig)
+        """Stop the test-side node, then signal gra_node and return its exit status (-9 if it had to be killed)."""
         try:
-            rc = self.proc.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            rc = -9
-        self._log.close()
+            self._spinning.clear()
+            self._spin.join(timeout=10.0)
+            assert not self._spin.is_alive(), "the harness's spin thread did not stop"
+            self.executor.shutdown(timeout_sec=1.0)
+            self.node.destroy_node()
+            rclpy.shutdown(context=self.context)
+        finally:
+            if self.proc.poll() is None:
+                self.proc.send_signal(sig)
+            try:
+                rc = self.proc.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+                rc = -9
+            self._log.close()
         return rc
 
 
