@@ -19,3 +19,5 @@ gra:
     spin_step_deg: 30.0             # spin sampling about the first contact's normal (IV-C)
     pruning_tolerance_m: 0.0005     # geometry this far below a surface still prunes it (IV-B)
     seed: 0                         # grasp sampling seed: a fixed seed gives repeatable answers
+    debounce_s: 0.05                # after a mesh or parameter change, wait this long so a burst lands in one analysis
+    marker_simplify_m: 0.001        # marker outlines simplified this much (display only; ~/surfaces is exact)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from geometry_msgs.msg import Point, Pose, Vector3
 from shape_msgs.msg import Mesh, MeshTriangle
@@ -26,14 +28,32 @@ def mesh_from_msg(msg: Mesh, max_faces: int = DEFAULT_MAX_FACES) -> TriangleMesh
     return mesh_from_arrays(vertices, faces, max_faces)
 
 
+@dataclass(frozen=True, eq=False)
+class ObjectFrameMesh:
+    """An indexed mesh kept in its object's frame, so a moved object only re-poses the vertices."""
+
+    vertices: np.ndarray  # (V, 3) object frame
+    triangles: list[MeshTriangle]
+
+    def in_scene(self, pose: RigidTransform) -> Mesh:
+        msg = Mesh()
+        msg.vertices = [Point(x=x, y=y, z=z) for x, y, z in pose.apply(self.vertices).tolist()]
+        msg.triangles = self.triangles
+        return msg
+
+
+def object_frame_mesh(triangles: np.ndarray, pose: RigidTransform) -> ObjectFrameMesh:
+    """(K, 3, 3) scene-frame triangles of an object at ``pose`` -> an indexed object-frame mesh (coincident
+    corners merged)."""
+    local = pose.inverse().apply(triangles.reshape(-1, 3))
+    unique, inverse = np.unique(np.round(local, 9), axis=0, return_inverse=True)
+    return ObjectFrameMesh(unique, [MeshTriangle(vertex_indices=t) for t in inverse.reshape(-1, 3).tolist()])
+
+
 def indexed_mesh_msg(triangles: np.ndarray) -> Mesh:
     """(K, 3, 3) triangles -> shape_msgs/Mesh with shared vertices (coincident corners merged)."""
-    flat = triangles.reshape(-1, 3)
-    unique, inverse = np.unique(np.round(flat, 9), axis=0, return_inverse=True)
-    msg = Mesh()
-    msg.vertices = [Point(x=x, y=y, z=z) for x, y, z in unique.tolist()]
-    msg.triangles = [MeshTriangle(vertex_indices=t) for t in inverse.reshape(-1, 3).tolist()]
-    return msg
+    identity = RigidTransform.identity()
+    return object_frame_mesh(triangles, identity).in_scene(identity)
 
 
 def mesh_to_msg(mesh: TriangleMesh) -> Mesh:
@@ -57,12 +77,13 @@ def pose_to_msg(t: RigidTransform) -> Pose:
     return p
 
 
-def subsurface_to_msg(s: GraspableSubsurface) -> GraspableSurface:
+def subsurface_to_msg(s: GraspableSubsurface, region: Mesh | None = None) -> GraspableSurface:
+    """``region``: the subsurface's triangles as a scene-frame mesh, when the caller already has it."""
     return GraspableSurface(
         object_id=s.object_id, end_effector=s.end_effector, grasp_mode=s.grasp_mode,
         contact_index=int(s.contact_index), assignment_id=int(s.assignment_id),
         normal=Vector3(x=float(s.normal[0]), y=float(s.normal[1]), z=float(s.normal[2])), area=float(s.area),
-        region=indexed_mesh_msg(s.triangles),
+        region=indexed_mesh_msg(s.triangles) if region is None else region,
     )
 
 

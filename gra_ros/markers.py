@@ -1,9 +1,11 @@
 """Analysis results -> visualization_msgs/MarkerArray for RViz.
 
 DELETEALL first (so RViz never keeps stale surfaces), then one TRIANGLE_LIST per graspable subsurface (a light
-triangulation of its region, lifted onto the mesh and 1 mm above it; the exact triangles are on ~/surfaces),
-namespace "<end_effector>/<grasp_mode>", one colour per end-effector (shade per contact), ids stable for a
-given result (sorted by object, assignment, contact).
+triangulation of its region, outline simplified to 1 mm, lifted onto the mesh and 1 mm above it; the exact
+triangles are on ~/surfaces), namespace "<end_effector>/<grasp_mode>", one colour per end-effector (shade per
+contact), ids stable for a given result (sorted by object, assignment, contact). Points are in the object's frame
+and the marker's pose is the object's pose, as for a mesh marker: a moved object's markers are the same points
+under a new pose.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ from geometry_msgs.msg import Point
 from std_msgs.msg import ColorRGBA, Header
 from visualization_msgs.msg import Marker, MarkerArray
 
+from .conversions import pose_to_msg
 from .core.analysis import AnalysisResult
 from .core.planar import display_triangles
 from .core.surfaces import GraspableSubsurface
@@ -25,15 +28,20 @@ def end_effector_colour(index: int, contact: int = 0) -> ColorRGBA:
     return ColorRGBA(r=r * shade, g=g * shade, b=b * shade, a=0.85)
 
 
-def subsurface_marker(s: GraspableSubsurface, ee_index: int) -> Marker:
-    """One TRIANGLE_LIST (header, ns and id are set by the caller, so cached markers can be reused)."""
+DISPLAY_SIMPLIFY = 1e-3  # m: marker outlines are simplified this much (the exact regions are on ~/surfaces)
+
+
+def subsurface_marker(s: GraspableSubsurface, ee_index: int, simplify: float = DISPLAY_SIMPLIFY) -> Marker:
+    """One TRIANGLE_LIST with points in the object frame (header, ns, id and pose are set by the caller, so a
+    cached marker can be reused while the object moves)."""
     m = Marker(type=Marker.TRIANGLE_LIST, action=Marker.ADD)
     m.pose.orientation.w = 1.0
     m.scale.x = m.scale.y = m.scale.z = 1.0
     m.color = end_effector_colour(ee_index, s.contact_index)
     surface = s.surface
-    tris = display_triangles(s.region, s.frame, surface.tri2d, s.frame_triangles) if surface is not None \
-        else s.triangles
+    if surface is None:
+        raise ValueError("a marker needs the subsurface's parent surface (object frame)")
+    tris = display_triangles(s.region, surface.frame, surface.tri2d, surface.triangles, simplify=simplify)
     m.points = [Point(x=x, y=y, z=z) for x, y, z in tris.reshape(-1, 3).tolist()]
     m.text = f"{s.object_id} assignment {s.assignment_id} contact {s.contact_index}"
     return m
@@ -55,5 +63,6 @@ def result_to_markers(result: AnalysisResult, header: Header, make=subsurface_ma
             ids[ns] = ids.get(ns, -1) + 1
             m = make(s, ee_index)
             m.header, m.ns, m.id = header, ns, ids[ns]
+            m.pose = pose_to_msg(result.object_poses[s.object_id])
             out.markers.append(m)
     return out

@@ -14,6 +14,7 @@ import os
 import sys
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import rclpy
@@ -23,7 +24,7 @@ from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Header, String
-from visualization_msgs.msg import MarkerArray
+from visualization_msgs.msg import Marker, MarkerArray
 
 from .core.analysis import AnalysisResult, GraParameters, analyze
 from .core.clustering import ClusteringCache, ClusteringParameters
@@ -33,10 +34,12 @@ from .core.errors import GraError
 from .core.mcg import EndEffector, load_end_effectors
 from .core.scene_files import load_scene
 from .core.selection import select_end_effector
+from .core.surfaces import GraspableSubsurface
+from .core.transforms import RigidTransform
 from .scene import SceneModel
 
 try:
-    from gra_ros_interfaces.msg import GraspableSurfaceArray, ObjectMesh, ObjectPoses
+    from gra_ros_interfaces.msg import GraspableSurface, GraspableSurfaceArray, ObjectMesh, ObjectPoses
     from gra_ros_interfaces.srv import SelectEndEffector
 except ImportError:  # pragma: no cover - exercised only on a broken install
     sys.stderr.write(
@@ -46,7 +49,15 @@ except ImportError:  # pragma: no cover - exercised only on a broken install
     )
     raise
 
-from .conversions import grasp_from_msg, grasp_to_msg, mesh_from_msg, pose_from_msg, subsurface_to_msg
+from .conversions import (
+    ObjectFrameMesh,
+    grasp_from_msg,
+    grasp_to_msg,
+    mesh_from_msg,
+    object_frame_mesh,
+    pose_from_msg,
+    subsurface_to_msg,
+)
 from .markers import result_to_markers, subsurface_marker
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
@@ -95,8 +106,24 @@ PARAMETERS: dict[str, tuple[object, ParameterDescriptor]] = {
     "spin_step_deg": (30.0, _float("constraints: sampling of the spin about the first contact's normal", 1.0, 180.0)),
     "pruning_tolerance_m": (0.0005, _float("pruning: geometry this far below a surface still prunes it", 0.0, 0.05)),
     "seed": (0, _int("random seed of grasp sampling (fixed seed: repeatable answers)", 0, 2**31 - 1)),
-    "debounce_s": (0.05, _float("wait this long after a change before analysing, so bursts coalesce, s", 0.0, 5.0)),
+    "debounce_s": (0.05, _float("after a mesh or parameter change wait this long before analysing, so a burst "
+                                "(a whole scene) lands in one analysis, s; pose updates are analysed at once",
+                                0.0, 5.0)),
+    "marker_simplify_m": (0.001, _float("marker outlines are simplified this much (display only; ~/surfaces is "
+                                        "exact), m", 0.0, 0.05)),
 }
+
+
+@dataclass(eq=False)
+class _Converted:
+    """The messages of one region: its marker (object frame) and mesh (object frame); the GraspableSurface
+    message for the subsurface last published with it."""
+
+    region: object
+    marker: Marker
+    mesh: ObjectFrameMesh
+    subsurface: GraspableSubsurface | None = None
+    message: GraspableSurface | None = None
 
 
 class GraNode(Node):
@@ -111,14 +138,15 @@ class GraNode(Node):
                                  math.radians(self._param("pose_tolerance_deg")),
                                  self._param("pending_pose_timeout_s"))
         self._cache = ClusteringCache()
-        # converted messages per subsurface, kept while its ObjectResult is reused (worker thread only)
-        self._msg_cache: dict[int, tuple[object, object, object]] = {}
+        # converted messages per region, kept while an analysis still uses it (worker thread only)
+        self._msg_cache: dict[tuple[int, str, float], _Converted] = {}
         self._checker: tuple[int, SceneCollisionChecker] | None = None
         self._checker_lock = threading.Lock()
         self._latest: AnalysisResult | None = None  # immutable, swapped atomically under _latest_lock
         self._latest_lock = threading.Lock()
         self._wake = threading.Condition()
         self._dirty = False
+        self._settle = False
         self._stop = False
 
         self._input_errors = self.create_publisher(String, "~/input_errors", 10)
@@ -268,12 +296,14 @@ class GraNode(Node):
             self._reject(f"pose for '{oid}' dropped: no ObjectMesh with that id arrived within "
                          f"{self._scene.pending_timeout:.0f} s")
         if moved:
-            self._request_analysis()
+            self._request_analysis(settle=False)
 
     # ---------------------------------------------------------------- analysis worker
-    def _request_analysis(self) -> None:
+    def _request_analysis(self, settle: bool = True) -> None:
+        """Wake the worker; ``settle``: wait ``debounce_s`` first (meshes come in bursts, poses do not wait)."""
         with self._wake:
             self._dirty = True
+            self._settle = self._settle or settle
             self._wake.notify()
 
     def _work(self) -> None:
@@ -290,9 +320,12 @@ class GraNode(Node):
                 self.get_logger().error(f"analysis failed, last good result kept: {exc!r}")
 
     def _analyse_once(self, previous: AnalysisResult | None) -> AnalysisResult | None:
-        time.sleep(float(self._param("debounce_s")))  # let a burst of messages land in one snapshot
         with self._wake:
-            self._dirty = False  # changes arriving from here on trigger another run: none is lost
+            settle = self._settle
+        if settle:
+            time.sleep(float(self._param("debounce_s")))  # let a burst of meshes land in one snapshot
+        with self._wake:
+            self._dirty = self._settle = False  # changes arriving from here on trigger another run: none is lost
         snapshot = self._scene.snapshot()
         with self._config_lock:
             effectors, params = self._effectors, self._params
@@ -306,13 +339,20 @@ class GraNode(Node):
             f"recomputed {sorted(result.recomputed)}, {result.timings['total'] * 1000:.0f} ms")
         return result
 
-    def _converted(self, s, ee_index: int):
-        """(GraspableSurface, Marker) for a subsurface, converted once while its result object lives."""
-        hit = self._msg_cache.get(id(s))
-        if hit is None or hit[0] is not s:
-            hit = (s, subsurface_to_msg(s), subsurface_marker(s, ee_index))
-            self._msg_cache[id(s)] = hit
-        return hit
+    def _converted(self, s: GraspableSubsurface, ee_index: int, pose: RigidTransform
+                   ) -> tuple[GraspableSurface, Marker]:
+        """(GraspableSurface, Marker) for a subsurface. Both are built once per region (object frame) and only
+        re-posed when the object moves and the analysis kept the region (worker thread only)."""
+        simplify = float(self._param("marker_simplify_m"))
+        key = (id(s.region), s.grasp_mode, simplify)
+        hit = self._msg_cache.get(key)
+        if hit is None or hit.region is not s.region:
+            hit = _Converted(s.region, subsurface_marker(s, ee_index, simplify),
+                             object_frame_mesh(s.triangles, pose))
+            self._msg_cache[key] = hit
+        if hit.subsurface is not s:
+            hit.subsurface, hit.message = s, subsurface_to_msg(s, hit.mesh.in_scene(pose))
+        return hit.message, hit.marker
 
     def _publish(self, result: AnalysisResult) -> None:
         header = Header(frame_id=result.frame_id)
@@ -320,13 +360,17 @@ class GraNode(Node):
         surfaces = GraspableSurfaceArray(header=header, scene_version=result.scene_version,
                                          computation_time=float(result.timings["total"]))
         index = {ee: i for i, ee in enumerate(result.end_effectors)}
-        surfaces.surfaces = [self._converted(s, index[s.end_effector])[1] for s in result.subsurfaces()]
+        live = result.subsurfaces()
+        converted = {id(s): self._converted(s, index[s.end_effector], result.object_poses[s.object_id])
+                     for s in live}
+        surfaces.surfaces = [converted[id(s)][0] for s in live]
         surfaces.object_ids = sorted(result.object_states)
-        markers = result_to_markers(result, header, lambda s, i: self._converted(s, i)[2])
-        live = {id(s) for s in result.subsurfaces()}
-        for key in [k for k in self._msg_cache if k not in live]:
+        markers = result_to_markers(result, header, lambda s, i: converted[id(s)][1])
+        simplify = float(self._param("marker_simplify_m"))
+        keep = {(id(s.region), s.grasp_mode, simplify) for s in live}
+        for key in [k for k in self._msg_cache if k not in keep]:
             del self._msg_cache[key]
-        self._markers_pub.publish(markers)
+        self._markers_pub.publish(markers)  # first: it is what people watch
         self._surfaces_pub.publish(surfaces)
 
     # ---------------------------------------------------------------- service

@@ -178,6 +178,53 @@ def test_incremental_recomputes_only_the_neighbourhood(end_effectors) -> None:
     assert normals_of(full.subsurfaces(GRIPPER, "a")) == normals_of(third.subsurfaces(GRIPPER, "a"))
 
 
+def _same_subsurfaces(x, y) -> bool:
+    """Same subsurfaces (mode, contact, assignment, area) and the same 3-D triangles, to 1e-9 m."""
+    def key(subs):
+        return sorted((s.grasp_mode, s.contact_index, s.assignment_id, round(s.area, 9)) for s in subs)
+
+    def points(subs):
+        pts = np.concatenate([s.triangles.reshape(-1, 3) for s in subs]) if subs else np.empty((0, 3))
+        return pts[np.lexsort(np.round(pts, 7).T)]
+
+    return key(x) == key(y) and points(x).shape == points(y).shape and np.allclose(points(x), points(y), atol=1e-9)
+
+
+def test_slid_object_keeps_its_solution_moved_rigidly_and_equal_to_a_cold_run(end_effectors) -> None:
+    from gra_ros.core.transforms import rpy_to_matrix
+
+    a, b = box_on_table("a", (0.06, 0.06, 0.1)), box_on_table("b", (0.06, 0.08, 0.1), x=0.3)
+    first = analyze(scene(a, b), end_effectors)
+    slide = np.array([0.02, 0.05, 0.0])
+    slid = SceneObject("b", b.mesh, RigidTransform(rpy_to_matrix(0, 0, 0.4), b.pose.translation + slide))
+    second = analyze(scene(a, slid), end_effectors, previous=first)
+    assert second.recomputed == {"b"} and second.resolved == set()  # pruned again, Alg. 2 reused
+    cold = analyze(scene(a, slid), end_effectors)
+    for ee in (e.name for e in end_effectors):
+        assert second.result(ee, "b").subsurfaces is not first.result(ee, "b").subsurfaces
+        assert _same_subsurfaces(second.subsurfaces(ee, "b"), cold.subsurfaces(ee, "b")), ee
+    # b slid against a: both are cut now, so both are solved again, and agree with a cold run
+    against = SceneObject("b", b.mesh, RigidTransform(np.eye(3), [0.06, 0.0, b.pose.translation[2]]))
+    third = analyze(scene(a, against), end_effectors, previous=second)
+    assert third.resolved == {"a", "b"}
+    cold = analyze(scene(a, against), end_effectors)
+    for ee in (e.name for e in end_effectors):
+        for oid in ("a", "b"):
+            assert _same_subsurfaces(third.subsurfaces(ee, oid), cold.subsurfaces(ee, oid)), (ee, oid)
+
+
+def test_changed_parameters_or_end_effectors_invalidate_previous_results(end_effectors) -> None:
+    from gra_ros.core.analysis import GraParameters
+    from gra_ros.core.constraints import ConstraintParameters
+
+    objects = scene(box_on_table("a", (0.06, 0.06, 0.1)))
+    first = analyze(objects, end_effectors[:1])
+    strict = GraParameters(constraints=ConstraintParameters(normal_tolerance=np.deg2rad(2.0)))
+    assert analyze(objects, end_effectors[:1], strict, previous=first).resolved == {"a"}
+    assert analyze(objects, end_effectors[1:], previous=first).resolved == {"a"}
+    assert analyze(objects, end_effectors[:1], previous=first).recomputed == set()
+
+
 def test_unknown_target_raises(end_effectors) -> None:
     with pytest.raises(UnknownObjectError, match="nope"):
         analyze(scene(box_on_table("a", (0.05, 0.05, 0.05))), end_effectors, targets=["nope"])

@@ -39,3 +39,14 @@ def test_installed_package_is_the_one_imported() -> None:
     import gra_ros
 
     assert str(INSTALL) in gra_ros.__file__, gra_ros.__file__
+
+
+def test_gra_yaml_holds_every_parameter_default() -> None:
+    import yaml
+
+    from gra_ros.node import PARAMETERS
+
+    values = yaml.safe_load((REPO / "config" / "gra.yaml").read_text())["gra"]["ros__parameters"]
+    assert set(values) == set(PARAMETERS)
+    for name, (default, _) in PARAMETERS.items():
+        assert values[name] == default, name

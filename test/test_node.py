@@ -45,6 +45,11 @@ def test_scene_in_markers_and_surfaces_out(gra: GraHarness) -> None:
                for m in markers[1:] if m.id == 0}
     assert len(set(colours.values())) == 2
     assert len({(m.ns, m.id) for m in markers[1:]}) == len(markers) - 1  # unique ids per namespace
+    for m in markers[1:]:  # points in the object frame under the object's pose: on the object, above the table
+        p = m.pose.position
+        world = np.array([[q.x, q.y, q.z] for q in m.points]) + np.array([p.x, p.y, p.z])  # boxes are not rotated here
+        x_expected = 0.3 if m.text.startswith("b ") else 0.0
+        assert np.abs(world[:, 0] - x_expected).max() < 0.035 and world[:, 2].min() > 0.0, m.text
 
 
 def test_moved_object_gives_new_version_within_a_second(gra: GraHarness) -> None:

@@ -3,7 +3,10 @@
 ``analyze`` clusters every non-obstacle object (cached by mesh content), prunes the surfaces of the target
 objects against their neighbourhood (Alg. 1) and runs constraint satisfaction (Alg. 2) per end-effector.
 Given the previous result it recomputes only the objects whose neighbourhood changed: a moved object and
-the objects whose (contact-width-grown) bounds touch its old or new place.
+the objects whose (contact-width-grown) bounds touch its old or new place. Of those, an object whose pruned
+surfaces come out the same as before (in its own frame: an object slid across a table, a neighbour the move
+did not reach) keeps its previous constraint-satisfaction result, moved rigidly with the object: Alg. 2 depends
+on the pruned surfaces alone and is covariant with the object's pose.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ from .mcg import EndEffector
 from .pruning import PrunedSurface, prune_object
 from .scene import SceneObject, SceneSnapshot, boxes_overlap
 from .surfaces import GraspableSubsurface
+from .transforms import RigidTransform
 
 DEFAULT_CACHE = ClusteringCache()
 
@@ -31,6 +35,7 @@ class GraParameters:
     clustering: ClusteringParameters = field(default_factory=ClusteringParameters)
     constraints: ConstraintParameters = field(default_factory=ConstraintParameters)
     pruning_tolerance: float = 5e-4  # m: geometry this far below a surface still prunes it (touching objects)
+    same_region_area: float = 1e-10  # m^2: pruned regions differing by less are the same (a 0.1 mm x 1 um sliver)
 
 
 @dataclass(frozen=True, eq=False)
@@ -59,7 +64,11 @@ class AnalysisResult:
     object_states: Mapping[str, tuple]  # object id -> SceneObject.state_key the results were computed for
     object_bounds: Mapping[str, np.ndarray]
     timings: Mapping[str, float]  # s: clustering, pruning, constraints, total
-    recomputed: frozenset[str]  # object ids analysed (not reused) in this run
+    recomputed: frozenset[str]  # object ids pruned again in this run (their results may still be reused, moved)
+    object_poses: Mapping[str, RigidTransform] = MappingProxyType({})
+    effectors: tuple[EndEffector, ...] = ()  # the definitions used (a reloaded file invalidates everything)
+    params: GraParameters | None = None
+    resolved: frozenset[str] = frozenset()  # object ids whose constraints were solved again (not reused)
 
     def subsurfaces(self, end_effector: str | None = None, object_id: str | None = None) -> list[GraspableSubsurface]:
         out: list[GraspableSubsurface] = []
@@ -98,6 +107,23 @@ def _dirty_objects(scene: SceneSnapshot, previous: AnalysisResult | None, margin
     return dirty
 
 
+def _same_pruned(a: Sequence[PrunedSurface], b: Sequence[PrunedSurface], area_tolerance: float) -> bool:
+    """Whether two pruning results of one object are the same surfaces with the same 2-D regions."""
+    if len(a) != len(b):
+        return False
+    for x, y in zip(a, b, strict=True):
+        if x.surface is not y.surface:
+            return False
+        if not x.region.equals_exact(y.region, 1e-9) and x.region.symmetric_difference(y.region).area > area_tolerance:
+            return False
+    return True
+
+
+def _reusable(previous: AnalysisResult | None, end_effectors: Sequence[EndEffector], params: GraParameters) -> bool:
+    return (previous is not None and previous.params == params and len(previous.effectors) == len(end_effectors)
+            and all(a is b for a, b in zip(previous.effectors, end_effectors, strict=True)))
+
+
 def analyze(
     scene: SceneSnapshot,
     end_effectors: Sequence[EndEffector],
@@ -116,12 +142,13 @@ def analyze(
             if oid not in scene.objects:
                 raise UnknownObjectError(f"unknown object id '{oid}'; known: {sorted(scene.objects)}")
     margin = max((e.contact_width for e in end_effectors), default=0.0)
+    if not _reusable(previous, end_effectors, params):
+        previous = None
     dirty = _dirty_objects(scene, previous, margin)
-    if previous is not None and previous.end_effectors != tuple(e.name for e in end_effectors):
-        dirty = set(scene.objects)
     t_cluster = t_prune = t_constraints = 0.0
     results: dict[tuple[str, str], ObjectResult] = {}
     recomputed: set[str] = set()
+    resolved: set[str] = set()
     all_objects: list[SceneObject] = list(scene.objects.values())
     movable = [o for o in all_objects if not o.is_obstacle]
     for effector in end_effectors:
@@ -145,7 +172,15 @@ def analyze(
             pruned = prune_object(obj, surface_sets[oid], all_objects, effector.contact_width,
                                   effector.contact_radius, params.pruning_tolerance)
             t1 = time.perf_counter()
-            subs = satisfy_constraints(oid, obj.pose, pruned, effector, params.constraints)
+            before = previous.objects.get(key) if previous is not None else None
+            if before is not None and oid in previous.object_poses and \
+                    _same_pruned(before.pruned, pruned, params.same_region_area):
+                motion = obj.pose.compose(previous.object_poses[oid].inverse())
+                same_place = previous.object_states.get(oid) == obj.state_key
+                subs = before.subsurfaces if same_place else tuple(s.moved(motion) for s in before.subsurfaces)
+            else:
+                subs = satisfy_constraints(oid, obj.pose, pruned, effector, params.constraints)
+                resolved.add(oid)
             t2 = time.perf_counter()
             t_prune += t1 - t0
             t_constraints += t2 - t1
@@ -159,4 +194,6 @@ def analyze(
         MappingProxyType({oid: o.state_key for oid, o in scene.objects.items()}),
         MappingProxyType({oid: o.bounds for oid, o in scene.objects.items()}),
         MappingProxyType(timings), frozenset(recomputed),
+        MappingProxyType({oid: o.pose for oid, o in scene.objects.items()}), tuple(end_effectors), params,
+        frozenset(resolved),
     )

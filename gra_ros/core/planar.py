@@ -225,13 +225,17 @@ def triangle_areas(tri3d: np.ndarray) -> np.ndarray:
 
 
 def display_triangles(region: BaseGeometry, frame: PlaneFrame, tri2d: np.ndarray, tri3d: np.ndarray,
-                      lift: float = 1e-3) -> np.ndarray:
-    """A light triangulation of a 2-D region for display: constrained Delaunay of the region polygon, each vertex
-    lifted onto the surface's mesh (barycentric on the triangle under it, else the nearest triangle's plane) and
-    raised by ``lift`` along the normal so viewers draw it above the mesh. Not for geometry: use the exact
-    clipped triangles for that."""
+                      lift: float = 1e-3, simplify: float = 0.0) -> np.ndarray:
+    """A light triangulation of a 2-D region for display: constrained Delaunay of the region polygon (its outline
+    simplified by ``simplify`` m first), each vertex lifted onto the surface's mesh (barycentric on the triangle
+    under it, else the nearest triangle's plane) and raised by ``lift`` along the normal so viewers draw it above
+    the mesh. Not for geometry: use the exact clipped triangles for that."""
     if region.is_empty or tri2d.shape[0] == 0:
         return np.empty((0, 3, 3))
+    if simplify > 0:
+        region = region.simplify(simplify)
+        if region.is_empty:
+            return np.empty((0, 3, 3))
     tris = shapely.constrained_delaunay_triangles(region)
     parts = shapely.get_parts(tris)
     if len(parts) == 0:

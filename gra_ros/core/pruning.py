@@ -7,7 +7,9 @@ contact disk so only places where a whole contact fits remain. A broad phase (ob
 boxes, grown by upsilon) keeps the cost to the neighbourhood, not all pairs of the scene.
 
 s' is the raw triangles of every object near s, its own object included (concavities), minus s itself, so a
-strip too narrow to be a surface still blocks a finger.
+strip too narrow to be a surface still blocks a finger. The part cut by the object's own mesh does not depend on
+its pose: it is computed once per surface in the object frame and cached, so a pose update only sweeps the
+neighbours.
 """
 
 from __future__ import annotations
@@ -41,6 +43,31 @@ def _surface_world_bounds(surface: Surface, obj: SceneObject) -> np.ndarray:
     return np.stack([pts.min(axis=0), pts.max(axis=0)])
 
 
+def _depth(s: Surface) -> float:
+    """How far a curved surface dips below its plane (which sits at the surface's mean)."""
+    return max(0.0, -float(s.frame.to_local(s.triangles)[:, :, 2].min()))
+
+
+def self_pruned_region(s: Surface, mesh_triangles: np.ndarray, contact_width: float, tolerance: float
+                       ) -> BaseGeometry:
+    """s's region minus what the rest of its own mesh covers within the contact width (object frame, cached)."""
+    key = ("self_pruned", round(contact_width, 9), round(tolerance, 9))
+    with s.memo_lock:
+        hit = s.memo.get(key)
+    if hit is not None:
+        return hit
+    depth = _depth(s)
+    bounds = np.stack([s.triangles.reshape(-1, 3).min(axis=0), s.triangles.reshape(-1, 3).max(axis=0)])
+    tri_bounds = np.stack([mesh_triangles.min(axis=1), mesh_triangles.max(axis=1)], axis=1)
+    sel = boxes_overlap(bounds, tri_bounds, contact_width + tolerance + depth)
+    sel[s.face_indices] = False
+    shadow = slab_shadow(s.frame.to_local(mesh_triangles[sel]), -(tolerance + depth), contact_width, within=s.reach)
+    region = s.region if shadow.is_empty else s.region.difference(shadow)
+    with s.memo_lock:
+        s.memo[key] = region
+    return region
+
+
 def prune_object(
     target: SceneObject,
     surfaces: SurfaceSet,
@@ -53,33 +80,28 @@ def prune_object(
     if not surfaces.surfaces:
         return ()
     obj_bounds = target.bounds
-    near = [o for o in scene_objects if bool(boxes_overlap(obj_bounds, o.bounds[None], contact_width)[0])]
+    near = [o for o in scene_objects
+            if o.id != target.id and bool(boxes_overlap(obj_bounds, o.bounds[None], contact_width)[0])]
     # triangles of the neighbourhood of the whole object, once; then per surface a finer filter
-    pool_tris, pool_bounds, pool_owner = [], [], []
+    pool_tris, pool_bounds = [], []
     for o in near:
-        sel = boxes_overlap(obj_bounds, o.triangle_bounds, contact_width)
-        idx = np.flatnonzero(sel)
+        idx = np.flatnonzero(boxes_overlap(obj_bounds, o.triangle_bounds, contact_width))
         pool_tris.append(o.world_triangles[idx])
         pool_bounds.append(o.triangle_bounds[idx])
-        pool_owner.append(np.where(o.id == target.id, idx, -1))
     tris = np.concatenate(pool_tris) if pool_tris else np.empty((0, 3, 3))
     tbounds = np.concatenate(pool_bounds) if pool_bounds else np.empty((0, 2, 3))
-    own_face = np.concatenate(pool_owner) if pool_owner else np.empty(0, dtype=np.int64)
 
     out: list[PrunedSurface] = []
     for s in surfaces.surfaces:
         frame = s.frame.transformed(target.pose)
         sb = _surface_world_bounds(s, target)
-        sel = boxes_overlap(sb, tbounds, contact_width)
-        if own_face.size:
-            own = np.zeros(target.mesh.face_count, dtype=bool)
-            own[s.face_indices] = True
-            sel &= ~((own_face >= 0) & own[np.maximum(own_face, 0)])
-        local = frame.to_local(tris[sel])
-        # the plane sits at the surface's mean; a curved surface dips below it by ``depth``
-        depth = max(0.0, -float(s.frame.to_local(s.triangles)[:, :, 2].min()))
-        shadow = slab_shadow(local, -(tolerance + depth), contact_width, within=s.reach)
-        region = s.region if shadow.is_empty else s.region.difference(shadow)
+        depth = _depth(s)
+        region = self_pruned_region(s, target.mesh.triangles, contact_width, tolerance)
+        sel = boxes_overlap(sb, tbounds, contact_width + tolerance + depth)
+        if sel.any():
+            shadow = slab_shadow(frame.to_local(tris[sel]), -(tolerance + depth), contact_width, within=s.reach)
+            if not shadow.is_empty:
+                region = region.difference(shadow)
         removed = s.region.area - region.area
         opened = open_region(region, contact_radius)
         if opened.is_empty or opened.area <= 0:

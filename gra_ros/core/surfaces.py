@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import threading
+from dataclasses import dataclass, field
 from functools import cached_property
 
 import numpy as np
 from shapely.geometry.base import BaseGeometry
 
 from .planar import PlaneFrame
+from .transforms import RigidTransform
 
 
 @dataclass(frozen=True, eq=False)
@@ -28,6 +30,9 @@ class Surface:
     epsilon: float
     triangles: np.ndarray  # (T, 3, 3) object frame
     tri2d: np.ndarray  # (T, 3, 2) in frame
+    # pose-independent results derived from the surface and its own mesh (see pruning.self_pruned_region)
+    memo: dict = field(default_factory=dict, init=False, repr=False)
+    memo_lock: threading.Lock = field(default_factory=threading.Lock, init=False, repr=False)
 
     @cached_property
     def reach(self) -> BaseGeometry:
@@ -79,3 +84,18 @@ class GraspableSubsurface:
     contact_region: BaseGeometry  # 2-D: where the contact centre may go (region eroded by the contact radius)
     surface: Surface | None = None  # the parent surface (object frame)
     frame_triangles: np.ndarray | None = None  # the parent surface's triangles in the scene frame
+
+    def moved(self, motion: RigidTransform) -> GraspableSubsurface:
+        """The same subsurface after its object moved rigidly by ``motion`` (scene frame): 2-D regions are in the
+        surface's own plane frame, which moves with the object, so only the 3-D parts change."""
+        return GraspableSubsurface(
+            self.object_id, self.end_effector, self.grasp_mode, self.contact_index, self.assignment_id,
+            self.surface_index, motion.apply_vectors(self.normal), self.area, _frozen(motion.apply(self.triangles)),
+            self.region, self.frame.transformed(motion), self.contact_region, self.surface,
+            None if self.frame_triangles is None else _frozen(motion.apply(self.frame_triangles)),
+        )
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)
+    return a

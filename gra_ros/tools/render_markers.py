@@ -43,7 +43,7 @@ def render(markers: MarkerArray, objects: dict, poses: dict, output: str, title:
     for m in markers.markers:
         if m.type != Marker.TRIANGLE_LIST or m.action != Marker.ADD or not m.points:
             continue
-        pts = np.array([[p.x, p.y, p.z] for p in m.points]).reshape(-1, 3, 3)
+        pts = pose_from_msg(m.pose).apply(np.array([[p.x, p.y, p.z] for p in m.points])).reshape(-1, 3, 3)
         ax.add_collection3d(Poly3DCollection(pts, facecolor=(m.color.r, m.color.g, m.color.b, 0.9),
                                              edgecolor="none"))
         everything.append(pts.reshape(-1, 3))
