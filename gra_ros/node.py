@@ -121,7 +121,7 @@ class _Converted:
 
     region: object
     marker: Marker
-    mesh: ObjectFrameMesh
+    mesh: ObjectFrameMesh | None = None
     subsurface: GraspableSubsurface | None = None
     message: GraspableSurface | None = None
 
@@ -339,38 +339,46 @@ class GraNode(Node):
             f"recomputed {sorted(result.recomputed)}, {result.timings['total'] * 1000:.0f} ms")
         return result
 
-    def _converted(self, s: GraspableSubsurface, ee_index: int, pose: RigidTransform
-                   ) -> tuple[GraspableSurface, Marker]:
-        """(GraspableSurface, Marker) for a subsurface. Both are built once per region (object frame) and only
-        re-posed when the object moves and the analysis kept the region (worker thread only)."""
+    def _entry(self, s: GraspableSubsurface, ee_index: int) -> _Converted:
+        """The cached messages of a subsurface's region; the marker (object frame) is built once per region."""
         simplify = float(self._param("marker_simplify_m"))
         key = (id(s.region), s.grasp_mode, simplify)
         hit = self._msg_cache.get(key)
         if hit is None or hit.region is not s.region:
-            hit = _Converted(s.region, subsurface_marker(s, ee_index, simplify),
-                             object_frame_mesh(s.triangles, pose))
+            hit = _Converted(s.region, subsurface_marker(s, ee_index, simplify))
             self._msg_cache[key] = hit
+        return hit
+
+    def _surface_message(self, s: GraspableSubsurface, ee_index: int, pose: RigidTransform) -> GraspableSurface:
+        """The typed message of a subsurface: its mesh is kept in the object frame and only re-posed on a move."""
+        hit = self._entry(s, ee_index)
+        if hit.mesh is None:
+            hit.mesh = object_frame_mesh(s.triangles, pose)
         if hit.subsurface is not s:
             hit.subsurface, hit.message = s, subsurface_to_msg(s, hit.mesh.in_scene(pose))
-        return hit.message, hit.marker
+        return hit.message
 
     def _publish(self, result: AnalysisResult) -> None:
         header = Header(frame_id=result.frame_id)
         header.stamp = self.get_clock().now().to_msg()
-        surfaces = GraspableSurfaceArray(header=header, scene_version=result.scene_version,
-                                         computation_time=float(result.timings["total"]))
         index = {ee: i for i, ee in enumerate(result.end_effectors)}
         live = result.subsurfaces()
-        converted = {id(s): self._converted(s, index[s.end_effector], result.object_poses[s.object_id])
-                     for s in live}
-        surfaces.surfaces = [converted[id(s)][0] for s in live]
-        surfaces.object_ids = sorted(result.object_states)
-        markers = result_to_markers(result, header, lambda s, i: converted[id(s)][1])
+        markers = result_to_markers(result, header, lambda s, i: self._entry(s, i).marker)
         simplify = float(self._param("marker_simplify_m"))
         keep = {(id(s.region), s.grasp_mode, simplify) for s in live}
         for key in [k for k in self._msg_cache if k not in keep]:
             del self._msg_cache[key]
         self._markers_pub.publish(markers)  # first: it is what people watch
+        with self._wake:
+            superseded = self._dirty
+        if superseded:  # a newer scene is waiting and its analysis publishes both: skip this large message
+            self.get_logger().debug(f"scene_version {result.scene_version}: ~/surfaces superseded, not published")
+            return
+        surfaces = GraspableSurfaceArray(header=header, scene_version=result.scene_version,
+                                         computation_time=float(result.timings["total"]))
+        surfaces.surfaces = [self._surface_message(s, index[s.end_effector], result.object_poses[s.object_id])
+                             for s in live]
+        surfaces.object_ids = sorted(result.object_states)
         self._surfaces_pub.publish(surfaces)
 
     # ---------------------------------------------------------------- service

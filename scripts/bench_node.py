@@ -3,7 +3,11 @@
 
     scripts/bench_node [--json PATH] [--moves 20] [--calls 20] [--flood-s 60] [--flood-hz 100]
 
-- pose -> markers: publish a 2 cm move of one object, time until the next MarkerArray arrives (p50, p95);
+- pose -> markers: publish a 2 cm move of one object, time until the next MarkerArray arrives (p50, p95); a second
+  series moves an object whose move changes a neighbour's cut (--cut-object), so that neighbour is solved again;
+  the outputs are subscribed raw (serialized), so the times are arrival times, not this Python client's
+  deserialisation (RViz deserialises in C++); the Python deserialisation time of one MarkerArray is reported
+  beside;
 - service: select_end_effector on a target with N = 500 (p50, p95);
 - flood: poses at 100 Hz for 60 s (the object walks half a circle, ending 6 cm from its start); afterwards: is the
   final pose in the outputs, did a backlog build up (settling after the flood slower than two output cycles),
@@ -36,6 +40,23 @@ def rss_mib(pid: int) -> float:
     return float("nan")
 
 
+class LazySurfaces:
+    """A GraspableSurfaceArray received serialized, deserialised on first use (it is large)."""
+
+    def __init__(self, raw: bytes) -> None:
+        self.raw = raw
+        self._msg = None
+
+    def __getattr__(self, name: str):
+        if self._msg is None:
+            from rclpy.serialization import deserialize_message
+
+            from gra_ros_interfaces.msg import GraspableSurfaceArray
+
+            self._msg = deserialize_message(self.raw, GraspableSurfaceArray)
+        return getattr(self._msg, name)
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--json")
@@ -45,6 +66,8 @@ def main() -> int:
     parser.add_argument("--flood-hz", type=float, default=100.0)
     parser.add_argument("--object", default="gelatin_box")
     parser.add_argument("--target", default="cracker_box")
+    parser.add_argument("--cut-object", default="spacer_block",
+                        help="moved 1 cm along x in the second series (3 mm from the cracker box in the default scene)")
     args = parser.parse_args()
 
     import rclpy
@@ -70,18 +93,20 @@ def main() -> int:
     latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
     lock = threading.Lock()
     marker_times: list[float] = []
-    surfaces: list[tuple[float, GraspableSurfaceArray]] = []
+    marker_bytes: list[bytes] = []
+    surfaces: list[tuple[float, LazySurfaces]] = []
 
-    def on_markers(_msg: MarkerArray) -> None:
+    def on_markers(raw: bytes) -> None:
         with lock:
             marker_times.append(time.monotonic())
+            marker_bytes[:] = [raw]
 
-    def on_surfaces(msg: GraspableSurfaceArray) -> None:
+    def on_surfaces(raw: bytes) -> None:
         with lock:
-            surfaces.append((time.monotonic(), msg))
+            surfaces.append((time.monotonic(), LazySurfaces(raw)))
 
-    node.create_subscription(MarkerArray, "/gra/graspable_surfaces", on_markers, latched)
-    node.create_subscription(GraspableSurfaceArray, "/gra/surfaces", on_surfaces, latched)
+    node.create_subscription(MarkerArray, "/gra/graspable_surfaces", on_markers, latched, raw=True)
+    node.create_subscription(GraspableSurfaceArray, "/gra/surfaces", on_surfaces, latched, raw=True)
     poses_pub = node.create_publisher(ObjectPoses, "/object_poses", 10)
     client = node.create_client(SelectEndEffector, "/gra/select_end_effector")
     executor = SingleThreadedExecutor()
@@ -114,25 +139,44 @@ def main() -> int:
         t0 = time.monotonic()
         if not wait(lambda: surfaces and set(scene.objects) <= set(surfaces[-1][1].object_ids), 600):
             raise SystemExit("the node did not analyse the default scene")
-        cold = surfaces[-1][1].computation_time
+        reference = surfaces[-1][1]
+        cold = reference.computation_time
         print(f"cold analysis of the default scene: {cold:.2f} s (first output after {time.monotonic() - t0:.1f} s)")
         rss_start = rss_mib(proc.pid)
         obj = scene.objects[args.object]
         base, q = obj.pose.translation.copy(), obj.pose.quaternion
 
-        latencies = []
-        for i in range(args.moves):
-            with lock:
-                n_before = len(marker_times)
-            offset = np.array([0.02 if i % 2 == 0 else 0.0, 0.0, 0.0])
-            t_pub = time.monotonic()
-            publish(args.object, base + offset, q)
-            if not wait(lambda n=n_before: len(marker_times) > n, 60):
-                raise SystemExit("no MarkerArray after a pose update")
-            latencies.append(marker_times[-1] - t_pub)
-            time.sleep(0.1)
+        def move_series(oid: str, step: float) -> list[float]:
+            o = scene.objects[oid]
+            start, rot = o.pose.translation.copy(), o.pose.quaternion
+            times = []
+            for i in range(args.moves):
+                with lock:
+                    n_before = len(marker_times)
+                offset = np.array([step if i % 2 == 0 else 0.0, 0.0, 0.0])
+                t_pub = time.monotonic()
+                publish(oid, start + offset, rot)
+                if not wait(lambda n=n_before: len(marker_times) > n, 60):
+                    raise SystemExit("no MarkerArray after a pose update")
+                times.append(marker_times[-1] - t_pub)
+                time.sleep(0.1)
+            return times
+
+        latencies = move_series(args.object, 0.02)
         out["pose_to_markers_p50_s"] = float(np.percentile(latencies, 50))
         out["pose_to_markers_p95_s"] = float(np.percentile(latencies, 95))
+        cut = move_series(args.cut_object, 0.01)
+        out["pose_to_markers_cut_p50_s"] = float(np.percentile(cut, 50))
+        out["pose_to_markers_cut_p95_s"] = float(np.percentile(cut, 95))
+        from rclpy.serialization import deserialize_message
+
+        with lock:
+            raw = marker_bytes[0]
+        t_de = time.perf_counter()
+        n_markers = len(deserialize_message(raw, MarkerArray).markers)
+        out["markers_python_deserialize_s"] = time.perf_counter() - t_de
+        out["markers_bytes"] = len(raw)
+        out["markers_count"] = n_markers
 
         assert client.wait_for_service(timeout_sec=30)
         service = []
@@ -168,12 +212,7 @@ def main() -> int:
             arrivals = [t for t, _ in surfaces[n_flood_start:]]
         cycles = np.diff(arrivals) if len(arrivals) > 1 else np.array([latencies[-1]])
         expected_shift = final - base
-        reference = None
-        with lock:
-            for _, m in surfaces:
-                if m.scene_version <= surfaces[0][1].scene_version:
-                    reference = m
-        ref_centroid = centroid(reference, args.object)
+        ref_centroid = centroid(reference, args.object)  # the object at its base pose
 
         def reflected() -> bool:
             c = centroid(surfaces[-1][1], args.object)
@@ -207,6 +246,10 @@ def main() -> int:
     print(f"{'metric':28} {'value':>10}  target")
     print(f"{'pose -> markers p50 s':28} {out['pose_to_markers_p50_s']:>10.3f}")
     print(f"{'pose -> markers p95 s':28} {out['pose_to_markers_p95_s']:>10.3f}  <= 0.100")
+    print(f"{'  neighbour re-cut p50 / p95':28} {out['pose_to_markers_cut_p50_s']:>10.3f}  "
+          f"{out['pose_to_markers_cut_p95_s']:.3f} ({args.cut_object} moved 1 cm: its neighbour is solved again)")
+    print(f"{'  MarkerArray size':28} {out['markers_bytes'] / 1e6:>10.2f}  MB, {out['markers_count']} markers, "
+          f"Python deserialisation {out['markers_python_deserialize_s']:.3f} s (not in the latencies)")
     print(f"{'service p50 s (N=500)':28} {out['service_p50_s']:>10.3f}")
     print(f"{'service p95 s (N=500)':28} {out['service_p95_s']:>10.3f}  <= 0.200")
     f = out["flood"]

@@ -19,7 +19,7 @@ from typing import Iterable, Mapping, Sequence
 import numpy as np
 
 from .clustering import ClusteringCache, ClusteringParameters
-from .constraints import ConstraintParameters, satisfy_constraints
+from .constraints import ConstraintParameters, SolveMemo, satisfy_constraints
 from .errors import UnknownObjectError
 from .mcg import EndEffector
 from .pruning import PrunedSurface, prune_object
@@ -47,6 +47,7 @@ class ObjectResult:
     surface_count: int  # surfaces after clustering
     pruned: tuple[PrunedSurface, ...]
     subsurfaces: tuple[GraspableSubsurface, ...]
+    memo: SolveMemo | None = None  # what Alg. 2 computed here, for an incremental run on the same pose
 
     @property
     def graspable_area(self) -> float:
@@ -107,16 +108,26 @@ def _dirty_objects(scene: SceneSnapshot, previous: AnalysisResult | None, margin
     return dirty
 
 
+def _same_region(x: PrunedSurface, y: PrunedSurface, area_tolerance: float) -> bool:
+    return x.surface is y.surface and (x.region.equals_exact(y.region, 1e-9)
+                                       or x.region.symmetric_difference(y.region).area <= area_tolerance)
+
+
 def _same_pruned(a: Sequence[PrunedSurface], b: Sequence[PrunedSurface], area_tolerance: float) -> bool:
     """Whether two pruning results of one object are the same surfaces with the same 2-D regions."""
-    if len(a) != len(b):
-        return False
-    for x, y in zip(a, b, strict=True):
-        if x.surface is not y.surface:
-            return False
-        if not x.region.equals_exact(y.region, 1e-9) and x.region.symmetric_difference(y.region).area > area_tolerance:
-            return False
-    return True
+    return len(a) == len(b) and all(_same_region(x, y, area_tolerance) for x, y in zip(a, b, strict=True))
+
+
+def _keep_unchanged(before: Sequence[PrunedSurface], now: Sequence[PrunedSurface], area_tolerance: float
+                    ) -> tuple[PrunedSurface, ...]:
+    """``now`` with every surface whose pruned region did not change replaced by its previous object (same pose):
+    Alg. 2's memo recognises unchanged surfaces by identity."""
+    old = {id(p.surface): p for p in before}
+    out = []
+    for p in now:
+        prev = old.get(id(p.surface))
+        out.append(prev if prev is not None and _same_region(prev, p, area_tolerance) else p)
+    return tuple(out)
 
 
 def _reusable(previous: AnalysisResult | None, end_effectors: Sequence[EndEffector], params: GraParameters) -> bool:
@@ -173,18 +184,25 @@ def analyze(
                                   effector.contact_radius, params.pruning_tolerance)
             t1 = time.perf_counter()
             before = previous.objects.get(key) if previous is not None else None
+            same_place = previous is not None and previous.object_states.get(oid) == obj.state_key
+            memo = None
+            if before is not None and same_place:
+                pruned = _keep_unchanged(before.pruned, pruned, params.same_region_area)
+                memo = before.memo
             if before is not None and oid in previous.object_poses and \
                     _same_pruned(before.pruned, pruned, params.same_region_area):
-                motion = obj.pose.compose(previous.object_poses[oid].inverse())
-                same_place = previous.object_states.get(oid) == obj.state_key
-                subs = before.subsurfaces if same_place else tuple(s.moved(motion) for s in before.subsurfaces)
+                if same_place:
+                    subs = before.subsurfaces
+                else:
+                    motion = obj.pose.compose(previous.object_poses[oid].inverse())
+                    subs, memo = tuple(s.moved(motion) for s in before.subsurfaces), None
             else:
-                subs = satisfy_constraints(oid, obj.pose, pruned, effector, params.constraints)
+                subs, memo = satisfy_constraints(oid, obj.pose, pruned, effector, params.constraints, memo)
                 resolved.add(oid)
             t2 = time.perf_counter()
             t_prune += t1 - t0
             t_constraints += t2 - t1
-            results[key] = ObjectResult(oid, effector.name, len(surface_sets[oid].surfaces), pruned, subs)
+            results[key] = ObjectResult(oid, effector.name, len(surface_sets[oid].surfaces), pruned, subs, memo)
     timings = {
         "clustering": t_cluster, "pruning": t_prune, "constraints": t_constraints,
         "total": time.perf_counter() - t_start,

@@ -17,7 +17,7 @@ sweep direction (an affine map of the plane).
 from __future__ import annotations
 
 import itertools
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Sequence
 
 import numpy as np
@@ -44,6 +44,24 @@ class ConstraintParameters:
     max_assignments: int = 5000  # per object, end-effector and mode
     rotations_per_assignment: int = 6  # best-aligned hand rotations refined per contact->surface assignment
     passes: int = 2
+
+
+@dataclass(eq=False)
+class SolveMemo:
+    """What one object's Alg. 2 computed, for the next run on the same object at the same pose: the MATCH
+    candidates (they depend on the parent surfaces and the pose, not on the pruned regions), each assignment's
+    refined regions (they depend only on its own pruned surfaces) and the clipped triangles. A neighbour that
+    cuts one face then re-solves only the assignments that use that face."""
+
+    context: tuple
+    match: dict = field(default_factory=dict)
+    mappings: dict = field(default_factory=dict)
+    clipped: dict = field(default_factory=dict)
+
+
+def _context(pose: RigidTransform, pruned: Sequence[PrunedSurface], delta: float, radius: float,
+             params: ConstraintParameters) -> tuple:
+    return (np.round(pose.matrix, 12).tobytes(), tuple(p.surface for p in pruned), delta, radius, params)
 
 
 def sweep_onto(
@@ -264,18 +282,37 @@ def _mcg_signature(mode: GraspMode) -> tuple:
 
 
 def _solve_mode(mode: GraspMode, pruned: Sequence[PrunedSurface], radius: float, delta: float,
-                params: ConstraintParameters) -> dict[tuple[int, ...], list[BaseGeometry]]:
+                params: ConstraintParameters, old: SolveMemo | None = None, new: SolveMemo | None = None,
+                ) -> dict[tuple[int, ...], list[BaseGeometry]]:
     """Each feasible assignment's per-contact regions, the union over its refined rotations."""
+    signature = _mcg_signature(mode)
+    candidates = old.match.get(signature) if old is not None else None
+    if candidates is None:
+        candidates = _match(mode, pruned, delta, params)
+    if new is not None:
+        new.match[signature] = candidates
+    by_mapping: dict[tuple[int, ...], list[_Candidate]] = {}
+    for cand in candidates:
+        by_mapping.setdefault(cand.mapping, []).append(cand)
     merged: dict[tuple[int, ...], list[BaseGeometry]] = {}
     sweeps: dict = {}
-    for cand in _match(mode, pruned, delta, params):
-        regions = _refine(mode, cand, pruned, radius, params, sweeps)
-        if regions is None:
-            continue
-        have = merged.get(cand.mapping)
-        if have is not None:
-            regions = [a.union(b) for a, b in zip(have, regions, strict=True)]
-        merged[cand.mapping] = regions
+    for mapping, cands in by_mapping.items():
+        key = (signature, mapping, tuple(pruned[i] for i in mapping))  # the PrunedSurface objects themselves
+        if old is not None and key in old.mappings:
+            regions_or_none = old.mappings[key]
+        else:
+            regions_or_none = None
+            for cand in cands:
+                regions = _refine(mode, cand, pruned, radius, params, sweeps)
+                if regions is None:
+                    continue
+                if regions_or_none is not None:
+                    regions = [a.union(b) for a, b in zip(regions_or_none, regions, strict=True)]
+                regions_or_none = regions
+        if new is not None:
+            new.mappings[key] = regions_or_none
+        if regions_or_none is not None:
+            merged[mapping] = regions_or_none
     return merged
 
 
@@ -285,29 +322,46 @@ def satisfy_constraints(
     pruned: Sequence[PrunedSurface],
     effector: EndEffector,
     params: ConstraintParameters,
-) -> tuple[GraspableSubsurface, ...]:
-    """Alg. 2 for one object and one end-effector: every mode's graspable subsurfaces, grouped by assignment."""
-    if not pruned:
-        return ()
+    memo: SolveMemo | None = None,
+) -> tuple[tuple[GraspableSubsurface, ...], SolveMemo]:
+    """Alg. 2 for one object and one end-effector: every mode's graspable subsurfaces, grouped by assignment.
+
+    ``memo``: the previous run's on this object; reused where it still applies (same pose and parent surfaces;
+    per assignment, the same pruned surface objects). Returns the subsurfaces and this run's memo.
+    """
     delta = effector.tolerance(params.normal_tolerance)
+    context = _context(pose, pruned, delta, effector.contact_radius, params)
+    old = memo if memo is not None and memo.context == context else None
+    new = SolveMemo(context)
+    if not pruned:
+        return (), new
     out: list[GraspableSubsurface] = []
     solved: dict[tuple, dict[tuple[int, ...], list[BaseGeometry]]] = {}
     for mode in effector.modes:
         signature = _mcg_signature(mode)
         if signature not in solved:  # modes that differ only in their collision model share one solve
-            solved[signature] = _solve_mode(mode, pruned, effector.contact_radius, delta, params)
+            solved[signature] = _solve_mode(mode, pruned, effector.contact_radius, delta, params, old, new)
         merged = solved[signature]
         for assignment_id, mapping in enumerate(sorted(merged)):
             for ci, (s_idx, region) in enumerate(zip(mapping, merged[mapping], strict=False)):
                 p = pruned[s_idx]
-                parent = pose.apply(p.surface.triangles)
-                tris = clip_triangles_to_region(p.surface.tri2d, parent, region, p.surface.polygons)
+                clip_key = (p, region)
+                found = old.clipped.get(clip_key) if old is not None else None
+                if found is None:
+                    found = new.clipped.get(clip_key)
+                if found is None:
+                    parent = pose.apply(p.surface.triangles)
+                    tris = clip_triangles_to_region(p.surface.tri2d, parent, region, p.surface.polygons)
+                    tris.setflags(write=False)
+                    parent.setflags(write=False)
+                    found = (tris, parent, float(triangle_areas(tris).sum()),
+                             region.buffer(-effector.contact_radius, quad_segs=4))
+                new.clipped[clip_key] = found
+                tris, parent, area, contact_region = found
                 if tris.shape[0] == 0:
                     continue
-                tris.setflags(write=False)
                 out.append(GraspableSubsurface(
                     object_id, effector.name, mode.name, ci, assignment_id, p.surface.index, p.normal,
-                    float(triangle_areas(tris).sum()), tris, region, p.frame,
-                    region.buffer(-effector.contact_radius, quad_segs=4), p.surface, parent,
+                    area, tris, region, p.frame, contact_region, p.surface, parent,
                 ))
-    return tuple(out)
+    return tuple(out), new

@@ -23,9 +23,10 @@ GRID = 1e-6  # m: 2-D results computed from scene-frame data are snapped to this
 
 
 def snap(geom: BaseGeometry) -> BaseGeometry:
-    """Snap to a 1 um grid. Regions computed through the scene frame carry 1e-16 noise that a rigid motion of the
-    scene changes; simplification would amplify it. Snapped, the same scene at another pose gives the same input."""
-    return geom if geom.is_empty else shapely.set_precision(geom, GRID)
+    """Snap to a 1 um grid and normalise (canonical ring order and start). Regions computed through the scene frame
+    carry 1e-16 noise that a rigid motion of the scene changes, and simplification depends on where a ring starts;
+    snapped and normalised, equal regions are equal representations and give equal results downstream."""
+    return geom if geom.is_empty else shapely.normalize(shapely.set_precision(geom, GRID))
 
 
 @dataclass(frozen=True, eq=False)
