@@ -16,7 +16,7 @@ import numpy as np
 from .mcg import EndEffector, GraspMode
 from .mesh import TriangleMesh
 from .scene import SceneSnapshot
-from .transforms import RigidTransform
+from .transforms import RigidTransform, cross3
 
 _BVH_CACHE: dict[str, fcl.BVHModel] = {}
 _BVH_LOCK = threading.Lock()
@@ -64,8 +64,8 @@ def place_boxes(
         y = -pad_normals[b.attached_to]
         z = approach - (approach @ y) * y
         nz = float(np.linalg.norm(z))
-        z = z / nz if nz > 1e-9 else np.cross(y, pose.rotation[:, 0])
-        x = np.cross(y, z)
+        z = z / nz if nz > 1e-9 else cross3(y, pose.rotation[:, 0])
+        x = cross3(y, z)
         rot = np.stack([x, y, z], axis=1)
         origin = contacts[b.attached_to] + y * effector.finger_clearance
         out.append(PlacedBox(b.name, b.size, rot, origin + rot @ b.center))

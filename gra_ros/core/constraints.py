@@ -29,7 +29,7 @@ from .mcg import EndEffector, GraspMode
 from .planar import EMPTY, PlaneFrame, clip_triangles_to_region, open_region, snap, triangle_areas
 from .pruning import PrunedSurface
 from .surfaces import GraspableSubsurface
-from .transforms import RigidTransform, rotation_about_axis
+from .transforms import RigidTransform, cross3, rotation_about_axis
 
 
 @dataclass(frozen=True)
@@ -108,7 +108,7 @@ def sweep_onto(
 
 def _perpendicular(v: np.ndarray) -> np.ndarray:
     helper = np.array([1.0, 0.0, 0.0]) if abs(v[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    p = np.cross(helper, v)
+    p = cross3(helper, v)
     return p / np.linalg.norm(p)
 
 
@@ -117,18 +117,18 @@ def align_contact(contact_normal: np.ndarray, surface_frame: PlaneFrame) -> np.n
     own plane frame (which moves with its object), so results are covariant with the scene's pose."""
     z_h = contact_normal / np.linalg.norm(contact_normal)
     x_h = _perpendicular(z_h)
-    hand = np.stack([x_h, np.cross(z_h, x_h), z_h], axis=1)
+    hand = np.stack([x_h, cross3(z_h, x_h), z_h], axis=1)
     z_t = -surface_frame.normal
     x_t = surface_frame.axes[0] - (surface_frame.axes[0] @ z_t) * z_t
     x_t /= np.linalg.norm(x_t)
-    target = np.stack([x_t, np.cross(z_t, x_t), z_t], axis=1)
+    target = np.stack([x_t, cross3(z_t, x_t), z_t], axis=1)
     return target @ hand.T
 
 
 def _angles(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Angles between each row of ``a`` and each row of ``b`` (unit vectors), as atan2(|a x b|, a . b): unlike
     arccos it stays accurate near 0, so a rigid motion of the scene cannot reorder near-equal candidates."""
-    cross = np.linalg.norm(np.cross(a[:, None, :], b[None, :, :]), axis=-1)
+    cross = np.linalg.norm(cross3(a[:, None, :], b[None, :, :]), axis=-1)
     return np.round(np.arctan2(cross, a @ b.T), 9)
 
 

@@ -26,7 +26,7 @@ from .constraints import _contact_pose, align_contact
 from .mcg import EndEffector, GraspMode
 from .scene import SceneObject
 from .surfaces import GraspableSubsurface
-from .transforms import RigidTransform, rotation_about_axis
+from .transforms import RigidTransform, cross3, rotation_about_axis
 
 
 @dataclass(frozen=True, eq=False)
@@ -68,13 +68,13 @@ def ray_hits(origins: np.ndarray, direction: np.ndarray, triangles: np.ndarray) 
     """Möller-Trumbore for rays (R, 3) sharing ``direction`` against triangles (T, 3, 3): distances (R, T), inf
     where missed (hits behind the origin count as misses)."""
     v0, e1, e2 = triangles[:, 0], triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0]
-    p = np.cross(direction, e2)
+    p = cross3(direction, e2)
     det = np.einsum("ij,ij->i", e1, p)
     ok = np.abs(det) > 1e-14
     inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
     s = origins[:, None, :] - v0[None]
     u = np.einsum("rtj,tj->rt", s, p) * inv
-    q = np.cross(s, e1[None])
+    q = cross3(s, e1[None])
     v = np.einsum("j,rtj->rt", direction, q) * inv
     t = np.einsum("rtj,tj->rt", q, e2) * inv
     hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 1e-9)
@@ -82,7 +82,7 @@ def ray_hits(origins: np.ndarray, direction: np.ndarray, triangles: np.ndarray) 
 
 
 def _tri_normals(tris: np.ndarray) -> np.ndarray:
-    n = np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
+    n = cross3(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
     return n / np.linalg.norm(n, axis=1, keepdims=True)
 
 
@@ -101,11 +101,16 @@ def _aperture(contacts: np.ndarray) -> float:
     return float(d.max())
 
 
-def _sample_on(sub: GraspableSubsurface, rng: np.random.Generator, tries: int = 8) -> np.ndarray | None:
+def _triangle_weights(tris: np.ndarray) -> np.ndarray:
+    return np.linalg.norm(cross3(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0]), axis=1)
+
+
+def _sample_on(sub: GraspableSubsurface, rng: np.random.Generator, tries: int = 8,
+               areas: np.ndarray | None = None) -> np.ndarray | None:
     """A point on the subsurface where the whole contact disk fits (uniform by area, rejection on the eroded
-    region)."""
-    areas = np.linalg.norm(np.cross(sub.triangles[:, 1] - sub.triangles[:, 0],
-                                    sub.triangles[:, 2] - sub.triangles[:, 0]), axis=1)
+    region). ``areas``: its triangles' (doubled) areas, when the caller keeps them."""
+    if areas is None:
+        areas = _triangle_weights(sub.triangles)
     if sub.contact_region.is_empty or areas.sum() <= 0:
         return None
     for _ in range(tries):
@@ -120,41 +125,57 @@ def _sample_on(sub: GraspableSubsurface, rng: np.random.Generator, tries: int = 
     return None
 
 
+def _first_hits(origin: np.ndarray, directions: np.ndarray, triangles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Möller-Trumbore from one origin along each of R directions against T triangles: for each direction the
+    nearest hit's distance (inf when none) and triangle index."""
+    v0, e1, e2 = triangles[:, 0], triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0]
+    p = cross3(directions[:, None, :], e2[None])  # (R, T, 3)
+    det = np.einsum("rtj,tj->rt", p, e1)
+    ok = np.abs(det) > 1e-14
+    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+    s = origin[None] - v0  # (T, 3)
+    u = np.einsum("rtj,tj->rt", p, s) * inv
+    q = cross3(s, e1)  # (T, 3): independent of the direction
+    v = (directions @ q.T) * inv
+    t = np.einsum("tj,tj->t", q, e2)[None] * inv
+    dist = np.where(ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 1e-9), t, np.inf)
+    best = dist.argmin(axis=1)
+    return dist[np.arange(len(directions)), best], best
+
+
 def _close_fingers(
-    mode: GraspMode, rot: np.ndarray, anchor_index: int, anchor: np.ndarray, delta: float,
+    mode: GraspMode, rots: np.ndarray, anchor_index: int, anchor: np.ndarray, delta: float,
     targets: Sequence[np.ndarray],
-) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-    """Other contacts fixed by the MCG: from the anchored contact, along each MCG direction, the first point on
-    that contact's target triangles within the edge's distance range and with an opposing normal."""
-    k = len(mode.contacts)
+) -> list[tuple[np.ndarray, np.ndarray, np.ndarray] | None]:
+    """Other contacts fixed by the MCG, for each of R hand rotations at once: from the anchored contact, along
+    each MCG direction, the first point on that contact's target triangles within the edge's distance range and
+    with an opposing normal. Per rotation (contacts, pads, normals), or None when some contact finds no place."""
+    k, r = len(mode.contacts), len(rots)
     local = [_contact_pose(mode, j, 0.0) for j in range(k)]
-    contacts = np.zeros((k, 3))
-    pads = np.array([rot @ n for _, n in local])
-    normals = np.zeros((k, 3))
-    contacts[anchor_index] = anchor
+    pads = np.einsum("rab,jb->rja", rots, np.array([n for _, n in local]))  # (R, k, 3)
+    contacts = np.zeros((r, k, 3))
+    normals = np.zeros((r, k, 3))
+    contacts[:, anchor_index] = anchor
+    ok = np.ones(r, dtype=bool)
     for j in range(k):
         if j == anchor_index:
             continue
-        d = rot @ (local[j][0] - local[anchor_index][0])
-        nd = float(np.linalg.norm(d))
-        if nd < 1e-9:
-            return None
-        direction = d / nd
+        offset = local[j][0] - local[anchor_index][0]
+        norm = float(np.linalg.norm(offset))
         tris = targets[j]
-        if tris.shape[0] == 0:
-            return None
-        dist, _ = ray_hits(anchor[None], direction, tris)
-        best = int(np.argmin(dist[0]))
-        t = float(dist[0, best])
+        if norm < 1e-9 or tris.shape[0] == 0:
+            return [None] * r
+        directions = rots @ (offset / norm)  # (R, 3)
+        t, best = _first_hits(anchor, directions, tris)
         edge = mode.edge(anchor_index, j)
-        if not np.isfinite(t) or (edge is not None and not edge.min_distance <= t <= edge.max_distance):
-            return None
-        n = _tri_normals(tris[best:best + 1])[0]
-        if np.arccos(np.clip(-pads[j] @ n, -1, 1)) > delta:
-            return None
-        contacts[j] = anchor + t * direction
-        normals[j] = n
-    return contacts, pads, normals
+        ok &= np.isfinite(t)
+        if edge is not None:
+            ok &= (t >= edge.min_distance) & (t <= edge.max_distance)
+        n = _tri_normals(tris[best])
+        ok &= np.arccos(np.clip(-np.einsum("ri,ri->r", pads[:, j], n), -1, 1)) <= delta
+        contacts[:, j] = anchor + np.where(np.isfinite(t), t, 0.0)[:, None] * directions
+        normals[:, j] = n
+    return [(contacts[i], pads[i], normals[i]) if ok[i] else None for i in range(r)]
 
 
 def generate_grasps(
@@ -176,12 +197,14 @@ def generate_grasps(
     for s in subs:
         by_assignment.setdefault((s.grasp_mode, s.assignment_id), {})[s.contact_index] = s
     weights = np.array([s.area for s in subs])
+    triangle_weights = [_triangle_weights(s.triangles) for s in subs]
     steps = max(1, round(2 * np.pi / theta))
     misses = 0
     while evaluated < n_samples and misses < 50 * n_samples:
-        sub = subs[rng.choice(len(subs), p=weights / weights.sum())]
+        pick = rng.choice(len(subs), p=weights / weights.sum())
+        sub = subs[pick]
         mode = effector.mode(sub.grasp_mode)
-        point = _sample_on(sub, rng)
+        point = _sample_on(sub, rng, areas=triangle_weights[pick])
         if point is None:
             misses += 1
             continue
@@ -189,11 +212,10 @@ def generate_grasps(
         targets = [group[j].triangles if j in group else np.empty((0, 3, 3)) for j in range(len(mode.contacts))]
         base = align_contact(mode.contacts[sub.contact_index].normal, sub.frame)
         phase = rng.random() * 2 * np.pi
-        for step in range(steps):
-            if evaluated >= n_samples:
-                break
-            rot = rotation_about_axis(sub.normal, phase + step * theta) @ base
-            closed = _close_fingers(mode, rot, sub.contact_index, point, delta, targets)
+        count = min(steps, n_samples - evaluated)
+        rots = np.array([rotation_about_axis(sub.normal, phase + step * theta) @ base for step in range(count)])
+        for rot, closed in zip(rots, _close_fingers(mode, rots, sub.contact_index, point, delta, targets),
+                               strict=True):
             evaluated += 1
             if closed is None:
                 continue

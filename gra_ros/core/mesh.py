@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import EmptyMeshError, FaceIndexError, MeshShapeError, NonFiniteVertexError, TooManyFacesError
-from .transforms import RigidTransform
+from .transforms import RigidTransform, cross3
 
 DEFAULT_MAX_FACES = 2_000_000
 DEGENERATE_AREA = 1e-14  # m^2; faces at or below this are masked out
@@ -36,7 +36,7 @@ class TriangleMesh:
     @cached_property
     def _cross(self) -> np.ndarray:
         t = self.triangles
-        return np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+        return cross3(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
 
     @cached_property
     def face_areas(self) -> np.ndarray:
@@ -117,7 +117,7 @@ def mesh_from_arrays(vertices: object, faces: object, max_faces: int = DEFAULT_M
             f"(first: face {first} = {f[first].tolist()})"
         )
     tri = v[f]
-    areas = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    areas = 0.5 * np.linalg.norm(cross3(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
     repeated = (f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 0] == f[:, 2])
     keep = (areas > DEGENERATE_AREA) & ~repeated
     if not keep.any():

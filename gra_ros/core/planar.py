@@ -14,7 +14,7 @@ import numpy as np
 import shapely
 from shapely.geometry.base import BaseGeometry
 
-from .transforms import RigidTransform
+from .transforms import RigidTransform, cross3
 
 EMPTY = shapely.Polygon()
 MIN_PIECE_AREA = 1e-12  # m^2, 2-D pieces smaller than this are numerical dust
@@ -41,9 +41,9 @@ class PlaneFrame:
         n = np.asarray(normal, dtype=np.float64)
         n = n / np.linalg.norm(n)
         helper = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-        u = np.cross(helper, n)
+        u = cross3(helper, n)
         u /= np.linalg.norm(u)
-        v = np.cross(n, u)
+        v = cross3(n, u)
         return PlaneFrame(np.asarray(origin, dtype=np.float64), np.stack([u, v, n]))
 
     @property
@@ -211,8 +211,8 @@ def clip_triangles_to_region(
                 + lam[..., 1:2] * (c3 - a3)[:, None, :]
             )
             # the triangulation's winding is arbitrary: give each piece its source triangle's orientation
-            src_n = np.cross(b3 - a3, c3 - a3)
-            new_n = np.cross(lifted[:, 1] - lifted[:, 0], lifted[:, 2] - lifted[:, 0])
+            src_n = cross3(b3 - a3, c3 - a3)
+            new_n = cross3(lifted[:, 1] - lifted[:, 0], lifted[:, 2] - lifted[:, 0])
             flip = np.einsum("ij,ij->i", src_n, new_n) < 0
             lifted[flip] = lifted[flip][:, ::-1]
             out.append(lifted)
@@ -222,7 +222,7 @@ def clip_triangles_to_region(
 def triangle_areas(tri3d: np.ndarray) -> np.ndarray:
     if tri3d.shape[0] == 0:
         return np.zeros(0)
-    return 0.5 * np.linalg.norm(np.cross(tri3d[:, 1] - tri3d[:, 0], tri3d[:, 2] - tri3d[:, 0]), axis=1)
+    return 0.5 * np.linalg.norm(cross3(tri3d[:, 1] - tri3d[:, 0], tri3d[:, 2] - tri3d[:, 0]), axis=1)
 
 
 def display_triangles(region: BaseGeometry, frame: PlaneFrame, tri2d: np.ndarray, tri3d: np.ndarray,

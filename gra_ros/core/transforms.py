@@ -16,6 +16,16 @@ def _readonly(a: np.ndarray) -> np.ndarray:
     return a
 
 
+def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross product over the last axis (length 3), broadcasting; several times faster than np.cross on the
+    small arrays of the grasp and MATCH loops."""
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+
+
 def quaternion_to_matrix(q: Sequence[float]) -> np.ndarray:
     """Rotation matrix of a quaternion (x, y, z, w); normalised here, zero or non-finite rejected."""
     qa = np.asarray(q, dtype=np.float64)
