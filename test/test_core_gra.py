@@ -213,6 +213,20 @@ def test_slid_object_keeps_its_solution_moved_rigidly_and_equal_to_a_cold_run(en
             assert _same_subsurfaces(third.subsurfaces(ee, oid), cold.subsurfaces(ee, oid)), (ee, oid)
 
 
+def test_reuse_is_judged_against_what_was_solved_not_the_last_small_step(end_effectors) -> None:
+    a = box_on_table("a", (0.06, 0.06, 0.1))
+    runs = []
+    previous = None
+    for step in range(6):  # b shifts along a's +x face 2 um at a time: each step is grid noise, the sum is not
+        b = box_on_table("b", (0.06, 0.06, 0.1), x=0.061, y=0.03 + 2e-6 * step)
+        previous = analyze(scene(a, b), end_effectors[:1], previous=previous)
+        runs.append(previous)
+    assert any("a" in r.resolved for r in runs[1:])
+    final = runs[-1].result(GRIPPER, "a")
+    for now, solved in zip(final.pruned, final.solved_pruned, strict=True):
+        assert now.region.symmetric_difference(solved.region).buffer(-2.5e-6).is_empty
+
+
 def test_changed_parameters_or_end_effectors_invalidate_previous_results(end_effectors) -> None:
     from gra_ros.core.analysis import GraParameters
     from gra_ros.core.constraints import ConstraintParameters

@@ -12,7 +12,7 @@ on the pruned surfaces alone and is covariant with the object's pose.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from types import MappingProxyType
 from typing import Iterable, Mapping, Sequence
 
@@ -35,7 +35,7 @@ class GraParameters:
     clustering: ClusteringParameters = field(default_factory=ClusteringParameters)
     constraints: ConstraintParameters = field(default_factory=ConstraintParameters)
     pruning_tolerance: float = 5e-4  # m: geometry this far below a surface still prunes it (touching objects)
-    same_region_area: float = 1e-10  # m^2: pruned regions differing by less are the same (a 0.1 mm x 1 um sliver)
+    same_region_width: float = 5e-6  # m: pruned regions whose differences are all thinner are the same (grid noise)
 
 
 @dataclass(frozen=True, eq=False)
@@ -48,6 +48,13 @@ class ObjectResult:
     pruned: tuple[PrunedSurface, ...]
     subsurfaces: tuple[GraspableSubsurface, ...]
     memo: SolveMemo | None = None  # what Alg. 2 computed here, for an incremental run on the same pose
+    solved_with: tuple[PrunedSurface, ...] | None = None  # the pruned surfaces Alg. 2 last ran on (None: pruned)
+
+    @property
+    def solved_pruned(self) -> tuple[PrunedSurface, ...]:
+        """What ``subsurfaces`` were computed from: reuse is judged against this, never against a chain of small
+        differences (an object creeping towards a neighbour must be solved again once the cut is real)."""
+        return self.pruned if self.solved_with is None else self.solved_with
 
     @property
     def graspable_area(self) -> float:
@@ -108,17 +115,22 @@ def _dirty_objects(scene: SceneSnapshot, previous: AnalysisResult | None, margin
     return dirty
 
 
-def _same_region(x: PrunedSurface, y: PrunedSurface, area_tolerance: float) -> bool:
-    return x.surface is y.surface and (x.region.equals_exact(y.region, 1e-9)
-                                       or x.region.symmetric_difference(y.region).area <= area_tolerance)
+def _same_region(x: PrunedSurface, y: PrunedSurface, width: float) -> bool:
+    """Same parent surface and a region that differs at most by slivers thinner than ``width`` (a cut edge that
+    snapped to the neighbouring grid point after a move)."""
+    if x.surface is not y.surface:
+        return False
+    if x.region.equals_exact(y.region, 1e-9):
+        return True
+    return bool(x.region.symmetric_difference(y.region).buffer(-width / 2, quad_segs=1).is_empty)
 
 
-def _same_pruned(a: Sequence[PrunedSurface], b: Sequence[PrunedSurface], area_tolerance: float) -> bool:
+def _same_pruned(a: Sequence[PrunedSurface], b: Sequence[PrunedSurface], width: float) -> bool:
     """Whether two pruning results of one object are the same surfaces with the same 2-D regions."""
-    return len(a) == len(b) and all(_same_region(x, y, area_tolerance) for x, y in zip(a, b, strict=True))
+    return len(a) == len(b) and all(_same_region(x, y, width) for x, y in zip(a, b, strict=True))
 
 
-def _keep_unchanged(before: Sequence[PrunedSurface], now: Sequence[PrunedSurface], area_tolerance: float
+def _keep_unchanged(before: Sequence[PrunedSurface], now: Sequence[PrunedSurface], width: float
                     ) -> tuple[PrunedSurface, ...]:
     """``now`` with every surface whose pruned region did not change replaced by its previous object (same pose):
     Alg. 2's memo recognises unchanged surfaces by identity."""
@@ -126,7 +138,7 @@ def _keep_unchanged(before: Sequence[PrunedSurface], now: Sequence[PrunedSurface
     out = []
     for p in now:
         prev = old.get(id(p.surface))
-        out.append(prev if prev is not None and _same_region(prev, p, area_tolerance) else p)
+        out.append(prev if prev is not None and _same_region(prev, p, width) else p)
     return tuple(out)
 
 
@@ -186,23 +198,27 @@ def analyze(
             before = previous.objects.get(key) if previous is not None else None
             same_place = previous is not None and previous.object_states.get(oid) == obj.state_key
             memo = None
+            solved_with = None
             if before is not None and same_place:
-                pruned = _keep_unchanged(before.pruned, pruned, params.same_region_area)
+                pruned = _keep_unchanged(before.solved_pruned, pruned, params.same_region_width)
                 memo = before.memo
             if before is not None and oid in previous.object_poses and \
-                    _same_pruned(before.pruned, pruned, params.same_region_area):
+                    _same_pruned(before.solved_pruned, pruned, params.same_region_width):
                 if same_place:
-                    subs = before.subsurfaces
-                else:
+                    subs, solved_with = before.subsurfaces, before.solved_pruned
+                else:  # moved: the solved regions, in this pose's frames
                     motion = obj.pose.compose(previous.object_poses[oid].inverse())
                     subs, memo = tuple(s.moved(motion) for s in before.subsurfaces), None
+                    solved_with = tuple(replace(now, region=then.region)
+                                        for now, then in zip(pruned, before.solved_pruned, strict=True))
             else:
                 subs, memo = satisfy_constraints(oid, obj.pose, pruned, effector, params.constraints, memo)
                 resolved.add(oid)
             t2 = time.perf_counter()
             t_prune += t1 - t0
             t_constraints += t2 - t1
-            results[key] = ObjectResult(oid, effector.name, len(surface_sets[oid].surfaces), pruned, subs, memo)
+            results[key] = ObjectResult(oid, effector.name, len(surface_sets[oid].surfaces), pruned, subs, memo,
+                                        solved_with)
     timings = {
         "clustering": t_cluster, "pruning": t_prune, "constraints": t_constraints,
         "total": time.perf_counter() - t_start,
