@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import glob
 import math
-import os
 import sys
 import threading
 import time
@@ -20,7 +19,7 @@ from pathlib import Path
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Header, String
@@ -455,11 +454,17 @@ class GraNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
+    # The analysis thread makes thousands of short shapely/numpy calls that release the GIL; with the executor's
+    # threads busy on a pose stream, each re-acquisition waited up to the default 5 ms switch interval (the GIL
+    # convoy effect: 70 ms analyses took 1-2 s under a 100 Hz stream). A shorter interval bounds that wait.
+    sys.setswitchinterval(0.0005)
     rclpy.init(args=args)
     node = None
     try:
         node = GraNode()
-        executor = MultiThreadedExecutor(num_threads=max(2, min(4, os.cpu_count() or 2)))
+        # one thread: the callbacks are short (the analysis has its own thread); rclpy's MultiThreadedExecutor
+        # spun hot under a 100 Hz pose stream and slowed the analysis thread 5-10x through the GIL
+        executor = SingleThreadedExecutor()
         executor.add_node(node)
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):

@@ -208,7 +208,7 @@ def main() -> int:
         flood_end = time.monotonic()
         sent_rate = k / (flood_end - t_start)
         with lock:
-            durations = [m.computation_time for _, m in surfaces[n_flood_start:]]
+            flood_outputs = [m for _, m in surfaces[n_flood_start:]]
             arrivals = [t for t, _ in surfaces[n_flood_start:]]
         cycles = np.diff(arrivals) if len(arrivals) > 1 else np.array([latencies[-1]])
         expected_shift = final - base
@@ -220,6 +220,7 @@ def main() -> int:
 
         settled = wait(reflected, 60)
         settle = time.monotonic() - flood_end
+        durations = [m.computation_time for m in flood_outputs]  # deserialises them all: after the timing
         longest = max(durations) if durations else cold
         # no backlog: after the flood the node needs at most the cycle in progress plus one more
         longest_cycle = float(max(cycles.max(), max(latencies)))
