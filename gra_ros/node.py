@@ -48,6 +48,7 @@ except ImportError:  # pragma: no cover - exercised only on a broken install
     )
     raise
 
+from .cdr import ElementBytes, SurfaceArrayAssembler
 from .conversions import (
     ObjectFrameMesh,
     grasp_from_msg,
@@ -123,6 +124,7 @@ class _Converted:
     mesh: ObjectFrameMesh | None = None
     subsurface: GraspableSubsurface | None = None
     message: GraspableSurface | None = None
+    element: ElementBytes | None = None  # ``message`` serialised, for assembling ~/surfaces
 
 
 class GraNode(Node):
@@ -139,6 +141,7 @@ class GraNode(Node):
         self._cache = ClusteringCache()
         # converted messages per region, kept while an analysis still uses it (worker thread only)
         self._msg_cache: dict[tuple[int, str, float], _Converted] = {}
+        self._assembler = SurfaceArrayAssembler()
         self._checker: tuple[int, SceneCollisionChecker] | None = None
         self._checker_lock = threading.Lock()
         self._latest: AnalysisResult | None = None  # immutable, swapped atomically under _latest_lock
@@ -348,14 +351,16 @@ class GraNode(Node):
             self._msg_cache[key] = hit
         return hit
 
-    def _surface_message(self, s: GraspableSubsurface, ee_index: int, pose: RigidTransform) -> GraspableSurface:
-        """The typed message of a subsurface: its mesh is kept in the object frame and only re-posed on a move."""
+    def _surface_element(self, s: GraspableSubsurface, ee_index: int, pose: RigidTransform) -> ElementBytes:
+        """The typed message of a subsurface, serialised: its mesh is kept in the object frame and only re-posed
+        (and the message serialised again) when the object moves."""
         hit = self._entry(s, ee_index)
         if hit.mesh is None:
             hit.mesh = object_frame_mesh(s.triangles, pose)
-        if hit.subsurface is not s:
+        if hit.subsurface is not s or hit.element is None:
             hit.subsurface, hit.message = s, subsurface_to_msg(s, hit.mesh.in_scene(pose))
-        return hit.message
+            hit.element = ElementBytes(hit.message)
+        return hit.element
 
     def _publish(self, result: AnalysisResult) -> None:
         header = Header(frame_id=result.frame_id)
@@ -373,12 +378,14 @@ class GraNode(Node):
         if superseded:  # a newer scene is waiting and its analysis publishes both: skip this large message
             self.get_logger().debug(f"scene_version {result.scene_version}: ~/surfaces superseded, not published")
             return
-        surfaces = GraspableSurfaceArray(header=header, scene_version=result.scene_version,
-                                         computation_time=float(result.timings["total"]))
-        surfaces.surfaces = [self._surface_message(s, index[s.end_effector], result.object_poses[s.object_id])
-                             for s in live]
-        surfaces.object_ids = sorted(result.object_states)
-        self._surfaces_pub.publish(surfaces)
+        shell = GraspableSurfaceArray(header=header, scene_version=result.scene_version,
+                                      computation_time=float(result.timings["total"]),
+                                      object_ids=sorted(result.object_states))
+        elements = [self._surface_element(s, index[s.end_effector], result.object_poses[s.object_id]) for s in live]
+        data, warning = self._assembler.serialize(shell, elements)
+        if warning:
+            self.get_logger().warning(warning)
+        self._surfaces_pub.publish(data)
 
     # ---------------------------------------------------------------- service
     def _on_select(self, request: SelectEndEffector.Request, response: SelectEndEffector.Response):

@@ -1,0 +1,38 @@
+"""The assembled ~/surfaces bytes decode to exactly the message built the ordinary way (any string lengths,
+any number of surfaces, any frame id), and the self-check accepts them."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from geometry_msgs.msg import Vector3
+from rclpy.serialization import deserialize_message, serialize_message
+from std_msgs.msg import Header
+
+from gra_ros.cdr import ElementBytes, SurfaceArrayAssembler, assemble_surface_array
+from gra_ros.conversions import indexed_mesh_msg
+from gra_ros_interfaces.msg import GraspableSurface, GraspableSurfaceArray
+
+
+def _surface(i: int, rng: np.random.Generator) -> GraspableSurface:
+    return GraspableSurface(
+        object_id="o" * (1 + i % 5), end_effector="ee" * (i % 3), grasp_mode="m" * (i % 4), contact_index=i,
+        assignment_id=2 * i, normal=Vector3(x=0.1 * i, y=1.0, z=-0.5), area=0.01 * i,
+        region=indexed_mesh_msg(rng.random((1 + i % 3, 3, 3))))
+
+
+@pytest.mark.parametrize("frame", ["", "w", "world", "camera_link"])
+@pytest.mark.parametrize("count", [0, 1, 2, 5])
+def test_assembled_array_decodes_to_the_ordinary_message(frame: str, count: int) -> None:
+    rng = np.random.default_rng(count)
+    surfaces = [_surface(i, rng) for i in range(count)]
+    shell = GraspableSurfaceArray(header=Header(frame_id=frame), scene_version=7 + count, computation_time=0.25,
+                                  object_ids=["a", "bb", "ccc"][: count % 4])
+    fast = assemble_surface_array(shell, [ElementBytes(s) for s in surfaces])
+    ordinary = GraspableSurfaceArray(header=shell.header, scene_version=shell.scene_version,
+                                     computation_time=0.25, object_ids=shell.object_ids, surfaces=surfaces)
+    assert deserialize_message(fast, GraspableSurfaceArray) == ordinary
+    assert len(fast) == len(serialize_message(ordinary))
+    assembler = SurfaceArrayAssembler()
+    data, warning = assembler.serialize(shell, [ElementBytes(s) for s in surfaces])
+    assert assembler.trusted and warning is None and data == fast
