@@ -1,4 +1,4 @@
-"""Publishing the large GraspableSurfaceArray without re-serialising what did not change.
+"""Publishing the large outputs (GraspableSurfaceArray, MarkerArray) without re-serialising what did not change.
 
 rclpy converts every geometry_msgs/Point of a message from Python to C on each publish: for the default scene's
 ~/surfaces (165k vertices) that is ~0.3 s per analysis, even when one object moved. The array's CDR encoding is
@@ -9,8 +9,8 @@ Each subsurface's message is therefore serialised once in both alignments and th
 concatenation.
 
 This relies on the RMW's CDR layout, so ``SurfaceArrayAssembler`` checks itself on the node's first real output
-(the assembled bytes must deserialise to exactly the message built the ordinary way; padding bytes are not
-compared, the serializer leaves them uninitialised) and falls back to ordinary serialisation if they do not.
+(the assembled bytes must decode to exactly what the ordinary serialisation decodes to; bytes are not compared:
+the serializer leaves padding uninitialised) and falls back to ordinary serialisation if they do not.
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ from __future__ import annotations
 import struct
 
 from rclpy.serialization import deserialize_message, serialize_message
+from visualization_msgs.msg import Marker, MarkerArray
 
 from gra_ros_interfaces.msg import GraspableSurface, GraspableSurfaceArray
 
@@ -65,16 +66,95 @@ class SurfaceArrayAssembler:
             return serialize_message(_full(shell, elements)), None
         fast = assemble_surface_array(shell, elements)
         if self.trusted is None:
-            reference = _full(shell, elements)
-            self.trusted = deserialize_message(fast, GraspableSurfaceArray) == reference
+            ordinary = serialize_message(_full(shell, elements))
+            self.trusted = _decoded(fast, GraspableSurfaceArray) == _decoded(ordinary, GraspableSurfaceArray)
             if not self.trusted:
-                return serialize_message(reference), (
+                return ordinary, (
                     "this RMW does not encode GraspableSurfaceArray in the CDR layout the fast path assumes; "
                     "~/surfaces is serialised the ordinary way from now on (slower, same content)")
         return fast, None
+
+
+def _decoded(data: bytes, msg_type: type) -> object | None:
+    """The message the bytes decode to (float32 fields rounded as on the wire), None when they do not decode."""
+    try:
+        return deserialize_message(data, msg_type)
+    except Exception:  # any decoding failure means "not the layout we assumed"
+        return None
 
 
 def _full(shell: GraspableSurfaceArray, elements: list[ElementBytes]) -> GraspableSurfaceArray:
     return GraspableSurfaceArray(header=shell.header, scene_version=shell.scene_version,
                                  computation_time=shell.computation_time, object_ids=shell.object_ids,
                                  surfaces=[e.msg for e in elements])
+
+
+# ---------------------------------------------------------------------------------------------- MarkerArray
+# A Marker is a head that changes every publish (header, ns, id, type, action, pose) and a tail that does not
+# (scale, colour, ..., points, ..., text). The pose is float64s, so the tail always starts 8-aligned and its bytes
+# do not depend on where the marker sits in the array: the tail is serialised once per marker, the head is
+# encoded here for its actual offset.
+
+
+def _pad(offset: int, alignment: int) -> bytes:
+    return b"\0" * ((-offset) % alignment)
+
+
+def _encode_head(m: Marker, offset: int) -> bytes:
+    """The CDR bytes (little-endian) of a Marker's fields up to and including ``pose``, starting at ``offset``
+    (relative to the end of the encapsulation header)."""
+    out = bytearray(_pad(offset, 4))
+
+    def string(s: str) -> None:
+        raw = s.encode("utf-8") + b"\0"
+        out.extend(_pad(offset + len(out), 4))
+        out.extend(struct.pack("<I", len(raw)))
+        out.extend(raw)
+
+    out.extend(struct.pack("<iI", m.header.stamp.sec, m.header.stamp.nanosec))
+    string(m.header.frame_id)
+    string(m.ns)
+    out.extend(_pad(offset + len(out), 4))
+    out.extend(struct.pack("<iii", m.id, m.type, m.action))
+    out.extend(_pad(offset + len(out), 8))
+    p, q = m.pose.position, m.pose.orientation
+    out.extend(struct.pack("<7d", p.x, p.y, p.z, q.x, q.y, q.z, q.w))
+    return bytes(out)
+
+
+def marker_tail(m: Marker) -> bytes:
+    """A Marker's bytes after its pose (they stay valid while only header, ns, id, type, action, pose change)."""
+    return serialize_message(m)[4 + len(_encode_head(m, 0)):]
+
+
+def assemble_marker_array(markers: list[Marker], tails: list[bytes]) -> bytes:
+    """The CDR bytes of MarkerArray(markers), given each marker's ``marker_tail``."""
+    parts = [serialize_message(MarkerArray())[:4], struct.pack("<I", len(markers))]
+    offset = 4
+    for m, tail in zip(markers, tails, strict=True):
+        head = _encode_head(m, offset)
+        parts.append(head)
+        parts.append(tail)
+        offset += len(head) + len(tail)
+    return b"".join(parts)
+
+
+class MarkerArrayAssembler:
+    """Assembles the MarkerArray from cached tails once it has checked itself on the node's first real output."""
+
+    def __init__(self) -> None:
+        self.trusted: bool | None = None
+        self.little_endian = serialize_message(MarkerArray())[1] == 1
+
+    def serialize(self, markers: list[Marker], tails: list[bytes]) -> tuple[bytes, str | None]:
+        if self.trusted is False or not self.little_endian:
+            return serialize_message(MarkerArray(markers=markers)), None
+        fast = assemble_marker_array(markers, tails)
+        if self.trusted is None:
+            ordinary = serialize_message(MarkerArray(markers=markers))
+            self.trusted = _decoded(fast, MarkerArray) == _decoded(ordinary, MarkerArray)
+            if not self.trusted:
+                return ordinary, (
+                    "this RMW does not encode MarkerArray in the CDR layout the fast path assumes; markers are "
+                    "serialised the ordinary way from now on (slower, same content)")
+        return fast, None

@@ -56,6 +56,7 @@ def result_to_markers(result: AnalysisResult, header: Header, make=subsurface_ma
     """DELETEALL, then one marker per subsurface; ``make(subsurface, ee_index)`` may return a cached marker."""
     out = MarkerArray()
     out.markers.append(Marker(header=header, action=Marker.DELETEALL))
+    poses = {oid: pose_to_msg(p) for oid, p in result.object_poses.items()}
     for ee_index, ee in enumerate(result.end_effectors):
         ids: dict[str, int] = {}
         for s in ordered(result, ee):
@@ -63,6 +64,6 @@ def result_to_markers(result: AnalysisResult, header: Header, make=subsurface_ma
             ids[ns] = ids.get(ns, -1) + 1
             m = make(s, ee_index)
             m.header, m.ns, m.id = header, ns, ids[ns]
-            m.pose = pose_to_msg(result.object_poses[s.object_id])
+            m.pose = poses[s.object_id]
             out.markers.append(m)
     return out

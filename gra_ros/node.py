@@ -48,7 +48,7 @@ except ImportError:  # pragma: no cover - exercised only on a broken install
     )
     raise
 
-from .cdr import ElementBytes, SurfaceArrayAssembler
+from .cdr import ElementBytes, MarkerArrayAssembler, SurfaceArrayAssembler, marker_tail
 from .conversions import (
     ObjectFrameMesh,
     grasp_from_msg,
@@ -125,6 +125,7 @@ class _Converted:
     subsurface: GraspableSubsurface | None = None
     message: GraspableSurface | None = None
     element: ElementBytes | None = None  # ``message`` serialised, for assembling ~/surfaces
+    tail: bytes | None = None  # the marker's bytes after its pose, for assembling the MarkerArray
 
 
 class GraNode(Node):
@@ -140,8 +141,9 @@ class GraNode(Node):
                                  self._param("pending_pose_timeout_s"))
         self._cache = ClusteringCache()
         # converted messages per region, kept while an analysis still uses it (worker thread only)
-        self._msg_cache: dict[tuple[int, str, float], _Converted] = {}
+        self._msg_cache: dict[tuple[int, str, int, float], _Converted] = {}
         self._assembler = SurfaceArrayAssembler()
+        self._marker_assembler = MarkerArrayAssembler()
         self._checker: tuple[int, SceneCollisionChecker] | None = None
         self._checker_lock = threading.Lock()
         self._latest: AnalysisResult | None = None  # immutable, swapped atomically under _latest_lock
@@ -344,7 +346,7 @@ class GraNode(Node):
     def _entry(self, s: GraspableSubsurface, ee_index: int) -> _Converted:
         """The cached messages of a subsurface's region; the marker (object frame) is built once per region."""
         simplify = float(self._param("marker_simplify_m"))
-        key = (id(s.region), s.grasp_mode, simplify)
+        key = (id(s.region), s.grasp_mode, s.assignment_id, simplify)
         hit = self._msg_cache.get(key)
         if hit is None or hit.region is not s.region:
             hit = _Converted(s.region, subsurface_marker(s, ee_index, simplify))
@@ -367,12 +369,28 @@ class GraNode(Node):
         header.stamp = self.get_clock().now().to_msg()
         index = {ee: i for i, ee in enumerate(result.end_effectors)}
         live = result.subsurfaces()
-        markers = result_to_markers(result, header, lambda s, i: self._entry(s, i).marker)
+        entries: dict[int, _Converted] = {}
+
+        def make(s: GraspableSubsurface, ee_index: int) -> Marker:
+            entry = self._entry(s, ee_index)
+            entries[id(entry.marker)] = entry
+            return entry.marker
+
+        markers = result_to_markers(result, header, make).markers
+        tails = [marker_tail(markers[0])]
+        for m in markers[1:]:
+            entry = entries[id(m)]
+            if entry.tail is None:
+                entry.tail = marker_tail(m)
+            tails.append(entry.tail)
         simplify = float(self._param("marker_simplify_m"))
-        keep = {(id(s.region), s.grasp_mode, simplify) for s in live}
+        keep = {(id(s.region), s.grasp_mode, s.assignment_id, simplify) for s in live}
         for key in [k for k in self._msg_cache if k not in keep]:
             del self._msg_cache[key]
-        self._markers_pub.publish(markers)  # first: it is what people watch
+        data, warning = self._marker_assembler.serialize(markers, tails)
+        if warning:
+            self.get_logger().warning(warning)
+        self._markers_pub.publish(data)  # first: it is what people watch
         with self._wake:
             superseded = self._dirty
         if superseded:  # a newer scene is waiting and its analysis publishes both: skip this large message

@@ -35,4 +35,33 @@ def test_assembled_array_decodes_to_the_ordinary_message(frame: str, count: int)
     assert len(fast) == len(serialize_message(ordinary))
     assembler = SurfaceArrayAssembler()
     data, warning = assembler.serialize(shell, [ElementBytes(s) for s in surfaces])
-    assert assembler.trusted and warning is None and data == fast
+    assert assembler.trusted and warning is None
+    assert deserialize_message(data, GraspableSurfaceArray) == ordinary
+
+
+def test_assembled_marker_array_decodes_to_the_ordinary_message() -> None:
+    from geometry_msgs.msg import Point
+    from visualization_msgs.msg import Marker, MarkerArray
+
+    from gra_ros.cdr import MarkerArrayAssembler, marker_tail
+
+    header = Header(frame_id="world")
+    header.stamp.sec, header.stamp.nanosec = 1797215723, 665081218
+    markers = [Marker(header=header, action=Marker.DELETEALL)]
+    rng = np.random.default_rng(3)
+    for i in range(7):
+        m = Marker(type=Marker.TRIANGLE_LIST, header=header, ns="e" * (1 + i % 4) + "/mode", id=i)
+        m.pose.position.x, m.pose.orientation.w = 0.1 * i, 1.0
+        m.color.r, m.color.a = 0.5, 0.85
+        m.points = [Point(x=float(x), y=float(y), z=float(z)) for x, y, z in rng.random((3 * i, 3))]
+        m.text = "t" * i
+        markers.append(m)
+    tails = [marker_tail(m) for m in markers]
+    for m in markers[1:]:  # what the node changes between publishes: the head only; the tails stay valid
+        m.id += 3
+        m.pose.position.y = 0.2
+    assembler = MarkerArrayAssembler()
+    data, warning = assembler.serialize(markers, tails)
+    assert assembler.trusted and warning is None
+    ordinary = deserialize_message(serialize_message(MarkerArray(markers=markers)), MarkerArray)
+    assert deserialize_message(data, MarkerArray) == ordinary
