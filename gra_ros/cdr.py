@@ -24,20 +24,21 @@ from gra_ros_interfaces.msg import GraspableSurface, GraspableSurfaceArray
 
 
 class ElementBytes:
-    """One GraspableSurface serialised for both start alignments (the 4 mod 8 one only when first needed)."""
+    """One GraspableSurface serialised for both start alignments. ``release()`` drops the message (hundreds of
+    thousands of Point objects for a scene, which the garbage collector would otherwise keep traversing) once
+    the assembler is trusted."""
 
     def __init__(self, msg: GraspableSurface) -> None:
-        self.msg = msg
+        self.msg: GraspableSurface | None = msg
         self.aligned = serialize_message(msg)[4:]  # a message alone starts 8-aligned after the encapsulation
-        self._unaligned: bytes | None = None
+        one = serialize_message(GraspableSurfaceArray(surfaces=[msg]))
+        self.unaligned = one[_EMPTY_ARRAY_LENGTH - 4:-4]  # the first element of an array starts at 4 mod 8
 
-    @property
-    def unaligned(self) -> bytes:
-        if self._unaligned is None:
-            one = serialize_message(GraspableSurfaceArray(surfaces=[self.msg]))
-            empty = len(serialize_message(GraspableSurfaceArray()))  # prefix + count + empty object_ids
-            self._unaligned = one[empty - 4:-4]
-        return self._unaligned
+    def release(self) -> None:
+        self.msg = None
+
+
+_EMPTY_ARRAY_LENGTH = len(serialize_message(GraspableSurfaceArray()))  # prefix + count + empty object_ids
 
 
 def assemble_surface_array(shell: GraspableSurfaceArray, elements: list[ElementBytes]) -> bytes:
@@ -63,7 +64,7 @@ class SurfaceArrayAssembler:
     def serialize(self, shell: GraspableSurfaceArray, elements: list[ElementBytes]) -> tuple[bytes, str | None]:
         """(bytes, a warning or None). The first call also builds the message the ordinary way and compares."""
         if self.trusted is False:
-            return serialize_message(_full(shell, elements)), None
+            return serialize_message(_full(shell, elements)), None  # elements are never released then
         fast = assemble_surface_array(shell, elements)
         if self.trusted is None:
             ordinary = serialize_message(_full(shell, elements))

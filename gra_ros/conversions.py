@@ -30,15 +30,16 @@ def mesh_from_msg(msg: Mesh, max_faces: int = DEFAULT_MAX_FACES) -> TriangleMesh
 
 @dataclass(frozen=True, eq=False)
 class ObjectFrameMesh:
-    """An indexed mesh kept in its object's frame, so a moved object only re-poses the vertices."""
+    """An indexed mesh kept in its object's frame (numpy, not message objects), so a moved object only re-poses
+    the vertices."""
 
     vertices: np.ndarray  # (V, 3) object frame
-    triangles: list[MeshTriangle]
+    faces: np.ndarray  # (F, 3) vertex indices
 
     def in_scene(self, pose: RigidTransform) -> Mesh:
         msg = Mesh()
         msg.vertices = [Point(x=x, y=y, z=z) for x, y, z in pose.apply(self.vertices).tolist()]
-        msg.triangles = self.triangles
+        msg.triangles = [MeshTriangle(vertex_indices=t) for t in self.faces.tolist()]
         return msg
 
 
@@ -47,7 +48,7 @@ def object_frame_mesh(triangles: np.ndarray, pose: RigidTransform) -> ObjectFram
     corners merged)."""
     local = pose.inverse().apply(triangles.reshape(-1, 3))
     unique, inverse = np.unique(np.round(local, 9), axis=0, return_inverse=True)
-    return ObjectFrameMesh(unique, [MeshTriangle(vertex_indices=t) for t in inverse.reshape(-1, 3).tolist()])
+    return ObjectFrameMesh(unique, inverse.reshape(-1, 3).astype(np.uint32))
 
 
 def indexed_mesh_msg(triangles: np.ndarray) -> Mesh:

@@ -8,6 +8,7 @@ publishes ``~/graspable_surfaces`` (MarkerArray), ``~/surfaces`` (GraspableSurfa
 
 from __future__ import annotations
 
+import gc
 import glob
 import math
 import sys
@@ -38,7 +39,7 @@ from .core.transforms import RigidTransform
 from .scene import SceneModel
 
 try:
-    from gra_ros_interfaces.msg import GraspableSurface, GraspableSurfaceArray, ObjectMesh, ObjectPoses
+    from gra_ros_interfaces.msg import GraspableSurfaceArray, ObjectMesh, ObjectPoses
     from gra_ros_interfaces.srv import SelectEndEffector
 except ImportError:  # pragma: no cover - exercised only on a broken install
     sys.stderr.write(
@@ -122,9 +123,8 @@ class _Converted:
     region: object
     marker: Marker
     mesh: ObjectFrameMesh | None = None
-    subsurface: GraspableSubsurface | None = None
-    message: GraspableSurface | None = None
-    element: ElementBytes | None = None  # ``message`` serialised, for assembling ~/surfaces
+    subsurface: GraspableSubsurface | None = None  # the subsurface ``element`` was built for
+    element: ElementBytes | None = None  # its GraspableSurface message, serialised, for assembling ~/surfaces
     tail: bytes | None = None  # the marker's bytes after its pose, for assembling the MarkerArray
 
 
@@ -144,6 +144,7 @@ class GraNode(Node):
         self._msg_cache: dict[tuple[int, str, int, float], _Converted] = {}
         self._assembler = SurfaceArrayAssembler()
         self._marker_assembler = MarkerArrayAssembler()
+        self._gc_frozen = False
         self._checker: tuple[int, SceneCollisionChecker] | None = None
         self._checker_lock = threading.Lock()
         self._latest: AnalysisResult | None = None  # immutable, swapped atomically under _latest_lock
@@ -360,8 +361,9 @@ class GraNode(Node):
         if hit.mesh is None:
             hit.mesh = object_frame_mesh(s.triangles, pose)
         if hit.subsurface is not s or hit.element is None:
-            hit.subsurface, hit.message = s, subsurface_to_msg(s, hit.mesh.in_scene(pose))
-            hit.element = ElementBytes(hit.message)
+            hit.subsurface, hit.element = s, ElementBytes(subsurface_to_msg(s, hit.mesh.in_scene(pose)))
+            if self._assembler.trusted:
+                hit.element.release()
         return hit.element
 
     def _publish(self, result: AnalysisResult) -> None:
@@ -404,6 +406,15 @@ class GraNode(Node):
         if warning:
             self.get_logger().warning(warning)
         self._surfaces_pub.publish(data)
+        if self._assembler.trusted:
+            for e in elements:
+                e.release()
+        if not self._gc_frozen:
+            # what exists after the first full publish (modules, numba, caches of the start-up scene) lives as
+            # long as the node: keep the garbage collector from traversing it again on every full collection
+            gc.collect()
+            gc.freeze()
+            self._gc_frozen = True
 
     # ---------------------------------------------------------------- service
     def _on_select(self, request: SelectEndEffector.Request, response: SelectEndEffector.Response):
@@ -443,7 +454,7 @@ class GraNode(Node):
             selection = select_end_effector(
                 snapshot, result, request.target_id, chosen, int(self._param("n_samples")),
                 math.radians(self._param("theta_deg")), candidates, int(self._param("seed")),
-                self._checker_for(snapshot))
+                self._checker_for(snapshot), params.constraints.normal_tolerance)
         except GraError as exc:
             response.success = False
             response.message = f"request rejected: {exc}"

@@ -46,9 +46,10 @@ class Selection:
 def select_end_effector(
     scene: SceneSnapshot, analysis: AnalysisResult, target_id: str, effectors: Sequence[EndEffector],
     n_samples: int = 500, theta: float = np.deg2rad(15.0), candidates: Sequence[Grasp] = (), seed: int = 0,
-    checker: SceneCollisionChecker | None = None,
+    checker: SceneCollisionChecker | None = None, normal_tolerance: float = np.deg2rad(20.0),
 ) -> Selection:
-    """Sec. V-C for ``target_id``; ``candidates`` (object frame) switch from generation to database pruning."""
+    """Sec. V-C for ``target_id``; ``candidates`` (object frame) switch from generation to database pruning.
+    ``normal_tolerance``: delta for end-effectors whose file sets none (as in constraint satisfaction)."""
     target = scene.objects[target_id]
     checker = checker or SceneCollisionChecker(scene)
     reports: list[EndEffectorReport] = []
@@ -67,7 +68,7 @@ def select_end_effector(
             grasps, reason_none = run.kept, "no candidate grasp lies on a graspable subsurface and is collision-free"
         else:
             rng = np.random.default_rng(seed)
-            gen = generate_grasps(result, target, effector, checker, n_samples, theta, rng)
+            gen = generate_grasps(result, target, effector, checker, n_samples, theta, rng, normal_tolerance)
             grasps, reason_none = gen.grasps, (f"graspable subsurfaces exist ({count}), but none of {gen.evaluated} "
                                                "sampled grasps is collision-free")
         feasible = len(grasps) > 0
