@@ -120,7 +120,7 @@ def _same_region(x: PrunedSurface, y: PrunedSurface, width: float) -> bool:
     snapped to the neighbouring grid point after a move)."""
     if x.surface is not y.surface:
         return False
-    if x.region.equals_exact(y.region, 1e-9):
+    if x.region is y.region or x.region.equals_exact(y.region, 1e-9):
         return True
     return bool(x.region.symmetric_difference(y.region).buffer(-width / 2, quad_segs=1).is_empty)
 

@@ -20,7 +20,7 @@ from typing import Sequence
 import numpy as np
 from shapely.geometry.base import BaseGeometry
 
-from .planar import PlaneFrame, open_region, slab_shadow
+from .planar import EMPTY, PlaneFrame, open_region, slab_shadow
 from .scene import SceneObject, boxes_overlap
 from .surfaces import Surface, SurfaceSet
 
@@ -45,27 +45,35 @@ def _surface_world_bounds(surface: Surface, obj: SceneObject) -> np.ndarray:
 
 def _depth(s: Surface) -> float:
     """How far a curved surface dips below its plane (which sits at the surface's mean)."""
-    return max(0.0, -float(s.frame.to_local(s.triangles)[:, :, 2].min()))
+    return _memo(s, ("depth",), lambda: max(0.0, -float(s.frame.to_local(s.triangles)[:, :, 2].min())))
 
 
 def self_pruned_region(s: Surface, mesh_triangles: np.ndarray, contact_width: float, tolerance: float
                        ) -> BaseGeometry:
     """s's region minus what the rest of its own mesh covers within the contact width (object frame, cached)."""
     key = ("self_pruned", round(contact_width, 9), round(tolerance, 9))
+    return _memo(s, key, lambda: _self_pruned(s, mesh_triangles, contact_width, tolerance))
+
+
+def _memo(s: Surface, key: tuple, compute):
+    """``compute()`` once per surface and key (pose-independent results only)."""
     with s.memo_lock:
         hit = s.memo.get(key)
-    if hit is not None:
-        return hit
+    if hit is None:
+        hit = compute()
+        with s.memo_lock:
+            hit = s.memo.setdefault(key, hit)
+    return hit
+
+
+def _self_pruned(s: Surface, mesh_triangles: np.ndarray, contact_width: float, tolerance: float) -> BaseGeometry:
     depth = _depth(s)
     bounds = np.stack([s.triangles.reshape(-1, 3).min(axis=0), s.triangles.reshape(-1, 3).max(axis=0)])
     tri_bounds = np.stack([mesh_triangles.min(axis=1), mesh_triangles.max(axis=1)], axis=1)
     sel = boxes_overlap(bounds, tri_bounds, contact_width + tolerance + depth)
     sel[s.face_indices] = False
     shadow = slab_shadow(s.frame.to_local(mesh_triangles[sel]), -(tolerance + depth), contact_width, within=s.reach)
-    region = s.region if shadow.is_empty else s.region.difference(shadow)
-    with s.memo_lock:
-        s.memo[key] = region
-    return region
+    return s.region if shadow.is_empty else s.region.difference(shadow)
 
 
 def prune_object(
@@ -98,12 +106,16 @@ def prune_object(
         depth = _depth(s)
         region = self_pruned_region(s, target.mesh.triangles, contact_width, tolerance)
         sel = boxes_overlap(sb, tbounds, contact_width + tolerance + depth)
-        if sel.any():
-            shadow = slab_shadow(frame.to_local(tris[sel]), -(tolerance + depth), contact_width, within=s.reach)
-            if not shadow.is_empty:
-                region = region.difference(shadow)
-        removed = s.region.area - region.area
-        opened = open_region(region, contact_radius)
+        shadow = slab_shadow(frame.to_local(tris[sel]), -(tolerance + depth), contact_width, within=s.reach) \
+            if sel.any() else EMPTY
+        if shadow.is_empty or shadow.area <= 0.0:  # the neighbours do not reach it: the cached self-pruned result
+            removed = s.region.area - region.area
+            opened = _memo(s, ("self_opened", round(contact_width, 9), round(tolerance, 9), round(contact_radius, 9)),
+                           lambda r=region: open_region(r, contact_radius))
+        else:
+            region = region.difference(shadow)
+            removed = s.region.area - region.area
+            opened = open_region(region, contact_radius)
         if opened.is_empty or opened.area <= 0:
             continue
         out.append(PrunedSurface(target.id, s, frame, target.pose.apply_vectors(s.normal), opened, removed, sb))
