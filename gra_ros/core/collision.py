@@ -55,20 +55,32 @@ def place_boxes(
 ) -> list[PlacedBox]:
     """The collision boxes in the scene frame for a hand at ``pose`` touching ``contacts`` (pads facing
     ``pad_normals``, unit, scene frame)."""
-    approach = pose.rotation @ effector.approach_axis
-    out: list[PlacedBox] = []
+    placed = place_boxes_batch(effector, mode, pose.rotation[None], pose.translation[None], contacts[None],
+                               pad_normals[None])
+    return [PlacedBox(name, size, rotations[0], centers[0]) for name, size, rotations, centers in placed]
+
+
+def place_boxes_batch(
+    effector: EndEffector, mode: GraspMode, rotations: np.ndarray, translations: np.ndarray, contacts: np.ndarray,
+    pad_normals: np.ndarray,
+) -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray]]:
+    """``place_boxes`` for R hands at once: hand rotations (R, 3, 3) and translations (R, 3), contacts and pad
+    normals (R, k, 3). Per box: (name, size, rotations (R, 3, 3), centres (R, 3))."""
+    approach = rotations @ effector.approach_axis  # (R, 3)
+    out = []
     for b in effector.collision_for(mode):
         if b.attached_to < 0:
-            out.append(PlacedBox(b.name, b.size, pose.rotation, pose.apply(b.center)))
+            out.append((b.name, b.size, rotations, translations + rotations @ b.center))
             continue
-        y = -pad_normals[b.attached_to]
-        z = approach - (approach @ y) * y
-        nz = float(np.linalg.norm(z))
-        z = z / nz if nz > 1e-9 else cross3(y, pose.rotation[:, 0])
+        y = -pad_normals[:, b.attached_to]
+        z = approach - np.einsum("ri,ri->r", approach, y)[:, None] * y
+        nz = np.linalg.norm(z, axis=1)
+        fallback = cross3(y, rotations[:, :, 0])
+        z = np.where((nz > 1e-9)[:, None], z / np.maximum(nz, 1e-12)[:, None], fallback)
         x = cross3(y, z)
-        rot = np.stack([x, y, z], axis=1)
-        origin = contacts[b.attached_to] + y * effector.finger_clearance
-        out.append(PlacedBox(b.name, b.size, rot, origin + rot @ b.center))
+        rot = np.stack([x, y, z], axis=-1)
+        origin = contacts[:, b.attached_to] + y * effector.finger_clearance
+        out.append((b.name, b.size, rot, origin + rot @ b.center))
     return out
 
 
@@ -85,6 +97,18 @@ class SceneCollisionChecker:
         self._manager.setup()
         self._lock = threading.Lock()  # fcl managers are not re-entrant
         self.checks = 0
+
+    def placed_collide(self, placed: list[tuple[str, np.ndarray, np.ndarray, np.ndarray]], i: int) -> bool:
+        """Whether hand ``i`` of a ``place_boxes_batch`` result collides with the scene."""
+        with self._lock:
+            for _, size, rotations, centers in placed:
+                self.checks += 1
+                query = fcl.CollisionObject(fcl.Box(*size), fcl.Transform(rotations[i], centers[i]))
+                data = fcl.CollisionData(request=fcl.CollisionRequest())
+                self._manager.collide(query, data, fcl.defaultCollisionCallback)
+                if data.result.is_collision:
+                    return True
+            return False
 
     def boxes_collide(self, boxes: list[PlacedBox]) -> bool:
         with self._lock:

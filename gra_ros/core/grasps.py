@@ -21,7 +21,7 @@ import shapely
 from scipy.spatial import cKDTree
 
 from .analysis import ObjectResult
-from .collision import SceneCollisionChecker, hand_pose, place_boxes
+from .collision import SceneCollisionChecker, hand_pose, place_boxes, place_boxes_batch
 from .constraints import _contact_pose, align_contact
 from .mcg import EndEffector, GraspMode
 from .scene import SceneObject
@@ -214,19 +214,25 @@ def generate_grasps(
         phase = rng.random() * 2 * np.pi
         count = min(steps, n_samples - evaluated)
         rots = np.array([rotation_about_axis(sub.normal, phase + step * theta) @ base for step in range(count)])
-        for rot, closed in zip(rots, _close_fingers(mode, rots, sub.contact_index, point, delta, targets),
-                               strict=True):
-            evaluated += 1
-            if closed is None:
+        closed = _close_fingers(mode, rots, sub.contact_index, point, delta, targets)
+        evaluated += count
+        valid = [i for i, c in enumerate(closed) if c is not None]
+        if not valid:
+            continue
+        contacts_v = np.array([closed[i][0] for i in valid])
+        pads_v = np.array([closed[i][1] for i in valid])
+        rots_v = rots[valid]
+        local_mean = np.mean([c.position for c in mode.contacts], axis=0)
+        translations = contacts_v.mean(axis=1) - rots_v @ local_mean  # as hand_pose
+        placed = place_boxes_batch(effector, mode, rots_v, translations, contacts_v, pads_v)
+        for k, i in enumerate(valid):
+            if checker.placed_collide(placed, k):
                 continue
-            contacts, pads, normals = closed
+            contacts, pads, normals = closed[i]
             normals[sub.contact_index] = sub.normal
-            pose = hand_pose(effector, mode, rot, contacts)
-            if checker.boxes_collide(place_boxes(effector, mode, pose, contacts, pads)):
-                continue
             aperture = _aperture(contacts)
-            grasps.append(Grasp(effector.name, mode.name, pose, aperture, contacts,
-                                _score(mode, pads, normals, aperture)))
+            grasps.append(Grasp(effector.name, mode.name, RigidTransform(rots_v[k], translations[k]), aperture,
+                                contacts, _score(mode, pads, normals, aperture)))
             if first is None:
                 first = time.perf_counter() - t0
     grasps.sort(key=lambda g: -g.score)
