@@ -338,6 +338,7 @@ class GraNode(Node):
         with self._latest_lock:
             self._latest = result
         self._publish(result)
+        self._checker_for(snapshot)  # BVHs of new meshes and the broad phase, built here rather than in a service call
         counts = {e: len(result.subsurfaces(e)) for e in result.end_effectors}
         self.get_logger().info(
             f"scene_version {snapshot.version}: {len(snapshot.objects)} objects, surfaces {counts}, "

@@ -8,7 +8,8 @@
   the outputs are subscribed raw (serialized), so the times are arrival times, not this Python client's
   deserialisation (RViz deserialises in C++); the Python deserialisation time of one MarkerArray is reported
   beside;
-- service: select_end_effector on a target with N = 500 (p50, p95);
+- service: select_end_effector on a target with N = 500 (p50, p95), once the node is idle (every call is in
+  ``service_s``);
 - flood: poses at 100 Hz for 60 s (the object walks half a circle, ending 6 cm from its start); afterwards: is the
   final pose in the outputs, did a backlog build up (settling after the flood slower than two output cycles),
   node RSS at start and end.
@@ -179,6 +180,14 @@ def main() -> int:
         out["markers_count"] = n_markers
 
         assert client.wait_for_service(timeout_sec=30)
+        # the service series starts once the node is idle: the last move's ~/surfaces has arrived and nothing
+        # newer is pending (a call racing the publication of a re-solved object measures that contention)
+        with lock:
+            n_markers = len(marker_times)
+        wait(lambda: len(surfaces) >= 1 and surfaces[-1][0] >= marker_times[-1], 30)
+        time.sleep(0.5)
+        with lock:
+            assert len(marker_times) == n_markers, "the node was still publishing when the service series began"
         service = []
         for _ in range(args.calls):
             t_call = time.monotonic()
@@ -192,6 +201,7 @@ def main() -> int:
             service.append(time.monotonic() - t_call)
         out["service_p50_s"] = float(np.percentile(service, 50))
         out["service_p95_s"] = float(np.percentile(service, 95))
+        out["service_s"] = service
 
         with lock:
             n_flood_start = len(surfaces)
