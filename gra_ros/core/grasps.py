@@ -11,14 +11,15 @@ range (clipped to [0, 1]); higher is better.
 
 from __future__ import annotations
 
+import threading
 import time
+import weakref
 from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Sequence
 
 import numpy as np
 import shapely
-from scipy.spatial import cKDTree
 
 from .analysis import ObjectResult
 from .collision import SceneCollisionChecker, hand_pose, place_boxes, place_boxes_batch
@@ -296,14 +297,28 @@ def random_grasps(
     return GraspRun(tuple(grasps), n_samples, time.perf_counter() - t0, first)
 
 
+_INDEXES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+_INDEX_LOCK = threading.Lock()
+
+
 @dataclass
 class SurfaceIndex:
     """Nearest-point queries against an end-effector's graspable subsurfaces on one object (scene frame)."""
 
     subsurfaces: Sequence[GraspableSubsurface]
-    _by_mode: dict[str, tuple[cKDTree, np.ndarray, float]] = field(default_factory=dict)
+    _by_mode: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=dict)
+
+    @staticmethod
+    def of(result: ObjectResult) -> SurfaceIndex:
+        """The index of one analysis result, built once and kept while the result lives (results are immutable)."""
+        with _INDEX_LOCK:
+            index = _INDEXES.get(result)
+            if index is None:
+                index = _INDEXES[result] = SurfaceIndex(result.subsurfaces)
+            return index
 
     def distance(self, mode: str, points: np.ndarray) -> np.ndarray:
+        """Distance from each point (P, 3) to the nearest subsurface triangle of ``mode``, inf beyond 1 cm."""
         import trimesh
 
         if mode not in self._by_mode:
@@ -312,15 +327,27 @@ class SurfaceIndex:
                 return np.full(len(points), np.inf)
             all_tris = np.concatenate(tris)
             centroids = all_tris.mean(axis=1)
-            reach = float(np.linalg.norm(all_tris - centroids[:, None], axis=-1).max())
-            self._by_mode[mode] = (cKDTree(centroids), all_tris, reach)
-        tree, all_tris, reach = self._by_mode[mode]
+            radii = np.linalg.norm(all_tris - centroids[:, None], axis=-1).max(axis=1)
+            self._by_mode[mode] = (centroids, radii, all_tris, _tri_normals(all_tris))
+        centroids, radii, all_tris, normals = self._by_mode[mode]
+        points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         out = np.full(len(points), np.inf)
-        for i, p in enumerate(points):
-            near = tree.query_ball_point(p, reach + 0.01)
-            if near:
-                cp = trimesh.triangles.closest_point(all_tris[near], np.repeat(p[None], len(near), 0))
-                out[i] = float(np.linalg.norm(cp - p, axis=1).min())
+        owner_parts, tri_parts = [], []
+        # exact candidates, in blocks: a triangle can be within 1 cm only if its bounding sphere and its plane are
+        for lo in range(0, len(all_tris), 4096):
+            c, r = centroids[lo:lo + 4096], radii[lo:lo + 4096]
+            d = points[:, None, :] - c[None]  # (P, B, 3)
+            ok = np.einsum("pbj,pbj->pb", d, d) <= (r + 0.01)[None] ** 2
+            height = np.abs(np.einsum("pbj,bj->pb", points[:, None, :] - all_tris[lo:lo + 4096, 0][None],
+                                      normals[lo:lo + 4096]))
+            pi, ti = np.nonzero(ok & (height <= 0.01))
+            owner_parts.append(pi)
+            tri_parts.append(ti + lo)
+        owner, candidates = np.concatenate(owner_parts), np.concatenate(tri_parts)
+        if owner.size == 0:
+            return out
+        closest = trimesh.triangles.closest_point(all_tris[candidates], points[owner])
+        np.minimum.at(out, owner, np.linalg.norm(closest - points[owner], axis=1))
         return out
 
 
@@ -330,7 +357,7 @@ def prune_database(
 ) -> PruneResult:
     """Sec. V-B: keep the database grasps (object frame) whose contacts lie within ``tolerance`` of a graspable
     subsurface of their mode and that are collision-free in the scene; a reason for every rejection."""
-    return _walk(candidates, target, effector, checker, SurfaceIndex(result.subsurfaces), tolerance, stop_at_first)
+    return _walk(candidates, target, effector, checker, SurfaceIndex.of(result), tolerance, stop_at_first)
 
 
 def walk_database(
@@ -340,28 +367,35 @@ def walk_database(
     return _walk(candidates, target, effector, checker, None, 0.0, True)
 
 
+SURFACE_CHUNK = 32  # at most this many database grasps are tested against the surfaces in one query
+
+
 def _walk(
     candidates: Sequence[Grasp], target: SceneObject, effector: EndEffector, checker: SceneCollisionChecker,
     index: SurfaceIndex | None, tolerance: float, stop_at_first: bool,
 ) -> PruneResult:
-    """Evaluate database grasps in order: mode, aperture, (with ``index``) contacts on surfaces, collisions."""
+    """Evaluate database grasps in order: mode, aperture, (with ``index``) contacts on surfaces, collisions.
+    The surface test runs ahead in chunks (one nearest-neighbour query per chunk and mode)."""
     t0 = time.perf_counter()
     kept: list[Grasp] = []
     rejected: list[tuple[int, RejectReason]] = []
     first: float | None = None
+    on_surface: dict[int, bool] = {}
     for i, g in enumerate(candidates):
-        try:
-            mode = effector.mode(g.grasp_mode)
-        except KeyError:
+        mode = _mode_or_none(effector, g)
+        if mode is None:
             rejected.append((i, RejectReason.UNKNOWN_MODE))
             continue
-        amin, amax = mode.aperture_range
-        if not amin - 1e-6 <= g.aperture <= amax + 1e-6:
+        if not _aperture_ok(mode, g):
             rejected.append((i, RejectReason.APERTURE))
             continue
-        if index is not None and np.any(index.distance(mode.name, target.pose.apply(g.contacts)) > tolerance):
-            rejected.append((i, RejectReason.NO_SURFACE))
-            continue
+        if index is not None:
+            if i not in on_surface:  # chunks grow 1, 2, 4, ... 32: an early valid grasp pays for little look-ahead
+                chunk = min(SURFACE_CHUNK, max(1, len(on_surface)))
+                on_surface.update(_surface_test(candidates, i, chunk, target, effector, index, tolerance))
+            if not on_surface[i]:
+                rejected.append((i, RejectReason.NO_SURFACE))
+                continue
         world = _grasp_in_scene(g, target)
         if _collides(world, effector, mode, checker):
             rejected.append((i, RejectReason.COLLISION))
@@ -372,6 +406,37 @@ def _walk(
             if stop_at_first:
                 break
     return PruneResult(tuple(kept), tuple(rejected), time.perf_counter() - t0, first)
+
+
+def _mode_or_none(effector: EndEffector, g: Grasp) -> GraspMode | None:
+    try:
+        return effector.mode(g.grasp_mode)
+    except KeyError:
+        return None
+
+
+def _aperture_ok(mode: GraspMode, g: Grasp) -> bool:
+    amin, amax = mode.aperture_range
+    return amin - 1e-6 <= g.aperture <= amax + 1e-6
+
+
+def _surface_test(candidates: Sequence[Grasp], start: int, count: int, target: SceneObject, effector: EndEffector,
+                  index: SurfaceIndex, tolerance: float) -> dict[int, bool]:
+    """For the ``count`` candidates from ``start`` that pass the mode and aperture checks: whether every contact
+    lies within ``tolerance`` of a graspable subsurface of its mode."""
+    by_mode: dict[str, list[int]] = {}
+    for i in range(start, min(len(candidates), start + count)):
+        mode = _mode_or_none(effector, candidates[i])
+        if mode is not None and _aperture_ok(mode, candidates[i]):
+            by_mode.setdefault(mode.name, []).append(i)
+    out: dict[int, bool] = {}
+    for mode_name, ids in by_mode.items():
+        contacts = [target.pose.apply(candidates[i].contacts) for i in ids]
+        d = index.distance(mode_name, np.concatenate(contacts))
+        bounds = np.cumsum([0] + [len(c) for c in contacts])
+        for k, i in enumerate(ids):
+            out[i] = bool(np.all(d[bounds[k]:bounds[k + 1]] <= tolerance))
+    return out
 
 
 def _grasp_in_scene(g: Grasp, target: SceneObject) -> Grasp:
