@@ -16,6 +16,7 @@ the serializer leaves padding uninitialised) and falls back to ordinary serialis
 from __future__ import annotations
 
 import struct
+from typing import Callable
 
 from rclpy.serialization import deserialize_message, serialize_message
 from visualization_msgs.msg import Marker, MarkerArray
@@ -55,25 +56,37 @@ def assemble_surface_array(shell: GraspableSurfaceArray, elements: list[ElementB
     return b"".join([full[:prefix_end], count, *body, full[prefix_end + 4:]])
 
 
-class SurfaceArrayAssembler:
-    """Assembles ~/surfaces from cached element bytes once it has checked itself on the node's real output."""
+class CheckedFastPath:
+    """A fast serialisation that is trusted only after it decoded to exactly what the ordinary one decodes to, on
+    the node's real output; otherwise the ordinary serialisation is used from then on."""
+
+    def __init__(self, msg_type: type, what: str, usable: bool = True) -> None:
+        self.msg_type, self.what = msg_type, what
+        self.trusted: bool | None = None if usable else False  # None: not checked yet
+
+    def serialize(self, fast: Callable[[], bytes], ordinary: Callable[[], object]) -> tuple[bytes, str | None]:
+        """(bytes, a warning or None); ``fast`` builds the bytes, ``ordinary`` the message."""
+        if self.trusted is False:
+            return serialize_message(ordinary()), None
+        data = fast()
+        if self.trusted is None:
+            plain = serialize_message(ordinary())
+            self.trusted = _decoded(data, self.msg_type) == _decoded(plain, self.msg_type)
+            if not self.trusted:
+                return plain, (f"this RMW does not encode {self.msg_type.__name__} in the CDR layout the fast path "
+                               f"assumes; {self.what} is serialised the ordinary way from now on (slower, same "
+                               "content)")
+        return data, None
+
+
+class SurfaceArrayAssembler(CheckedFastPath):
+    """~/surfaces from cached element bytes (elements are never released while it is not trusted)."""
 
     def __init__(self) -> None:
-        self.trusted: bool | None = None  # None: not checked yet
+        super().__init__(GraspableSurfaceArray, "~/surfaces")
 
-    def serialize(self, shell: GraspableSurfaceArray, elements: list[ElementBytes]) -> tuple[bytes, str | None]:
-        """(bytes, a warning or None). The first call also builds the message the ordinary way and compares."""
-        if self.trusted is False:
-            return serialize_message(_full(shell, elements)), None  # elements are never released then
-        fast = assemble_surface_array(shell, elements)
-        if self.trusted is None:
-            ordinary = serialize_message(_full(shell, elements))
-            self.trusted = _decoded(fast, GraspableSurfaceArray) == _decoded(ordinary, GraspableSurfaceArray)
-            if not self.trusted:
-                return ordinary, (
-                    "this RMW does not encode GraspableSurfaceArray in the CDR layout the fast path assumes; "
-                    "~/surfaces is serialised the ordinary way from now on (slower, same content)")
-        return fast, None
+    def serialize_array(self, shell: GraspableSurfaceArray, elements: list[ElementBytes]) -> tuple[bytes, str | None]:
+        return self.serialize(lambda: assemble_surface_array(shell, elements), lambda: _full(shell, elements))
 
 
 def _decoded(data: bytes, msg_type: type) -> object | None:
@@ -140,22 +153,11 @@ def assemble_marker_array(markers: list[Marker], tails: list[bytes]) -> bytes:
     return b"".join(parts)
 
 
-class MarkerArrayAssembler:
-    """Assembles the MarkerArray from cached tails once it has checked itself on the node's first real output."""
+class MarkerArrayAssembler(CheckedFastPath):
+    """The MarkerArray from cached tails (the head encoder writes little-endian CDR only)."""
 
     def __init__(self) -> None:
-        self.trusted: bool | None = None
-        self.little_endian = serialize_message(MarkerArray())[1] == 1
+        super().__init__(MarkerArray, "the MarkerArray", usable=serialize_message(MarkerArray())[1] == 1)
 
-    def serialize(self, markers: list[Marker], tails: list[bytes]) -> tuple[bytes, str | None]:
-        if self.trusted is False or not self.little_endian:
-            return serialize_message(MarkerArray(markers=markers)), None
-        fast = assemble_marker_array(markers, tails)
-        if self.trusted is None:
-            ordinary = serialize_message(MarkerArray(markers=markers))
-            self.trusted = _decoded(fast, MarkerArray) == _decoded(ordinary, MarkerArray)
-            if not self.trusted:
-                return ordinary, (
-                    "this RMW does not encode MarkerArray in the CDR layout the fast path assumes; markers are "
-                    "serialised the ordinary way from now on (slower, same content)")
-        return fast, None
+    def serialize_array(self, markers: list[Marker], tails: list[bytes]) -> tuple[bytes, str | None]:
+        return self.serialize(lambda: assemble_marker_array(markers, tails), lambda: MarkerArray(markers=markers))

@@ -390,7 +390,7 @@ class GraNode(Node):
         keep = {(id(s.region), s.grasp_mode, s.assignment_id, simplify) for s in live}
         for key in [k for k in self._msg_cache if k not in keep]:
             del self._msg_cache[key]
-        data, warning = self._marker_assembler.serialize(markers, tails)
+        data, warning = self._marker_assembler.serialize_array(markers, tails)
         if warning:
             self.get_logger().warning(warning)
         self._markers_pub.publish(data)  # first: it is what people watch
@@ -403,7 +403,7 @@ class GraNode(Node):
                                       computation_time=float(result.timings["total"]),
                                       object_ids=sorted(result.object_states))
         elements = [self._surface_element(s, index[s.end_effector], result.object_poses[s.object_id]) for s in live]
-        data, warning = self._assembler.serialize(shell, elements)
+        data, warning = self._assembler.serialize_array(shell, elements)
         if warning:
             self.get_logger().warning(warning)
         self._surfaces_pub.publish(data)

@@ -34,7 +34,7 @@ def test_assembled_array_decodes_to_the_ordinary_message(frame: str, count: int)
     assert deserialize_message(fast, GraspableSurfaceArray) == ordinary
     assert len(fast) == len(serialize_message(ordinary))
     assembler = SurfaceArrayAssembler()
-    data, warning = assembler.serialize(shell, [ElementBytes(s) for s in surfaces])
+    data, warning = assembler.serialize_array(shell, [ElementBytes(s) for s in surfaces])
     assert assembler.trusted and warning is None
     assert deserialize_message(data, GraspableSurfaceArray) == ordinary
 
@@ -61,7 +61,20 @@ def test_assembled_marker_array_decodes_to_the_ordinary_message() -> None:
         m.id += 3
         m.pose.position.y = 0.2
     assembler = MarkerArrayAssembler()
-    data, warning = assembler.serialize(markers, tails)
+    data, warning = assembler.serialize_array(markers, tails)
     assert assembler.trusted and warning is None
     ordinary = deserialize_message(serialize_message(MarkerArray(markers=markers)), MarkerArray)
     assert deserialize_message(data, MarkerArray) == ordinary
+
+
+def test_a_fast_path_that_decodes_differently_is_dropped_with_a_warning() -> None:
+    from gra_ros.cdr import CheckedFastPath
+
+    shell = GraspableSurfaceArray(scene_version=3, object_ids=["a"])
+    wrong = serialize_message(GraspableSurfaceArray(scene_version=4, object_ids=["a"]))
+    path = CheckedFastPath(GraspableSurfaceArray, "~/surfaces")
+    data, warning = path.serialize(lambda: wrong, lambda: shell)
+    assert path.trusted is False and "ordinary way" in warning
+    assert deserialize_message(data, GraspableSurfaceArray).scene_version == 3
+    data, warning = path.serialize(lambda: wrong, lambda: shell)  # from then on: the ordinary path, no warning
+    assert warning is None and deserialize_message(data, GraspableSurfaceArray).scene_version == 3
