@@ -85,10 +85,11 @@ def main(argv: list[str] | None = None) -> int:
         for r in resp.reports:
             print(f"  {r.name:<18}{r.feasible!s:<10}{r.graspable_area * 1e4:>9.1f}{r.surface_count:>10}"
                   f"{r.valid_grasp_count:>8}{r.computation_time:>8.2f}  {r.reason}")
-        for g in resp.grasps[:5]:
-            p = g.pose.position
+        for g in resp.grasps[:5]:  # grasps differing only by the Theta rotation share contacts, not orientation
+            p, q = g.pose.position, g.pose.orientation
             print(f"  grasp {g.grasp_mode:<10} score {g.score:.2f} aperture {g.aperture * 100:.1f} cm "
-                  f"at ({p.x:.3f}, {p.y:.3f}, {p.z:.3f})")
+                  f"at ({p.x:.3f}, {p.y:.3f}, {p.z:.3f}) orientation xyzw ({q.x:.2f}, {q.y:.2f}, {q.z:.2f}, "
+                  f"{q.w:.2f})")
         Path(args.output).parent.mkdir(parents=True, exist_ok=True)
         rc = subprocess.call([_exe("render_markers"), "--output", args.output, "--timeout", "30"])
         if args.keep_running:
