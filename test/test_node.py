@@ -50,6 +50,7 @@ def test_scene_in_markers_and_surfaces_out(gra: GraHarness) -> None:
         world = np.array([[q.x, q.y, q.z] for q in m.points]) + np.array([p.x, p.y, p.z])  # boxes are not rotated here
         x_expected = 0.3 if m.text.startswith("b ") else 0.0
         assert np.abs(world[:, 0] - x_expected).max() < 0.035 and world[:, 2].min() > 0.0, m.text
+    assert "does not encode" not in gra.log()  # the serialised-pieces fast path passed its self-check here
 
 
 def test_moved_object_gives_new_version_within_a_second(gra: GraHarness) -> None:
