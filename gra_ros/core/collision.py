@@ -46,8 +46,13 @@ class PlacedBox:
 
 def hand_pose(effector: EndEffector, mode: GraspMode, rotation: np.ndarray, contacts: np.ndarray) -> RigidTransform:
     """The hand frame that puts the mean of the mode's contacts on the mean of the actual contact points."""
+    return RigidTransform(rotation, hand_translations(mode, rotation[None], contacts[None])[0])
+
+
+def hand_translations(mode: GraspMode, rotations: np.ndarray, contacts: np.ndarray) -> np.ndarray:
+    """``hand_pose``'s translation for R hands at once: rotations (R, 3, 3), contacts (R, k, 3) -> (R, 3)."""
     local_mean = np.mean([c.position for c in mode.contacts], axis=0)
-    return RigidTransform(rotation, contacts.mean(axis=0) - rotation @ local_mean)
+    return contacts.mean(axis=1) - rotations @ local_mean
 
 
 def place_boxes(
@@ -100,21 +105,17 @@ class SceneCollisionChecker:
 
     def placed_collide(self, placed: list[tuple[str, np.ndarray, np.ndarray, np.ndarray]], i: int) -> bool:
         """Whether hand ``i`` of a ``place_boxes_batch`` result collides with the scene."""
-        with self._lock:
-            for _, size, rotations, centers in placed:
-                self.checks += 1
-                query = fcl.CollisionObject(fcl.Box(*size), fcl.Transform(rotations[i], centers[i]))
-                data = fcl.CollisionData(request=fcl.CollisionRequest())
-                self._manager.collide(query, data, fcl.defaultCollisionCallback)
-                if data.result.is_collision:
-                    return True
-            return False
+        return self._any_collides((size, rotations[i], centers[i]) for _, size, rotations, centers in placed)
 
     def boxes_collide(self, boxes: list[PlacedBox]) -> bool:
+        return self._any_collides((b.size, b.rotation, b.center) for b in boxes)
+
+    def _any_collides(self, boxes) -> bool:
+        """Whether any of the (size, rotation, centre) boxes collides with the scene; stops at the first."""
         with self._lock:
-            for b in boxes:
+            for size, rotation, center in boxes:
                 self.checks += 1
-                query = fcl.CollisionObject(fcl.Box(*b.size), fcl.Transform(b.rotation, b.center))
+                query = fcl.CollisionObject(fcl.Box(*size), fcl.Transform(rotation, center))
                 data = fcl.CollisionData(request=fcl.CollisionRequest())
                 self._manager.collide(query, data, fcl.defaultCollisionCallback)
                 if data.result.is_collision:

@@ -22,9 +22,10 @@ import numpy as np
 import shapely
 
 from .analysis import ObjectResult
-from .collision import SceneCollisionChecker, hand_pose, place_boxes, place_boxes_batch
+from .collision import SceneCollisionChecker, hand_pose, hand_translations, place_boxes, place_boxes_batch
 from .constraints import _contact_pose, align_contact
 from .mcg import EndEffector, GraspMode
+from .planar import triangle_areas
 from .scene import SceneObject
 from .surfaces import GraspableSubsurface
 from .transforms import RigidTransform, cross3, rotation_about_axis
@@ -65,23 +66,6 @@ class PruneResult:
     time_to_first_s: float | None
 
 
-def ray_hits(origins: np.ndarray, direction: np.ndarray, triangles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Möller-Trumbore for rays (R, 3) sharing ``direction`` against triangles (T, 3, 3): distances (R, T), inf
-    where missed (hits behind the origin count as misses)."""
-    v0, e1, e2 = triangles[:, 0], triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0]
-    p = cross3(direction, e2)
-    det = np.einsum("ij,ij->i", e1, p)
-    ok = np.abs(det) > 1e-14
-    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
-    s = origins[:, None, :] - v0[None]
-    u = np.einsum("rtj,tj->rt", s, p) * inv
-    q = cross3(s, e1[None])
-    v = np.einsum("j,rtj->rt", direction, q) * inv
-    t = np.einsum("rtj,tj->rt", q, e2) * inv
-    hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 1e-9)
-    return np.where(hit, t, np.inf), hit
-
-
 def _tri_normals(tris: np.ndarray) -> np.ndarray:
     n = cross3(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
     return n / np.linalg.norm(n, axis=1, keepdims=True)
@@ -102,16 +86,12 @@ def _aperture(contacts: np.ndarray) -> float:
     return float(d.max())
 
 
-def _triangle_weights(tris: np.ndarray) -> np.ndarray:
-    return np.linalg.norm(cross3(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0]), axis=1)
-
-
 def _sample_on(sub: GraspableSubsurface, rng: np.random.Generator, tries: int = 8,
                areas: np.ndarray | None = None) -> np.ndarray | None:
     """A point on the subsurface where the whole contact disk fits (uniform by area, rejection on the eroded
-    region). ``areas``: its triangles' (doubled) areas, when the caller keeps them."""
+    region). ``areas``: its triangles' areas, when the caller keeps them."""
     if areas is None:
-        areas = _triangle_weights(sub.triangles)
+        areas = triangle_areas(sub.triangles)
     if sub.contact_region.is_empty or areas.sum() <= 0:
         return None
     for _ in range(tries):
@@ -198,7 +178,7 @@ def generate_grasps(
     for s in subs:
         by_assignment.setdefault((s.grasp_mode, s.assignment_id), {})[s.contact_index] = s
     weights = np.array([s.area for s in subs])
-    triangle_weights = [_triangle_weights(s.triangles) for s in subs]
+    triangle_weights = [triangle_areas(s.triangles) for s in subs]
     steps = max(1, round(2 * np.pi / theta))
     misses = 0
     while evaluated < n_samples and misses < 50 * n_samples:
@@ -223,8 +203,7 @@ def generate_grasps(
         contacts_v = np.array([closed[i][0] for i in valid])
         pads_v = np.array([closed[i][1] for i in valid])
         rots_v = rots[valid]
-        local_mean = np.mean([c.position for c in mode.contacts], axis=0)
-        translations = contacts_v.mean(axis=1) - rots_v @ local_mean  # as hand_pose
+        translations = hand_translations(mode, rots_v, contacts_v)
         placed = place_boxes_batch(effector, mode, rots_v, translations, contacts_v, pads_v)
         for k, i in enumerate(valid):
             if checker.placed_collide(placed, k):
@@ -270,9 +249,8 @@ def random_grasps(
         for c in mode.contacts:
             pad = rot @ c.normal
             start = centre + rot @ (c.position - local_mean)  # the MCG positions are the open hand
-            dist, _ = ray_hits(start[None], pad, tris)
-            best = int(np.argmin(dist[0]))
-            t = float(dist[0, best])
+            hit, nearest = _first_hits(start, pad[None], tris)
+            t, best = float(hit[0]), int(nearest[0])
             if not np.isfinite(t) or t > open_width or np.arccos(np.clip(-pad @ normals_all[best], -1, 1)) > delta:
                 ok = False
                 break
