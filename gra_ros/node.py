@@ -345,13 +345,16 @@ class GraNode(Node):
             f"recomputed {sorted(result.recomputed)}, {result.timings['total'] * 1000:.0f} ms")
         return result
 
+    def _cache_key(self, s: GraspableSubsurface) -> tuple[int, str, int, float]:
+        """What a cached marker depends on: the region, the mode and assignment (its text), the simplification."""
+        return id(s.region), s.grasp_mode, s.assignment_id, float(self._param("marker_simplify_m"))
+
     def _entry(self, s: GraspableSubsurface, ee_index: int) -> _Converted:
         """The cached messages of a subsurface's region; the marker (object frame) is built once per region."""
-        simplify = float(self._param("marker_simplify_m"))
-        key = (id(s.region), s.grasp_mode, s.assignment_id, simplify)
+        key = self._cache_key(s)
         hit = self._msg_cache.get(key)
         if hit is None or hit.region is not s.region:
-            hit = _Converted(s.region, subsurface_marker(s, ee_index, simplify))
+            hit = _Converted(s.region, subsurface_marker(s, ee_index, key[3]))
             self._msg_cache[key] = hit
         return hit
 
@@ -386,8 +389,7 @@ class GraNode(Node):
             if entry.tail is None:
                 entry.tail = marker_tail(m)
             tails.append(entry.tail)
-        simplify = float(self._param("marker_simplify_m"))
-        keep = {(id(s.region), s.grasp_mode, s.assignment_id, simplify) for s in live}
+        keep = {self._cache_key(s) for s in live}
         for key in [k for k in self._msg_cache if k not in keep]:
             del self._msg_cache[key]
         data, warning = self._marker_assembler.serialize_array(markers, tails)
@@ -491,9 +493,9 @@ class GraNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    # The analysis thread makes thousands of short shapely/numpy calls that release the GIL; with the executor's
-    # threads busy on a pose stream, each re-acquisition waited up to the default 5 ms switch interval (the GIL
-    # convoy effect: 70 ms analyses took 1-2 s under a 100 Hz stream). A shorter interval bounds that wait.
+    # The analysis thread makes thousands of short shapely/numpy calls that release the GIL; when another thread
+    # holds it, each re-acquisition can wait up to the switch interval (5 ms by default). A shorter one bounds
+    # that wait. (The large slow-down under a 100 Hz pose stream was the multi-threaded executor, see below.)
     sys.setswitchinterval(0.0005)
     rclpy.init(args=args)
     node = None

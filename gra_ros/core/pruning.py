@@ -109,13 +109,12 @@ def prune_object(
         shadow = slab_shadow(frame.to_local(tris[sel]), -(tolerance + depth), contact_width, within=s.reach) \
             if sel.any() else EMPTY
         if shadow.is_empty or shadow.area <= 0.0:  # the neighbours do not reach it: the cached self-pruned result
-            removed = s.region.area - region.area
             opened = _memo(s, ("self_opened", round(contact_width, 9), round(tolerance, 9), round(contact_radius, 9)),
                            lambda r=region: open_region(r, contact_radius))
         else:
             region = region.difference(shadow)
-            removed = s.region.area - region.area
             opened = open_region(region, contact_radius)
+        removed = s.region.area - region.area
         if opened.is_empty or opened.area <= 0:
             continue
         out.append(PrunedSurface(target.id, s, frame, target.pose.apply_vectors(s.normal), opened, removed, sb))
