@@ -158,3 +158,23 @@ def test_database_pruning_never_keeps_a_colliding_grasp(end_effectors) -> None:
         assert not independent_collision(snap, effector, g)
     baseline = walk_database(database, snap.objects["target"], effector, checker)
     assert baseline.kept and not independent_collision(snap, effector, baseline.kept[0])
+
+
+def test_nearest_triangle_distance_matches_a_brute_force_search() -> None:
+    """The database-pruning distance kernel against trimesh's exact per-triangle closest points, at every cap."""
+    import trimesh
+
+    from gra_ros.core.proximity import TriangleSet
+
+    rng = np.random.default_rng(3)
+    tris = trimesh.creation.icosphere(2, radius=0.05).triangles
+    tris = np.concatenate([tris, np.repeat(tris[:1, :1], 3, axis=1)])  # plus a triangle collapsed to a point
+    points = rng.normal(size=(200, 3)) * 0.04
+    brute = np.array([np.linalg.norm(trimesh.triangles.closest_point(tris, np.repeat(p[None], len(tris), 0)) - p,
+                                     axis=1).min() for p in points])
+    index = TriangleSet(tris)
+    np.testing.assert_allclose(index.distances(points, 1.0), brute, atol=1e-12)
+    capped = index.distances(points, 0.01)
+    assert np.all(np.isinf(capped[brute > 0.01]))
+    np.testing.assert_allclose(capped[brute <= 0.01], brute[brute <= 0.01], atol=1e-12)
+    assert np.all(np.isinf(TriangleSet(np.empty((0, 3, 3))).distances(points, 1.0)))

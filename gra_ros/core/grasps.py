@@ -26,6 +26,7 @@ from .collision import SceneCollisionChecker, hand_pose, hand_translations, plac
 from .constraints import _contact_pose, align_contact
 from .mcg import EndEffector, GraspMode
 from .planar import triangle_areas
+from .proximity import TriangleSet
 from .scene import SceneObject
 from .surfaces import GraspableSubsurface
 from .transforms import RigidTransform, cross3, rotation_about_axis
@@ -284,7 +285,7 @@ class SurfaceIndex:
     """Nearest-point queries against an end-effector's graspable subsurfaces on one object (scene frame)."""
 
     subsurfaces: Sequence[GraspableSubsurface]
-    _by_mode: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=dict)
+    _by_mode: dict[str, TriangleSet] = field(default_factory=dict)
 
     @staticmethod
     def of(result: ObjectResult) -> SurfaceIndex:
@@ -297,36 +298,11 @@ class SurfaceIndex:
 
     def distance(self, mode: str, points: np.ndarray) -> np.ndarray:
         """Distance from each point (P, 3) to the nearest subsurface triangle of ``mode``, inf beyond 1 cm."""
-        import trimesh
-
-        if mode not in self._by_mode:
+        triangles = self._by_mode.get(mode)
+        if triangles is None:
             tris = [s.triangles for s in self.subsurfaces if s.grasp_mode == mode]
-            if not tris:
-                return np.full(len(points), np.inf)
-            all_tris = np.concatenate(tris)
-            centroids = all_tris.mean(axis=1)
-            radii = np.linalg.norm(all_tris - centroids[:, None], axis=-1).max(axis=1)
-            self._by_mode[mode] = (centroids, radii, all_tris, _tri_normals(all_tris))
-        centroids, radii, all_tris, normals = self._by_mode[mode]
-        points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-        out = np.full(len(points), np.inf)
-        owner_parts, tri_parts = [], []
-        # exact candidates, in blocks: a triangle can be within 1 cm only if its bounding sphere and its plane are
-        for lo in range(0, len(all_tris), 4096):
-            c, r = centroids[lo:lo + 4096], radii[lo:lo + 4096]
-            d = points[:, None, :] - c[None]  # (P, B, 3)
-            ok = np.einsum("pbj,pbj->pb", d, d) <= (r + 0.01)[None] ** 2
-            height = np.abs(np.einsum("pbj,bj->pb", points[:, None, :] - all_tris[lo:lo + 4096, 0][None],
-                                      normals[lo:lo + 4096]))
-            pi, ti = np.nonzero(ok & (height <= 0.01))
-            owner_parts.append(pi)
-            tri_parts.append(ti + lo)
-        owner, candidates = np.concatenate(owner_parts), np.concatenate(tri_parts)
-        if owner.size == 0:
-            return out
-        closest = trimesh.triangles.closest_point(all_tris[candidates], points[owner])
-        np.minimum.at(out, owner, np.linalg.norm(closest - points[owner], axis=1))
-        return out
+            triangles = self._by_mode[mode] = TriangleSet(np.concatenate(tris) if tris else np.empty((0, 3, 3)))
+        return triangles.distances(points, 0.01)
 
 
 def prune_database(

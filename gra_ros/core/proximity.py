@@ -1,0 +1,93 @@
+"""Exact point-to-triangle distances for small point batches (database pruning's nearest-neighbour test).
+
+A numba kernel: per point, every triangle whose bounding sphere can still beat the best distance so far gets the
+exact closest-point test (Ericson, Real-Time Collision Detection, 5.1.5). A few points against thousands of
+triangles take microseconds, where building numpy temporaries per query cost a few hundred.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True, error_model="numpy")
+def _closest_sq(px: float, py: float, pz: float, tri: np.ndarray) -> float:
+    """Squared distance from a point to one triangle (3, 3)."""
+    ax, ay, az = tri[0, 0], tri[0, 1], tri[0, 2]
+    abx, aby, abz = tri[1, 0] - ax, tri[1, 1] - ay, tri[1, 2] - az
+    acx, acy, acz = tri[2, 0] - ax, tri[2, 1] - ay, tri[2, 2] - az
+    apx, apy, apz = px - ax, py - ay, pz - az
+    d1 = abx * apx + aby * apy + abz * apz
+    d2 = acx * apx + acy * apy + acz * apz
+    if d1 <= 0.0 and d2 <= 0.0:
+        qx, qy, qz = ax, ay, az
+    else:
+        bpx, bpy, bpz = px - tri[1, 0], py - tri[1, 1], pz - tri[1, 2]
+        d3 = abx * bpx + aby * bpy + abz * bpz
+        d4 = acx * bpx + acy * bpy + acz * bpz
+        cpx, cpy, cpz = px - tri[2, 0], py - tri[2, 1], pz - tri[2, 2]
+        d5 = abx * cpx + aby * cpy + abz * cpz
+        d6 = acx * cpx + acy * cpy + acz * cpz
+        vc = d1 * d4 - d3 * d2
+        vb = d5 * d2 - d1 * d6
+        va = d3 * d6 - d5 * d4
+        if d3 >= 0.0 and d4 <= d3:
+            qx, qy, qz = tri[1, 0], tri[1, 1], tri[1, 2]
+        elif d6 >= 0.0 and d5 <= d6:
+            qx, qy, qz = tri[2, 0], tri[2, 1], tri[2, 2]
+        elif vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
+            v = d1 / (d1 - d3)
+            qx, qy, qz = ax + v * abx, ay + v * aby, az + v * abz
+        elif vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
+            w = d2 / (d2 - d6)
+            qx, qy, qz = ax + w * acx, ay + w * acy, az + w * acz
+        elif va <= 0.0 and d4 - d3 >= 0.0 and d5 - d6 >= 0.0:
+            w = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+            qx = tri[1, 0] + w * (tri[2, 0] - tri[1, 0])
+            qy = tri[1, 1] + w * (tri[2, 1] - tri[1, 1])
+            qz = tri[1, 2] + w * (tri[2, 2] - tri[1, 2])
+        else:
+            denom = 1.0 / (va + vb + vc)
+            v, w = vb * denom, vc * denom
+            qx, qy, qz = ax + abx * v + acx * w, ay + aby * v + acy * w, az + abz * v + acz * w
+    return (px - qx) ** 2 + (py - qy) ** 2 + (pz - qz) ** 2
+
+
+@njit(cache=True, error_model="numpy")
+def _nearest(points: np.ndarray, tris: np.ndarray, centroids: np.ndarray, radii: np.ndarray,
+             cap: float) -> np.ndarray:
+    out = np.full(points.shape[0], np.inf)
+    for p in range(points.shape[0]):
+        px, py, pz = points[p, 0], points[p, 1], points[p, 2]
+        best = cap * cap
+        found = False
+        for t in range(tris.shape[0]):
+            reach = radii[t] + np.sqrt(best)
+            dx, dy, dz = px - centroids[t, 0], py - centroids[t, 1], pz - centroids[t, 2]
+            if dx * dx + dy * dy + dz * dz > reach * reach:
+                continue
+            d2 = _closest_sq(px, py, pz, tris[t])
+            if d2 <= best:
+                best = d2
+                found = True
+        if found:
+            out[p] = np.sqrt(best)
+    return out
+
+
+class TriangleSet:
+    """Triangles (T, 3, 3) prepared for nearest-distance queries (centroids and bounding radii kept)."""
+
+    def __init__(self, triangles: np.ndarray) -> None:
+        self.triangles = np.ascontiguousarray(triangles, dtype=np.float64).reshape(-1, 3, 3)
+        self.centroids = np.ascontiguousarray(self.triangles.mean(axis=1))
+        self.radii = np.ascontiguousarray(np.linalg.norm(self.triangles - self.centroids[:, None], axis=-1)
+                                          .max(axis=1, initial=0.0))
+
+    def distances(self, points: np.ndarray, cap: float) -> np.ndarray:
+        """Distance from each point (P, 3) to the nearest triangle; inf where none is within ``cap`` m."""
+        pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
+        if len(self.triangles) == 0:
+            return np.full(len(pts), np.inf)
+        return _nearest(pts, self.triangles, self.centroids, self.radii, float(cap))
