@@ -31,7 +31,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "scripts"))
 
-from make_grasp_db import load_database, make  # noqa: E402
+from make_grasp_db import GENERATED, generated_context, load_database, make  # noqa: E402
 
 from gra_ros.core.analysis import analyze  # noqa: E402
 from gra_ros.core.clustering import ClusteringCache  # noqa: E402
@@ -57,8 +57,8 @@ def run_scene(path: Path, seeds: int, samples: int, db_dir: Path) -> list[dict]:
     gra_time = time.perf_counter() - t0
     checker = SceneCollisionChecker(scene)
     db_path = db_dir / f"{goal}__{effector.name}.json"
-    if not db_path.is_file():
-        make(ROOT / "config" / "scenes" / f"paper_sparse_{goal}.yaml", db_dir, 3000)
+    if not db_path.is_file() or generated_context(db_path) != GENERATED:
+        make(ROOT / "config" / "scenes" / f"paper_sparse_{goal}.yaml", db_dir)
     _, database = load_database(db_path)
     acc: dict[str, list[dict]] = {"MCG": [], "RAND": [], "DATABASE": [], "MCG_DB": []}
     for seed in range(seeds):
