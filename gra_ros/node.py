@@ -32,6 +32,7 @@ from .core.collision import SceneCollisionChecker
 from .core.constraints import ConstraintParameters
 from .core.errors import GraError
 from .core.mcg import EndEffector, load_end_effectors
+from .core.proximity import compile_kernels
 from .core.scene_files import load_scene
 from .core.selection import select_end_effector
 from .core.surfaces import GraspableSubsurface
@@ -147,6 +148,7 @@ class GraNode(Node):
         self._gc_frozen = False
         self._checker: tuple[int, SceneCollisionChecker] | None = None
         self._checker_lock = threading.Lock()
+        self._kernels_ready = False  # worker thread only
         self._latest: AnalysisResult | None = None  # immutable, swapped atomically under _latest_lock
         self._latest_lock = threading.Lock()
         self._wake = threading.Condition()
@@ -339,6 +341,9 @@ class GraNode(Node):
             self._latest = result
         self._publish(result)
         self._checker_for(snapshot)  # BVHs of new meshes and the broad phase, built here rather than in a service call
+        if not self._kernels_ready:
+            compile_kernels()  # database pruning's kernel: compiled here, not in the first service call
+            self._kernels_ready = True
         counts = {e: len(result.subsurfaces(e)) for e in result.end_effectors}
         self.get_logger().info(
             f"scene_version {snapshot.version}: {len(snapshot.objects)} objects, surfaces {counts}, "

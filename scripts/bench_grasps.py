@@ -36,8 +36,15 @@ from make_grasp_db import GENERATED, generated_context, load_database, make  # n
 from gra_ros.core.analysis import analyze  # noqa: E402
 from gra_ros.core.clustering import ClusteringCache  # noqa: E402
 from gra_ros.core.collision import SceneCollisionChecker  # noqa: E402
-from gra_ros.core.grasps import generate_grasps, prune_database, random_grasps, walk_database  # noqa: E402
+from gra_ros.core.grasps import (  # noqa: E402
+    SurfaceIndex,
+    generate_grasps,
+    prune_database,
+    random_grasps,
+    walk_database,
+)
 from gra_ros.core.mcg import load_end_effectors  # noqa: E402
+from gra_ros.core.proximity import compile_kernels  # noqa: E402
 from gra_ros.core.scene_files import load_scene  # noqa: E402
 
 SHARED = ROOT.parent / "shared" / "meshes"
@@ -54,6 +61,7 @@ def run_scene(path: Path, seeds: int, samples: int, db_dir: Path) -> list[dict]:
     analyze(scene, [effector], targets=[goal], cache=cache)  # clustering: per mesh, offline
     t0 = time.perf_counter()
     result = analyze(scene, [effector], targets=[goal], cache=cache).result(effector.name, goal)
+    SurfaceIndex.of(result)  # the database pruning's index: part of the per-scene precomputation
     gra_time = time.perf_counter() - t0
     checker = SceneCollisionChecker(scene)
     db_path = db_dir / f"{goal}__{effector.name}.json"
@@ -110,6 +118,7 @@ def main() -> int:
     parser.add_argument("--db-dir", default=str(ROOT / "out" / "grasp_db"))
     args = parser.parse_args()
     rows: list[dict] = []
+    compile_kernels()  # no row pays for JIT
     print(f"{'id':5} {'scene':22} {'method':9} {'valid':>7} {'time s':>7} {'valid/s':>8} {'first s':>8} {'success':>7}")
     for path in sorted((ROOT / "config" / "scenes").glob("paper_*.yaml")):
         try:

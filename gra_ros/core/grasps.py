@@ -14,7 +14,7 @@ from __future__ import annotations
 import threading
 import time
 import weakref
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from enum import StrEnum
 from typing import Sequence
 
@@ -280,12 +280,14 @@ _INDEXES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 _INDEX_LOCK = threading.Lock()
 
 
-@dataclass
 class SurfaceIndex:
     """Nearest-point queries against an end-effector's graspable subsurfaces on one object (scene frame)."""
 
-    subsurfaces: Sequence[GraspableSubsurface]
-    _by_mode: dict[str, TriangleSet] = field(default_factory=dict)
+    def __init__(self, subsurfaces: Sequence[GraspableSubsurface]) -> None:
+        by_mode: dict[str, list[np.ndarray]] = {}
+        for s in subsurfaces:
+            by_mode.setdefault(s.grasp_mode, []).append(s.triangles)
+        self._by_mode = {mode: TriangleSet(np.concatenate(tris)) for mode, tris in by_mode.items()}
 
     @staticmethod
     def of(result: ObjectResult) -> SurfaceIndex:
@@ -300,8 +302,7 @@ class SurfaceIndex:
         """Distance from each point (P, 3) to the nearest subsurface triangle of ``mode``, inf beyond 1 cm."""
         triangles = self._by_mode.get(mode)
         if triangles is None:
-            tris = [s.triangles for s in self.subsurfaces if s.grasp_mode == mode]
-            triangles = self._by_mode[mode] = TriangleSet(np.concatenate(tris) if tris else np.empty((0, 3, 3)))
+            return np.full(len(np.reshape(points, (-1, 3))), np.inf)
         return triangles.distances(points, 0.01)
 
 

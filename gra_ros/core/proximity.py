@@ -91,3 +91,8 @@ class TriangleSet:
         if len(self.triangles) == 0:
             return np.full(len(pts), np.inf)
         return _nearest(pts, self.triangles, self.centroids, self.radii, float(cap))
+
+
+def compile_kernels() -> None:
+    """JIT-compile (or load from numba's cache) the kernel now, so the first pruning query does not pay ~1 s."""
+    TriangleSet(np.eye(3)[None]).distances(np.zeros((1, 3)), 0.01)
