@@ -12,8 +12,11 @@ until the first collision-free grasp; MCG_DB skips the grasps whose contacts are
 (nearest-neighbour query) and collision-checks the rest in the same order. For the database methods the time to
 the first valid grasp is reported without GRA (``time_to_first_valid_s_mean``: the node computes surfaces in the
 background, a query only prunes) and with it (``time_to_first_valid_with_gra_s_mean``), and so is the number of
-collision checks before the first valid grasp (``checks_to_first_valid_mean``): here one check is ~0.2 ms, in the
-paper each grasp cost an IK solve and an approach plan, so checks are what that cost multiplies.
+collision checks before the first valid grasp (``checks_to_first_valid_mean``): here one check is ~0.1 ms, in the
+paper each grasp cost an IK solve and an approach plan, so checks are what that cost multiplies. Databases are
+generated on the object alone (make_grasp_db.py). A scene where no method finds any valid grasp is searched again
+with 60x the budget by MCG and RAND (``feasibility_probe``): when that finds none either, the goal is not graspable
+by that end-effector there and no ratio is meaningful.
 """
 
 from __future__ import annotations
@@ -48,6 +51,7 @@ from gra_ros.core.proximity import compile_kernels  # noqa: E402
 from gra_ros.core.scene_files import load_scene  # noqa: E402
 
 SHARED = ROOT.parent / "shared" / "meshes"
+PROBE_FACTOR = 60  # a scene where no method finds a valid grasp is searched with this many times the budget
 PAPER_TRENDS = "paper Table II: MCG > RAND valid grasps and success in every benchmark; MCG-pruned DB faster than DB"
 
 
@@ -90,6 +94,14 @@ def run_scene(path: Path, seeds: int, samples: int, db_dir: Path) -> list[dict]:
         acc["MCG_DB"].append({"valid": len(pruned.kept), "time": elapsed, "first": first,
                               "first_with_gra": None if first is None else first + gra_time, "checks": checks,
                               "box_checks": checker.checks - before})
+    probe = None
+    if not any(r["valid"] for r in acc["MCG"] + acc["RAND"] + acc["DATABASE"]):
+        # nothing valid anywhere: is the goal graspable at all with this end-effector? 60x the budget, both ways
+        n = PROBE_FACTOR * samples
+        probe = {"configurations_per_method": n,
+                 "mcg_valid": len(generate_grasps(result, target, effector, checker, n, np.deg2rad(15),
+                                                  np.random.default_rng(10_000)).grasps),
+                 "rand_valid": len(random_grasps(target, effector, checker, n, np.random.default_rng(10_000)).grasps)}
     rows = []
     for method, runs in acc.items():
         firsts = [r["first"] for r in runs if r["first"] is not None]
@@ -106,6 +118,7 @@ def run_scene(path: Path, seeds: int, samples: int, db_dir: Path) -> list[dict]:
             "checks_to_first_valid_mean": (float(np.mean([r["checks"] for r in runs])) if "checks" in runs[0]
                                            else None),
             "gra_time_s": gra_time if method.startswith("MCG") else 0.0, "database_size": len(database),
+            "feasibility_probe": probe,
         })
     return rows
 
@@ -136,6 +149,13 @@ def main() -> int:
     by = {(r["name"], r["method"]): r for r in rows}
     for name in sorted({r["name"] for r in rows}):
         m, rd = by[(name, "MCG")], by[(name, "RAND")]
+        if m["feasibility_probe"] is not None:
+            pr = m["feasibility_probe"]
+            verdict = " -> not graspable here, ratios undefined" if not pr["mcg_valid"] + pr["rand_valid"] else ""
+            print(f"  {name:22} no valid grasp by any method; probe of {pr['configurations_per_method']} "
+                  f"configurations each: MCG {pr['mcg_valid']}, RAND {pr['rand_valid']} valid (database of "
+                  f"{m['database_size']}: none valid){verdict}")
+            continue
         mr = m["valid_grasps_mean"] / m["time_s_mean"]
         rr = rd["valid_grasps_mean"] / rd["time_s_mean"]
         d, md = by[(name, "DATABASE")], by[(name, "MCG_DB")]

@@ -47,6 +47,13 @@ def independent_collision(snapshot: SceneSnapshot, effector, grasp: Grasp) -> bo
     return False
 
 
+def assert_edges_hold(effector, grasp: Grasp) -> None:
+    """Every distance edge of the grasp's MCG mode, between every pair it names (not only the first contact's)."""
+    for e in effector.mode(grasp.grasp_mode).edges:
+        d = float(np.linalg.norm(grasp.contacts[e.i] - grasp.contacts[e.j]))
+        assert e.min_distance - 1e-9 <= d <= e.max_distance + 1e-9, (grasp.grasp_mode, e, d)
+
+
 def on_mesh_distance(obj: SceneObject, points: np.ndarray) -> np.ndarray:
     import trimesh
 
@@ -74,6 +81,7 @@ def test_generated_grasps_are_valid(end_effectors, ee_index) -> None:
         assert np.all(on_mesh_distance(snap.objects["target"], g.contacts) < 1e-6)
         lo, hi = effector.mode(g.grasp_mode).aperture_range
         assert lo - 1e-9 <= g.aperture <= hi + 1e-9
+        assert_edges_hold(effector, g)
         assert 0.0 <= g.score <= 1.0
     assert [g.score for g in run.grasps] == sorted((g.score for g in run.grasps), reverse=True)
 
@@ -98,6 +106,19 @@ def test_rand_grasps_are_valid_too(end_effectors) -> None:
     for g in run.grasps:
         assert not independent_collision(snap, effector, g)
         assert np.all(on_mesh_distance(snap.objects["target"], g.contacts) < 1e-6)
+
+
+def test_rand_opens_the_hand_and_finds_grasps_on_a_free_box(end_effectors) -> None:
+    """RAND is a real baseline for the hand too: it starts from the hand opened as far as the MCG edges allow
+    (starting from the MCG's nominal 7 cm thumb-finger spacing, every finger began inside a 6 cm box)."""
+    hand = end_effectors[1]
+    snap = scene(box_on_table("target", (0.06, 0.06, 0.1)))
+    run = random_grasps(snap.objects["target"], hand, SceneCollisionChecker(snap), 3000, np.random.default_rng(3))
+    assert len(run.grasps) > 0
+    for g in run.grasps:
+        assert not independent_collision(snap, hand, g)
+        assert np.all(on_mesh_distance(snap.objects["target"], g.contacts) < 1e-6)
+        assert_edges_hold(hand, g)
 
 
 def boxed_in() -> SceneSnapshot:

@@ -149,15 +149,32 @@ def _close_fingers(
             return [None] * r
         directions = rots @ (offset / norm)  # (R, 3)
         t, best = _first_hits(anchor, directions, tris)
-        edge = mode.edge(anchor_index, j)
         ok &= np.isfinite(t)
-        if edge is not None:
-            ok &= (t >= edge.min_distance) & (t <= edge.max_distance)
         n = _tri_normals(tris[best])
         ok &= np.arccos(np.clip(-np.einsum("ri,ri->r", pads[:, j], n), -1, 1)) <= delta
         contacts[:, j] = anchor + np.where(np.isfinite(t), t, 0.0)[:, None] * directions
         normals[:, j] = n
+    ok &= _edges_hold(mode, contacts)
     return [(contacts[i], pads[i], normals[i]) if ok[i] else None for i in range(r)]
+
+
+def _edges_hold(mode: GraspMode, contacts: np.ndarray) -> np.ndarray:
+    """Whether every MCG distance edge holds between the placed contacts, for each of R grasps (R, k, 3)."""
+    ok = np.ones(len(contacts), dtype=bool)
+    for e in mode.edges:
+        d = np.linalg.norm(contacts[:, e.i] - contacts[:, e.j], axis=1)
+        ok &= (d >= e.min_distance - 1e-9) & (d <= e.max_distance + 1e-9)
+    return ok
+
+
+def _open_hand(mode: GraspMode) -> np.ndarray:
+    """The mode's contact positions (k, 3) about their mean, spread as far as every distance edge allows: the
+    open hand a grasp without surfaces starts from."""
+    positions = np.array([c.position for c in mode.contacts])
+    centred = positions - positions.mean(axis=0)
+    scale = min((e.max_distance / d for e in mode.edges
+                 if (d := float(np.linalg.norm(positions[e.i] - positions[e.j]))) > 1e-9), default=1.0)
+    return centred * scale
 
 
 def generate_grasps(
@@ -226,9 +243,10 @@ def random_grasps(
 ) -> GraspRun:
     """RAND (Sec. VI-A): hand poses around the target approaching its centre, no surfaces; same budget and checks.
 
-    The hand is placed with its contact centre near the target's centre (within its bounding box), a random
-    approach direction and spin, fingers open; each finger closes along its pad normal to the first surface of
-    the target; valid when every pad meets an opposing surface within its edges and the hand is collision-free.
+    The hand is placed with its contact centre at a random point of the target's bounding box, a random
+    orientation, fingers open as far as the MCG's distance edges allow; each finger closes along its pad normal to
+    the first surface of the target; valid when every pad meets an opposing surface, every edge holds and the
+    hand is collision-free.
     """
     rng = rng or np.random.default_rng(0)
     delta = effector.tolerance(delta)
@@ -243,13 +261,12 @@ def random_grasps(
         q = rng.normal(size=4)
         rot = RigidTransform.from_pose([0, 0, 0], q).rotation
         centre = lo + rng.random(3) * (hi - lo)
-        local_mean = np.mean([c.position for c in mode.contacts], axis=0)
         open_width = mode.aperture_range[1]
         contacts, pads, surf_n = [], [], []
         ok = True
-        for c in mode.contacts:
+        for c, offset in zip(mode.contacts, _open_hand(mode), strict=True):
             pad = rot @ c.normal
-            start = centre + rot @ (c.position - local_mean)  # the MCG positions are the open hand
+            start = centre + rot @ offset
             hit, nearest = _first_hits(start, pad[None], tris)
             t, best = float(hit[0]), int(nearest[0])
             if not np.isfinite(t) or t > open_width or np.arccos(np.clip(-pad @ normals_all[best], -1, 1)) > delta:
@@ -261,10 +278,9 @@ def random_grasps(
         if not ok:
             continue
         cp = np.array(contacts)
-        aperture = _aperture(cp)
-        amin, amax = mode.aperture_range
-        if not amin <= aperture <= amax:
+        if not _edges_hold(mode, cp[None])[0]:
             continue
+        aperture = _aperture(cp)
         pose = hand_pose(effector, mode, rot, cp)
         if checker.boxes_collide(place_boxes(effector, mode, pose, cp, np.array(pads))):
             continue
