@@ -213,6 +213,30 @@ def test_slid_object_keeps_its_solution_moved_rigidly_and_equal_to_a_cold_run(en
             assert _same_subsurfaces(third.subsurfaces(ee, oid), cold.subsurfaces(ee, oid)), (ee, oid)
 
 
+def test_moved_turned_and_cut_object_reuses_its_uncut_assignments_and_equals_a_cold_run(end_effectors) -> None:
+    """b turns, moves and gets one face cut by a in one step: Alg. 2 runs again for b, but the assignments that do
+    not use the cut face come from the memo (turned with b), and everything equals a cold run."""
+    from gra_ros.core.transforms import rpy_to_matrix
+
+    a, b = box_on_table("a", (0.06, 0.06, 0.1)), box_on_table("b", (0.06, 0.08, 0.1), x=0.3)
+    first = analyze(scene(a, b), end_effectors)
+    turn = rpy_to_matrix(0, 0, 0.4)
+    corner = turn @ np.array([-0.03, 0.04, 0.0])  # b's (-x, +y) corner, turned
+    cut = SceneObject("b", b.mesh, RigidTransform(turn, [0.03 + 0.004 - corner[0], 0.0, b.pose.translation[2]]))
+    second = analyze(scene(a, cut), end_effectors, previous=first)
+    assert "b" in second.resolved
+    cold = analyze(scene(a, cut), end_effectors)
+    for ee in (e.name for e in end_effectors):
+        for oid in ("a", "b"):
+            assert _same_subsurfaces(second.subsurfaces(ee, oid), cold.subsurfaces(ee, oid)), (ee, oid)
+        before, after = first.result(ee, "b").memo, second.result(ee, "b").memo
+        solved = [v for v in after.mappings.values() if v is not None]
+        reused = {id(v) for v in before.mappings.values() if v is not None} & {id(v) for v in solved}
+        assert reused and len(reused) < len(solved), ee  # some assignments reused, some solved again
+        removed = [sum(p.removed_area for p in r.result(ee, "b").pruned) for r in (first, second)]
+        assert removed[1] > removed[0] + 1e-4, ee  # a really cuts b (not only the table)
+
+
 def test_reuse_is_judged_against_what_was_solved_not_the_last_small_step(end_effectors) -> None:
     a = box_on_table("a", (0.06, 0.06, 0.1))
     runs = []

@@ -47,7 +47,7 @@ class ObjectResult:
     surface_count: int  # surfaces after clustering
     pruned: tuple[PrunedSurface, ...]
     subsurfaces: tuple[GraspableSubsurface, ...]
-    memo: SolveMemo | None = None  # what Alg. 2 computed here, for an incremental run on the same pose
+    memo: SolveMemo | None = None  # what Alg. 2 computed for this object, for an incremental run
     solved_with: tuple[PrunedSurface, ...] | None = None  # the pruned surfaces Alg. 2 last ran on (None: pruned)
 
     @property
@@ -130,15 +130,18 @@ def _same_pruned(a: Sequence[PrunedSurface], b: Sequence[PrunedSurface], width: 
     return len(a) == len(b) and all(_same_region(x, y, width) for x, y in zip(a, b, strict=True))
 
 
-def _keep_unchanged(before: Sequence[PrunedSurface], now: Sequence[PrunedSurface], width: float
-                    ) -> tuple[PrunedSurface, ...]:
-    """``now`` with every surface whose pruned region did not change replaced by its previous object (same pose):
-    Alg. 2's memo recognises unchanged surfaces by identity."""
+def _keep_unchanged(before: Sequence[PrunedSurface], now: Sequence[PrunedSurface], width: float,
+                    same_place: bool) -> tuple[PrunedSurface, ...]:
+    """``now`` with every surface whose 2-D pruned region did not change given its previous region object (and,
+    at the same pose, its previous PrunedSurface): Alg. 2's memo recognises unchanged regions by identity."""
     old = {id(p.surface): p for p in before}
     out = []
     for p in now:
         prev = old.get(id(p.surface))
-        out.append(prev if prev is not None and _same_region(prev, p, width) else p)
+        if prev is None or not _same_region(prev, p, width):
+            out.append(p)
+        else:
+            out.append(prev if same_place else replace(p, region=prev.region))
     return tuple(out)
 
 
@@ -199,16 +202,16 @@ def analyze(
             same_place = previous is not None and previous.object_states.get(oid) == obj.state_key
             memo = None
             solved_with = None
-            if before is not None and same_place:
-                pruned = _keep_unchanged(before.solved_pruned, pruned, params.same_region_width)
+            if before is not None:
+                pruned = _keep_unchanged(before.solved_pruned, pruned, params.same_region_width, same_place)
                 memo = before.memo
             if before is not None and oid in previous.object_poses and \
                     _same_pruned(before.solved_pruned, pruned, params.same_region_width):
                 if same_place:
                     subs, solved_with = before.subsurfaces, before.solved_pruned
-                else:  # moved: the solved regions, in this pose's frames
+                else:  # moved: the solved regions, in this pose's frames (the memo turns with them when used)
                     motion = obj.pose.compose(previous.object_poses[oid].inverse())
-                    subs, memo = tuple(s.moved(motion) for s in before.subsurfaces), None
+                    subs = tuple(s.moved(motion) for s in before.subsurfaces)
                     solved_with = tuple(replace(now, region=then.region)
                                         for now, then in zip(pruned, before.solved_pruned, strict=True))
             else:

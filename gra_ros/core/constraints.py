@@ -17,7 +17,7 @@ sweep direction (an affine map of the plane).
 from __future__ import annotations
 
 import itertools
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Sequence
 
 import numpy as np
@@ -48,20 +48,27 @@ class ConstraintParameters:
 
 @dataclass(eq=False)
 class SolveMemo:
-    """What one object's Alg. 2 computed, for the next run on the same object at the same pose: the MATCH
-    candidates (they depend on the parent surfaces and the pose, not on the pruned regions), each assignment's
-    refined regions (they depend only on its own pruned surfaces) and the clipped triangles. A neighbour that
-    cuts one face then re-solves only the assignments that use that face."""
+    """What one object's Alg. 2 computed, for the next run on the same object: the MATCH candidates (they depend
+    on the parent surfaces, not on the pruned regions; their hand rotations are turned with the object when it
+    moved), each assignment's refined regions (2-D in the surfaces' own frames, so they depend only on its own
+    pruned regions, not on the pose) and the clipped triangles (object frame). A neighbour that cuts one face
+    then re-solves only the assignments that use that face, whether or not the object moved."""
 
     context: tuple
+    pose: RigidTransform | None = None
     match: dict = field(default_factory=dict)
-    mappings: dict = field(default_factory=dict)
+    mappings: dict = field(default_factory=dict)  # keyed by the ids of the regions, which ``keep`` holds alive
     clipped: dict = field(default_factory=dict)
+    keep: list = field(default_factory=list)
 
 
-def _context(pose: RigidTransform, pruned: Sequence[PrunedSurface], delta: float, radius: float,
-             params: ConstraintParameters) -> tuple:
-    return (np.round(pose.matrix, 12).tobytes(), tuple(p.surface for p in pruned), delta, radius, params)
+def _context(pruned: Sequence[PrunedSurface], delta: float, radius: float, params: ConstraintParameters) -> tuple:
+    return tuple(p.surface for p in pruned), delta, radius, params
+
+
+def _turned(candidates: list[_Candidate], rotation: np.ndarray) -> list[_Candidate]:
+    """MATCH candidates of an object that turned by ``rotation`` (scene frame) since they were found."""
+    return [replace(c, rotation=rotation @ c.rotation) for c in candidates]
 
 
 def sweep_onto(
@@ -283,12 +290,15 @@ def _mcg_signature(mode: GraspMode) -> tuple:
 
 def _solve_mode(mode: GraspMode, pruned: Sequence[PrunedSurface], radius: float, delta: float,
                 params: ConstraintParameters, old: SolveMemo | None = None, new: SolveMemo | None = None,
-                ) -> dict[tuple[int, ...], list[BaseGeometry]]:
-    """Each feasible assignment's per-contact regions, the union over its refined rotations."""
+                turn: np.ndarray | None = None) -> dict[tuple[int, ...], list[BaseGeometry]]:
+    """Each feasible assignment's per-contact regions, the union over its refined rotations. ``turn``: how the
+    object turned since ``old`` was computed (None: it did not)."""
     signature = _mcg_signature(mode)
     candidates = old.match.get(signature) if old is not None else None
     if candidates is None:
         candidates = _match(mode, pruned, delta, params)
+    elif turn is not None:
+        candidates = _turned(candidates, turn)
     if new is not None:
         new.match[signature] = candidates
     by_mapping: dict[tuple[int, ...], list[_Candidate]] = {}
@@ -297,7 +307,7 @@ def _solve_mode(mode: GraspMode, pruned: Sequence[PrunedSurface], radius: float,
     merged: dict[tuple[int, ...], list[BaseGeometry]] = {}
     sweeps: dict = {}
     for mapping, cands in by_mapping.items():
-        key = (signature, mapping, tuple(pruned[i] for i in mapping))  # the PrunedSurface objects themselves
+        key = (signature, mapping, tuple(id(pruned[i].region) for i in mapping))
         if old is not None and key in old.mappings:
             regions_or_none = old.mappings[key]
         else:
@@ -326,13 +336,16 @@ def satisfy_constraints(
 ) -> tuple[tuple[GraspableSubsurface, ...], SolveMemo]:
     """Alg. 2 for one object and one end-effector: every mode's graspable subsurfaces, grouped by assignment.
 
-    ``memo``: the previous run's on this object; reused where it still applies (same pose and parent surfaces;
-    per assignment, the same pruned surface objects). Returns the subsurfaces and this run's memo.
+    ``memo``: the previous run's on this object, at any pose; reused where it still applies (same parent surfaces;
+    per assignment, the same region objects). Returns the subsurfaces and this run's memo.
     """
     delta = effector.tolerance(params.normal_tolerance)
-    context = _context(pose, pruned, delta, effector.contact_radius, params)
+    context = _context(pruned, delta, effector.contact_radius, params)
     old = memo if memo is not None and memo.context == context else None
-    new = SolveMemo(context)
+    turn = None
+    if old is not None and not np.array_equal(old.pose.rotation, pose.rotation):
+        turn = pose.rotation @ old.pose.rotation.T
+    new = SolveMemo(context, pose, keep=[p.region for p in pruned])
     if not pruned:
         return (), new
     out: list[GraspableSubsurface] = []
@@ -340,26 +353,28 @@ def satisfy_constraints(
     for mode in effector.modes:
         signature = _mcg_signature(mode)
         if signature not in solved:  # modes that differ only in their collision model share one solve
-            solved[signature] = _solve_mode(mode, pruned, effector.contact_radius, delta, params, old, new)
+            solved[signature] = _solve_mode(mode, pruned, effector.contact_radius, delta, params, old, new, turn)
         merged = solved[signature]
         for assignment_id, mapping in enumerate(sorted(merged)):
             for ci, (s_idx, region) in enumerate(zip(mapping, merged[mapping], strict=False)):
                 p = pruned[s_idx]
-                clip_key = (p, region)
+                clip_key = (id(p.surface), id(region))
                 found = old.clipped.get(clip_key) if old is not None else None
                 if found is None:
                     found = new.clipped.get(clip_key)
-                if found is None:
-                    parent = pose.apply(p.surface.triangles)
-                    tris = clip_triangles_to_region(p.surface.tri2d, parent, region, p.surface.polygons)
-                    tris.setflags(write=False)
-                    parent.setflags(write=False)
-                    found = (tris, parent, float(triangle_areas(tris).sum()),
+                if found is None:  # clipped in the object frame: a move only re-poses it
+                    local = clip_triangles_to_region(p.surface.tri2d, p.surface.triangles, region,
+                                                     p.surface.polygons)
+                    found = (local, float(triangle_areas(local).sum()),
                              region.buffer(-effector.contact_radius, quad_segs=4))
                 new.clipped[clip_key] = found
-                tris, parent, area, contact_region = found
-                if tris.shape[0] == 0:
+                new.keep.append(region)
+                local, area, contact_region = found
+                if local.shape[0] == 0:
                     continue
+                tris, parent = pose.apply(local), pose.apply(p.surface.triangles)
+                tris.setflags(write=False)
+                parent.setflags(write=False)
                 out.append(GraspableSubsurface(
                     object_id, effector.name, mode.name, ci, assignment_id, p.surface.index, p.normal,
                     area, tris, region, p.frame, contact_region, p.surface, parent,
