@@ -115,6 +115,32 @@ def ycb_dense() -> list[dict]:
     ]
 
 
+def neighbour_cut() -> list[dict]:
+    """Default scene, both end-effectors: the cracker box slides 5 mm along the spacer block that cuts its +x face,
+    so its own cut moves with it and it is solved again (incremental), against a cold run of the same scene."""
+    path = ROOT / "config" / "scenes" / "default_tabletop.yaml"
+    try:
+        scene = load_scene(path, [SHARED])
+    except Exception as exc:
+        print(f"skip neighbour_cut: {exc}", file=sys.stderr)
+        return []
+    ees = load_end_effectors(list(EE_FILES.values()))
+    cache = ClusteringCache()
+    first = analyze(scene, ees, cache=cache)
+    o = scene.objects["cracker_box"]
+    moved = SceneObject(o.id, o.mesh, RigidTransform(o.pose.rotation, o.pose.translation + np.array([0.0, 0.005, 0.0])),
+                        o.is_obstacle)
+    scene2 = type(scene)({**scene.objects, o.id: moved}, scene.frame_id, scene.version + 1)
+    t0 = time.perf_counter()
+    inc = analyze(scene2, ees, previous=first, cache=cache)
+    t_inc = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    analyze(scene2, ees, cache=cache)
+    t_cold = time.perf_counter() - t0
+    return [{"name": "default_cracker_box_slid_along_its_cut", "time_s": t_inc, "cold_same_scene_s": t_cold,
+             "stages_s": dict(inc.timings), "resolved": sorted(inc.resolved)}]
+
+
 def scaling_point(level: int) -> dict:
     """One scaling measurement (run in its own process): two boxes subdivided ``level`` times on a table."""
     import trimesh
@@ -188,6 +214,11 @@ def main() -> int:
         for r in dense:
             print(f"  {r['name']:22} {r['triangles']:>7} triangles {r['surfaces']:>5} surfaces  {r['time_s']:.3f} s  "
                   + " ".join(f"{k}={v:.3f}" for k, v in r["stages_s"].items()))
+    cut = neighbour_cut()
+    scenes += cut
+    for r in cut:
+        print(f"\nDefault scene, {r['name']} (solved again: {', '.join(r['resolved'])}): {r['time_s']:.3f} s "
+              f"incremental vs {r['cold_same_scene_s']:.3f} s cold ({r['cold_same_scene_s'] / r['time_s']:.1f}x)")
     levels = [3, 5, 6, 7] if args.quick else [3, 4, 5, 6, 7, 8]
     series = scaling(levels)
     print("\nScaling (two subdivided boxes on a table, parallel gripper, cold, own process)")
