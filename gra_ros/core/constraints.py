@@ -56,10 +56,28 @@ class SolveMemo:
 
     context: tuple
     pose: RigidTransform | None = None
+    pose_key: object = field(default_factory=object)  # ``pose``'s identity for the triangles ``clipped`` holds
     match: dict = field(default_factory=dict)
     mappings: dict = field(default_factory=dict)  # keyed by the ids of the regions, which ``keep`` holds alive
     clipped: dict = field(default_factory=dict)
     keep: list = field(default_factory=list)
+
+
+@dataclass(frozen=True, eq=False)
+class _Clipped:
+    """A subsurface's triangles: clipped in the object frame once, posed in the scene frame per pose."""
+
+    local: np.ndarray
+    area: float
+    contact_region: BaseGeometry
+    pose: object = None  # the memo pose_key ``triangles`` and ``parent`` were computed for
+    triangles: np.ndarray | None = None
+    parent: np.ndarray | None = None
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)
+    return a
 
 
 def _context(pruned: Sequence[PrunedSurface], delta: float, radius: float, params: ConstraintParameters) -> tuple:
@@ -345,9 +363,12 @@ def satisfy_constraints(
     turn = None
     if old is not None and not np.array_equal(old.pose.rotation, pose.rotation):
         turn = pose.rotation @ old.pose.rotation.T
-    new = SolveMemo(context, pose, keep=[p.region for p in pruned])
+    same_pose = old is not None and np.array_equal(old.pose.matrix, pose.matrix)
+    pose_key = old.pose_key if same_pose else object()
+    new = SolveMemo(context, pose, pose_key, keep=[p.region for p in pruned])
     if not pruned:
         return (), new
+    parents: dict[int, np.ndarray] = {}
     out: list[GraspableSubsurface] = []
     solved: dict[tuple, dict[tuple[int, ...], list[BaseGeometry]]] = {}
     for mode in effector.modes:
@@ -359,22 +380,25 @@ def satisfy_constraints(
             for ci, (s_idx, region) in enumerate(zip(mapping, merged[mapping], strict=False)):
                 p = pruned[s_idx]
                 clip_key = (id(p.surface), id(region))
-                found = old.clipped.get(clip_key) if old is not None else None
-                if found is None:
-                    found = new.clipped.get(clip_key)
+                found = new.clipped.get(clip_key)
+                if found is None and old is not None:
+                    found = old.clipped.get(clip_key)
                 if found is None:  # clipped in the object frame: a move only re-poses it
                     local = clip_triangles_to_region(p.surface.tri2d, p.surface.triangles, region,
                                                      p.surface.polygons)
-                    found = (local, float(triangle_areas(local).sum()),
-                             region.buffer(-effector.contact_radius, quad_segs=4))
-                new.clipped[clip_key] = found
-                new.keep.append(region)
-                local, area, contact_region = found
-                if local.shape[0] == 0:
+                    found = _Clipped(local, float(triangle_areas(local).sum()),
+                                     region.buffer(-effector.contact_radius, quad_segs=4))
+                new.keep.append(region)  # its id is in the key
+                if found.local.shape[0] == 0:
+                    new.clipped[clip_key] = found
                     continue
-                tris, parent = pose.apply(local), pose.apply(p.surface.triangles)
-                tris.setflags(write=False)
-                parent.setflags(write=False)
+                if found.pose is not pose_key:
+                    parent = parents.get(id(p.surface))
+                    if parent is None:
+                        parent = parents[id(p.surface)] = _frozen(pose.apply(p.surface.triangles))
+                    found = replace(found, pose=pose_key, triangles=_frozen(pose.apply(found.local)), parent=parent)
+                new.clipped[clip_key] = found
+                tris, parent, area, contact_region = found.triangles, found.parent, found.area, found.contact_region
                 out.append(GraspableSubsurface(
                     object_id, effector.name, mode.name, ci, assignment_id, p.surface.index, p.normal,
                     area, tris, region, p.frame, contact_region, p.surface, parent,
