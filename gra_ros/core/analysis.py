@@ -211,7 +211,8 @@ def analyze(
                     subs, solved_with = before.subsurfaces, before.solved_pruned
                 else:  # moved: the solved regions, in this pose's frames (the memo turns with them when used)
                     motion = obj.pose.compose(previous.object_poses[oid].inverse())
-                    subs = tuple(s.moved(motion) for s in before.subsurfaces)
+                    moved: dict[int, np.ndarray] = {}  # shared arrays are moved once
+                    subs = tuple(s.moved(motion, moved) for s in before.subsurfaces)
                     solved_with = tuple(replace(now, region=then.region)
                                         for now, then in zip(pruned, before.solved_pruned, strict=True))
             else:

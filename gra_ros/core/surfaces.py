@@ -85,14 +85,23 @@ class GraspableSubsurface:
     surface: Surface | None = None  # the parent surface (object frame)
     frame_triangles: np.ndarray | None = None  # the parent surface's triangles in the scene frame
 
-    def moved(self, motion: RigidTransform) -> GraspableSubsurface:
+    def moved(self, motion: RigidTransform, cache: dict[int, np.ndarray] | None = None) -> GraspableSubsurface:
         """The same subsurface after its object moved rigidly by ``motion`` (scene frame): 2-D regions are in the
-        surface's own plane frame, which moves with the object, so only the 3-D parts change."""
+        surface's own plane frame, which moves with the object, so only the 3-D parts change. ``cache``: arrays
+        already moved, by id (subsurfaces of one surface share their parent's triangles), for one motion."""
+        cache = {} if cache is None else cache
+
+        def move(a: np.ndarray) -> np.ndarray:
+            out = cache.get(id(a))
+            if out is None:
+                out = cache[id(a)] = _frozen(motion.apply(a))
+            return out
+
         return GraspableSubsurface(
             self.object_id, self.end_effector, self.grasp_mode, self.contact_index, self.assignment_id,
-            self.surface_index, motion.apply_vectors(self.normal), self.area, _frozen(motion.apply(self.triangles)),
+            self.surface_index, motion.apply_vectors(self.normal), self.area, move(self.triangles),
             self.region, self.frame.transformed(motion), self.contact_region, self.surface,
-            None if self.frame_triangles is None else _frozen(motion.apply(self.frame_triangles)),
+            None if self.frame_triangles is None else move(self.frame_triangles),
         )
 
 
