@@ -85,12 +85,26 @@ def table_one(repeats: int) -> list[dict]:
     return rows
 
 
-def ycb_dense() -> list[dict]:
-    path = ROOT / "config" / "scenes" / "ycb_dense.yaml"
+def _scene_or_skip(name: str):
+    """config/scenes/<name>.yaml with the shared meshes, or None (and why) when they are not there."""
     try:
-        scene = load_scene(path, [SHARED])
+        return load_scene(ROOT / "config" / "scenes" / f"{name}.yaml", [SHARED])
     except Exception as exc:
-        print(f"skip ycb_dense: {exc}", file=sys.stderr)
+        print(f"skip {name}: {exc}", file=sys.stderr)
+        return None
+
+
+def _shifted(scene, oid: str, delta: list[float]):
+    """The scene, one version on, with object ``oid`` translated by ``delta`` (m, scene frame)."""
+    o = scene.objects[oid]
+    moved = SceneObject(o.id, o.mesh, RigidTransform(o.pose.rotation, o.pose.translation + np.array(delta)),
+                        o.is_obstacle)
+    return type(scene)({**scene.objects, oid: moved}, scene.frame_id, scene.version + 1)
+
+
+def ycb_dense() -> list[dict]:
+    scene = _scene_or_skip("ycb_dense")
+    if scene is None:
         return []
     ees = load_end_effectors(list(EE_FILES.values()))
     cache = ClusteringCache()
@@ -98,10 +112,7 @@ def ycb_dense() -> list[dict]:
     cold = analyze(scene, ees, cache=cache)
     t_cold = time.perf_counter() - t0
     moved_id = sorted(scene.targets)[3]
-    o = scene.objects[moved_id]
-    moved = SceneObject(o.id, o.mesh, RigidTransform(o.pose.rotation, o.pose.translation + np.array([0.01, 0.0, 0.0])),
-                        o.is_obstacle)
-    scene2 = type(scene)({**scene.objects, moved_id: moved}, scene.frame_id, scene.version + 1)
+    scene2 = _shifted(scene, moved_id, [0.01, 0.0, 0.0])
     t0 = time.perf_counter()
     inc = analyze(scene2, ees, previous=cold, cache=cache)
     t_inc = time.perf_counter() - t0
@@ -118,19 +129,13 @@ def ycb_dense() -> list[dict]:
 def neighbour_cut() -> list[dict]:
     """Default scene, both end-effectors: the cracker box slides 5 mm along the spacer block that cuts its +x face,
     so its own cut moves with it and it is solved again (incremental), against a cold run of the same scene."""
-    path = ROOT / "config" / "scenes" / "default_tabletop.yaml"
-    try:
-        scene = load_scene(path, [SHARED])
-    except Exception as exc:
-        print(f"skip neighbour_cut: {exc}", file=sys.stderr)
+    scene = _scene_or_skip("default_tabletop")
+    if scene is None:
         return []
     ees = load_end_effectors(list(EE_FILES.values()))
     cache = ClusteringCache()
     first = analyze(scene, ees, cache=cache)
-    o = scene.objects["cracker_box"]
-    moved = SceneObject(o.id, o.mesh, RigidTransform(o.pose.rotation, o.pose.translation + np.array([0.0, 0.005, 0.0])),
-                        o.is_obstacle)
-    scene2 = type(scene)({**scene.objects, o.id: moved}, scene.frame_id, scene.version + 1)
+    scene2 = _shifted(scene, "cracker_box", [0.0, 0.005, 0.0])
     t0 = time.perf_counter()
     inc = analyze(scene2, ees, previous=first, cache=cache)
     t_inc = time.perf_counter() - t0
