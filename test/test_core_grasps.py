@@ -181,6 +181,24 @@ def test_database_pruning_never_keeps_a_colliding_grasp(end_effectors) -> None:
     assert baseline.kept and not independent_collision(snap, effector, baseline.kept[0])
 
 
+def test_malformed_database_grasps_are_rejected_not_fatal(end_effectors) -> None:
+    """A wrong number of contacts, or a NaN, is a rejection with its own reason in both walks, never an exception."""
+    effector = end_effectors[0]
+    snap = scene(box_on_table("target", (0.06, 0.06, 0.1)))
+    r = analyze(snap, [effector])
+    target, checker = snap.objects["target"], SceneCollisionChecker(snap)
+    one_contact = Grasp(GRIPPER, "fingertip", RigidTransform.identity(), 0.06, np.array([[0.03, 0.0, 0.0]]), 0.5)
+    nan_contact = Grasp(GRIPPER, "fingertip", RigidTransform.identity(), 0.06,
+                        np.array([[0.03, 0.0, 0.0], [np.nan, 0.0, 0.0]]), 0.5)
+    unknown = Grasp(GRIPPER, "suction", RigidTransform.identity(), 0.06, np.zeros((2, 3)), 0.5)
+    database = [one_contact, nan_contact, unknown]
+    for run in (prune_database(database, target, r.result(GRIPPER, "target"), effector, checker),
+                walk_database(database, target, effector, checker)):
+        assert not run.kept
+        assert dict(run.rejected) == {0: RejectReason.MALFORMED, 1: RejectReason.MALFORMED,
+                                      2: RejectReason.UNKNOWN_MODE}
+
+
 def test_nearest_triangle_distance_matches_a_brute_force_search() -> None:
     """The database-pruning distance kernel against trimesh's exact per-triangle closest points, at every cap."""
     import trimesh

@@ -133,6 +133,13 @@ def test_service_prunes_candidate_grasps(gra: GraHarness) -> None:
     assert resp.success, resp.message
     assert resp.reports[0].valid_grasp_count == len(db)
     assert all(abs(g.pose.position.x) < 0.2 for g in resp.grasps)
+    # a candidate with one contact for a two-contact mode is a client error: named in the answer, node unharmed
+    air.contacts = air.contacts[:1]
+    bad = gra.call(target_id="a", end_effectors=["parallel_gripper"], candidate_grasps=[*db, air])
+    assert not bad.success and f"candidate_grasps[{len(db)}]" in bad.message and "2 contacts" in bad.message, \
+        bad.message
+    still_serving = gra.call(target_id="a", end_effectors=["parallel_gripper"], candidate_grasps=[db[0]])
+    assert still_serving.success and still_serving.reports[0].valid_grasp_count == 1, still_serving.message
 
 
 @pytest.mark.parametrize(

@@ -57,6 +57,7 @@ class RejectReason(StrEnum):
     NO_SURFACE = "no_surface"
     COLLISION = "collision"
     UNKNOWN_MODE = "unknown_mode"
+    MALFORMED = "malformed"  # contacts do not match the mode's, or a number is not finite
 
 
 @dataclass(frozen=True)
@@ -357,6 +358,9 @@ def _walk(
         if mode is None:
             rejected.append((i, RejectReason.UNKNOWN_MODE))
             continue
+        if malformation(g, mode) is not None:
+            rejected.append((i, RejectReason.MALFORMED))
+            continue
         if not _aperture_ok(mode, g):
             rejected.append((i, RejectReason.APERTURE))
             continue
@@ -379,6 +383,16 @@ def _walk(
     return PruneResult(tuple(kept), tuple(rejected), time.perf_counter() - t0, first)
 
 
+def malformation(g: Grasp, mode: GraspMode) -> str | None:
+    """Why a database grasp cannot be evaluated as a grasp of ``mode`` (None: it can)."""
+    k = len(mode.contacts)
+    if g.contacts.shape != (k, 3):
+        return f"mode '{mode.name}' has {k} contacts, the grasp has {len(g.contacts)}"
+    if not (np.all(np.isfinite(g.contacts)) and np.isfinite(g.aperture) and np.isfinite(g.score)):
+        return "contacts, aperture and score must be finite numbers"
+    return None
+
+
 def _mode_or_none(effector: EndEffector, g: Grasp) -> GraspMode | None:
     try:
         return effector.mode(g.grasp_mode)
@@ -393,12 +407,12 @@ def _aperture_ok(mode: GraspMode, g: Grasp) -> bool:
 
 def _surface_test(candidates: Sequence[Grasp], start: int, count: int, target: SceneObject, effector: EndEffector,
                   index: SurfaceIndex, tolerance: float) -> dict[int, bool]:
-    """For the ``count`` candidates from ``start`` that pass the mode and aperture checks: whether every contact
+    """For the ``count`` candidates from ``start`` that pass the mode, form and aperture checks: whether every contact
     lies within ``tolerance`` of a graspable subsurface of its mode."""
     by_mode: dict[str, list[int]] = {}
     for i in range(start, min(len(candidates), start + count)):
         mode = _mode_or_none(effector, candidates[i])
-        if mode is not None and _aperture_ok(mode, candidates[i]):
+        if mode is not None and malformation(candidates[i], mode) is None and _aperture_ok(mode, candidates[i]):
             by_mode.setdefault(mode.name, []).append(i)
     out: dict[int, bool] = {}
     for mode_name, ids in by_mode.items():

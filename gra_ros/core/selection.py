@@ -8,6 +8,7 @@ then valid grasp count, then graspable area.
 from __future__ import annotations
 
 import time
+from collections import Counter
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -65,7 +66,10 @@ def select_end_effector(
         mine = [g for g in candidates if g.end_effector in ("", effector.name)]
         if candidates:
             run = prune_database(mine, target, result, effector, checker)
-            grasps, reason_none = run.kept, "no candidate grasp lies on a graspable subsurface and is collision-free"
+            why = Counter(reason.value for _, reason in run.rejected)
+            grasps = run.kept
+            reason_none = (f"none of {len(mine)} candidate grasps lies on a graspable subsurface and is "
+                           f"collision-free ({', '.join(f'{n} {r}' for r, n in why.most_common()) or 'none given'})")
         else:
             rng = np.random.default_rng(seed)
             gen = generate_grasps(result, target, effector, checker, n_samples, theta, rng, normal_tolerance)
