@@ -339,48 +339,60 @@ def walk_database(
     return _walk(candidates, target, effector, checker, None, 0.0, True)
 
 
-SURFACE_CHUNK = 32  # at most this many database grasps are tested against the surfaces in one query
+CHUNK = 32  # database grasps evaluated together at most (one surface query and one box placement per mode)
 
 
 def _walk(
     candidates: Sequence[Grasp], target: SceneObject, effector: EndEffector, checker: SceneCollisionChecker,
     index: SurfaceIndex | None, tolerance: float, stop_at_first: bool,
 ) -> PruneResult:
-    """Evaluate database grasps in order: mode, aperture, (with ``index``) contacts on surfaces, collisions.
-    The surface test runs ahead in chunks (one nearest-neighbour query per chunk and mode)."""
+    """Evaluate database grasps in order: mode, form, aperture, (with ``index``) contacts on surfaces, collisions.
+    They go in chunks of 1, 2, 4, ... ``CHUNK`` grasps (an early valid grasp pays for little look-ahead): one
+    nearest-neighbour query and one batched box placement per chunk and mode, then the collision checks in order."""
     t0 = time.perf_counter()
     kept: list[Grasp] = []
     rejected: list[tuple[int, RejectReason]] = []
     first: float | None = None
-    on_surface: dict[int, bool] = {}
-    for i, g in enumerate(candidates):
-        mode = _mode_or_none(effector, g)
-        if mode is None:
-            rejected.append((i, RejectReason.UNKNOWN_MODE))
-            continue
-        if malformation(g, mode) is not None:
-            rejected.append((i, RejectReason.MALFORMED))
-            continue
-        if not _aperture_ok(mode, g):
-            rejected.append((i, RejectReason.APERTURE))
-            continue
-        if index is not None:
-            if i not in on_surface:  # chunks grow 1, 2, 4, ... 32: an early valid grasp pays for little look-ahead
-                chunk = min(SURFACE_CHUNK, max(1, len(on_surface)))
-                on_surface.update(_surface_test(candidates, i, chunk, target, effector, index, tolerance))
-            if not on_surface[i]:
-                rejected.append((i, RejectReason.NO_SURFACE))
+    start, size = 0, 1
+    while start < len(candidates) and not (stop_at_first and kept):
+        ids = range(start, min(len(candidates), start + size))
+        start, size = ids.stop, min(CHUNK, 2 * size)
+        ready: dict[str, list[int]] = {}  # mode name -> candidates that passed the cheap checks
+        for i in ids:
+            g = candidates[i]
+            mode = _mode_or_none(effector, g)
+            reason = (RejectReason.UNKNOWN_MODE if mode is None else RejectReason.MALFORMED
+                      if malformation(g, mode) is not None else None if _aperture_ok(mode, g)
+                      else RejectReason.APERTURE)
+            if reason is None:
+                ready.setdefault(mode.name, []).append(i)
+            else:
+                rejected.append((i, reason))
+        placed: dict[int, tuple] = {}
+        for mode_name, group in ready.items():
+            scene_grasps = _in_scene([candidates[i] for i in group], target)
+            if index is not None:
+                on = _on_surfaces(index, mode_name, scene_grasps[2], tolerance)
+                rejected += [(i, RejectReason.NO_SURFACE) for i, ok in zip(group, on, strict=True) if not ok]
+                group = [i for i, ok in zip(group, on, strict=True) if ok]
+                scene_grasps = tuple(a[on] for a in scene_grasps)
+            if group:
+                mode = effector.mode(mode_name)
+                boxes = place_boxes_batch(effector, mode, *scene_grasps, _pads(mode, scene_grasps[0]))
+                placed.update({i: (scene_grasps, boxes, k) for k, i in enumerate(group)})
+        for i in sorted(placed):
+            (rotations, translations, contacts), boxes, k = placed[i]
+            if checker.placed_collide(boxes, k):
+                rejected.append((i, RejectReason.COLLISION))
                 continue
-        world = _grasp_in_scene(g, target)
-        if _collides(world, effector, mode, checker):
-            rejected.append((i, RejectReason.COLLISION))
-            continue
-        kept.append(world)
-        if first is None:
-            first = time.perf_counter() - t0
-            if stop_at_first:
-                break
-    return PruneResult(tuple(kept), tuple(rejected), time.perf_counter() - t0, first)
+            g = candidates[i]
+            kept.append(Grasp(g.end_effector, g.grasp_mode, RigidTransform(rotations[k], translations[k]), g.aperture,
+                              contacts[k], g.score))
+            if first is None:
+                first = time.perf_counter() - t0
+                if stop_at_first:
+                    break
+    return PruneResult(tuple(kept), tuple(sorted(rejected)), time.perf_counter() - t0, first)
 
 
 def malformation(g: Grasp, mode: GraspMode) -> str | None:
@@ -405,33 +417,21 @@ def _aperture_ok(mode: GraspMode, g: Grasp) -> bool:
     return amin - 1e-6 <= g.aperture <= amax + 1e-6
 
 
-def _surface_test(candidates: Sequence[Grasp], start: int, count: int, target: SceneObject, effector: EndEffector,
-                  index: SurfaceIndex, tolerance: float) -> dict[int, bool]:
-    """For the ``count`` candidates from ``start`` that pass the mode, form and aperture checks: whether every contact
-    lies within ``tolerance`` of a graspable subsurface of its mode."""
-    by_mode: dict[str, list[int]] = {}
-    for i in range(start, min(len(candidates), start + count)):
-        mode = _mode_or_none(effector, candidates[i])
-        if mode is not None and malformation(candidates[i], mode) is None and _aperture_ok(mode, candidates[i]):
-            by_mode.setdefault(mode.name, []).append(i)
-    out: dict[int, bool] = {}
-    for mode_name, ids in by_mode.items():
-        contacts = [target.pose.apply(candidates[i].contacts) for i in ids]
-        d = index.distance(mode_name, np.concatenate(contacts))
-        bounds = np.cumsum([0] + [len(c) for c in contacts])
-        for k, i in enumerate(ids):
-            out[i] = bool(np.all(d[bounds[k]:bounds[k + 1]] <= tolerance))
-    return out
+def _in_scene(grasps: Sequence[Grasp], target: SceneObject) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Object-frame grasps of one mode in the scene frame: hand rotations (R, 3, 3), translations (R, 3) and
+    contacts (R, k, 3)."""
+    pose = target.pose
+    rotations = np.einsum("ij,rjk->rik", pose.rotation, np.array([g.pose.rotation for g in grasps]))
+    translations = pose.apply(np.array([g.pose.translation for g in grasps]))
+    return rotations, translations, pose.apply(np.array([g.contacts for g in grasps]))
 
 
-def _grasp_in_scene(g: Grasp, target: SceneObject) -> Grasp:
-    return Grasp(g.end_effector, g.grasp_mode, target.pose.compose(g.pose), g.aperture,
-                 target.pose.apply(g.contacts), g.score)
+def _pads(mode: GraspMode, rotations: np.ndarray) -> np.ndarray:
+    """Pad normals (R, k, 3) of R hands of ``mode`` (rotations (R, 3, 3), scene frame)."""
+    return np.einsum("rij,kj->rki", rotations, np.array([c.normal for c in mode.contacts]))
 
 
-def pad_normals_of(g: Grasp, mode: GraspMode) -> np.ndarray:
-    return np.array([g.pose.rotation @ c.normal for c in mode.contacts])
-
-
-def _collides(g: Grasp, effector: EndEffector, mode: GraspMode, checker: SceneCollisionChecker) -> bool:
-    return checker.boxes_collide(place_boxes(effector, mode, g.pose, g.contacts, pad_normals_of(g, mode)))
+def _on_surfaces(index: SurfaceIndex, mode: str, contacts: np.ndarray, tolerance: float) -> np.ndarray:
+    """Whether every contact of each grasp (R, k, 3) lies within ``tolerance`` of a graspable subsurface."""
+    d = index.distance(mode, contacts.reshape(-1, 3)).reshape(contacts.shape[:2])
+    return np.all(d <= tolerance, axis=1)
