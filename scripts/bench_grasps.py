@@ -55,6 +55,12 @@ PROBE_FACTOR = 60  # a scene where no method finds a valid grasp is searched wit
 PAPER_TRENDS = "paper Table II: MCG > RAND valid grasps and success in every benchmark; MCG-pruned DB faster than DB"
 
 
+def _timed(work) -> float:
+    t0 = time.perf_counter()
+    work()
+    return time.perf_counter() - t0
+
+
 def run_scene(path: Path, seeds: int, samples: int, db_dir: Path) -> list[dict]:
     meta = yaml.safe_load(path.read_text())["benchmark"]
     scene = load_scene(path, [SHARED])
@@ -72,6 +78,8 @@ def run_scene(path: Path, seeds: int, samples: int, db_dir: Path) -> list[dict]:
     if not db_path.is_file() or generated_context(db_path) != GENERATED:
         make(ROOT / "config" / "scenes" / f"paper_sparse_{goal}.yaml", db_dir)
     _, database = load_database(db_path)
+    full_prune_s = min(_timed(lambda: prune_database(database, target, result, effector, checker))
+                       for _ in range(3))  # what the service does with candidate_grasps: the whole database
     acc: dict[str, list[dict]] = {"MCG": [], "RAND": [], "DATABASE": [], "MCG_DB": []}
     for seed in range(seeds):
         rng = np.random.default_rng(seed)
@@ -119,6 +127,7 @@ def run_scene(path: Path, seeds: int, samples: int, db_dir: Path) -> list[dict]:
                                            else None),
             "gra_time_s": gra_time if method.startswith("MCG") else 0.0, "database_size": len(database),
             "feasibility_probe": probe,
+            "database_full_prune_s": full_prune_s if method == "MCG_DB" else None,
         })
     return rows
 
@@ -164,7 +173,8 @@ def main() -> int:
         print(f"  {name:22} MCG/RAND valid per s {mr / rr if rr > 0 else float('inf'):>7.1f}x   valid "
               f"{m['valid_grasps_mean']:.1f} vs {rd['valid_grasps_mean']:.1f}   DATABASE/MCG_DB: time to first "
               f"{tf:>5.2f}x, checks to first {d['checks_to_first_valid_mean']:.1f} vs "
-              f"{md['checks_to_first_valid_mean']:.1f} ({ck:.1f}x)")
+              f"{md['checks_to_first_valid_mean']:.1f} ({ck:.1f}x); whole database of {md['database_size']} pruned "
+              f"in {md['database_full_prune_s'] * 1000:.0f} ms")
     print(f"\n({PAPER_TRENDS})")
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
