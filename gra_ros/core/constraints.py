@@ -190,6 +190,19 @@ def _contact_normal_options(mode: GraspMode, params: ConstraintParameters) -> li
     return out
 
 
+def _best_fits(option: tuple[np.ndarray, np.ndarray], rots: list[np.ndarray], normals: np.ndarray, delta: float
+               ) -> list[np.ndarray]:
+    """For one contact with own rotation samples ``option`` (thetas, pad normals in the hand frame), under each of
+    T hand rotations: per surface the best rotation sample (T, S), its normal mismatch (T, S) and whether that is
+    within delta (T, S); [thetas, best, best_err, ok]."""
+    thetas, local_normals = option
+    pads = np.concatenate([local_normals @ rot.T for rot in rots])  # (T * Q, 3)
+    err = _angles(pads, -normals).reshape(len(rots), len(thetas), len(normals))
+    best = err.argmin(axis=1)
+    best_err = np.take_along_axis(err, best[:, None, :], axis=1)[:, 0, :]
+    return [thetas, best, best_err, best_err <= delta]
+
+
 def _match(mode: GraspMode, pruned: Sequence[PrunedSurface], delta: float,
            params: ConstraintParameters) -> list[_Candidate]:
     """MATCH SURFACE for every first contact and surface: the assignments whose normals can all be met."""
@@ -202,7 +215,6 @@ def _match(mode: GraspMode, pruned: Sequence[PrunedSurface], delta: float,
     seen: set[tuple] = set()
     out: list[_Candidate] = []
     tilt = params.tilt_fraction * delta
-    surface_ids = np.arange(len(pruned))
     for a in range(len(pruned)):
         frame_a = pruned[a].frame
         dmin_a, dmax_a = _box_distance_range(bounds[a], bounds)
@@ -214,22 +226,23 @@ def _match(mode: GraspMode, pruned: Sequence[PrunedSurface], delta: float,
         turns = [(si, ti, tr @ sr) for (si, sr), (ti, tr) in itertools.product(enumerate(spin_rots), enumerate(tilts))]
         for first in range(k):
             base = align_contact(mode.contacts[first].normal, frame_a)
-            for spin_i, tilt_i, turn in turns:
-                rot = turn @ base
+            rots = [turn @ base for _, _, turn in turns]
+            # per other contact, for all turns at once: its best own rotation and mismatch against every surface
+            fits = {j: _best_fits(normal_options[j], rots, normals, delta) for j in range(k) if j != first}
+            for j in fits:
+                edge = mode.edge(first, j)
+                if edge is not None:
+                    fits[j][3] &= ((dmin_a <= edge.max_distance) & (dmax_a >= edge.min_distance))[None]
+            for t, (spin_i, tilt_i, _) in enumerate(turns):
+                rot = rots[t]
                 options: list[list[tuple[int, float, float]]] = []
                 for j in range(k):
                     if j == first:
                         options.append([(a, 0.0, 0.0)])
                         continue
-                    thetas, local_normals = normal_options[j]
-                    err = _angles(local_normals @ rot.T, -normals)  # (thetas, surfaces)
-                    best = err.argmin(axis=0)
-                    best_err = err[best, surface_ids]
-                    ok = best_err <= delta
-                    edge = mode.edge(first, j)
-                    if edge is not None:
-                        ok &= (dmin_a <= edge.max_distance) & (dmax_a >= edge.min_distance)
-                    options.append([(int(s), float(thetas[best[s]]), float(best_err[s])) for s in np.flatnonzero(ok)])
+                    thetas, best, best_err, ok = fits[j]
+                    options.append([(int(s), float(thetas[best[t, s]]), float(best_err[t, s]))
+                                    for s in np.flatnonzero(ok[t])])
                 if any(not o for o in options):
                     continue
                 for combo in itertools.product(*options):
