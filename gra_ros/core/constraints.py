@@ -233,23 +233,24 @@ def _match(mode: GraspMode, pruned: Sequence[PrunedSurface], delta: float,
                 edge = mode.edge(first, j)
                 if edge is not None:
                     fits[j][3] &= ((dmin_a <= edge.max_distance) & (dmax_a >= edge.min_distance))[None]
-            for t, (spin_i, tilt_i, _) in enumerate(turns):
-                rot = rots[t]
+            for turn_i, (spin_i, tilt_i, _) in enumerate(turns):
+                rot = rots[turn_i]
                 options: list[list[tuple[int, float, float]]] = []
                 for j in range(k):
                     if j == first:
                         options.append([(a, 0.0, 0.0)])
                         continue
                     thetas, best, best_err, ok = fits[j]
-                    options.append([(int(s), float(thetas[best[t, s]]), float(best_err[t, s]))
-                                    for s in np.flatnonzero(ok[t])])
+                    options.append([(int(s), float(thetas[best[turn_i, s]]), float(best_err[turn_i, s]))
+                                    for s in np.flatnonzero(ok[turn_i])])
                 if any(not o for o in options):
                     continue
+                rot_key = (tuple(np.round(rot @ mode.contacts[0].normal, 6)),
+                           tuple(np.round(rot[:, 0], 6)) if any_rotation else ())
                 for combo in itertools.product(*options):
                     mapping = tuple(s for s, _, _ in combo)
-                    angles = tuple(t for _, t, _ in combo)
-                    key = (mapping, angles, tuple(np.round(rot @ mode.contacts[0].normal, 6)),
-                           tuple(np.round(rot[:, 0], 6)) if any_rotation else ())
+                    angles = tuple(theta for _, theta, _ in combo)
+                    key = (mapping, angles, *rot_key)
                     if key in seen:
                         continue
                     seen.add(key)
