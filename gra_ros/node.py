@@ -31,7 +31,7 @@ from .core.clustering import ClusteringCache, ClusteringParameters
 from .core.collision import SceneCollisionChecker
 from .core.constraints import ConstraintParameters
 from .core.errors import GraError
-from .core.grasps import Grasp, malformation
+from .core.grasps import candidate_problem
 from .core.mcg import EndEffector, load_end_effectors
 from .core.proximity import compile_kernels
 from .core.scene_files import load_scene
@@ -128,20 +128,6 @@ class _Converted:
     subsurface: GraspableSubsurface | None = None  # the subsurface ``element`` was built for
     element: ElementBytes | None = None  # its GraspableSurface message, serialised, for assembling ~/surfaces
     tail: bytes | None = None  # the marker's bytes after its pose, for assembling the MarkerArray
-
-
-def _candidate_problem(candidates: list[Grasp], effectors: list[EndEffector]) -> str:
-    """The first candidate grasp that no considered end-effector could evaluate as the grasp it names ("" if none):
-    a wrong number of contacts or a non-finite number is a client error, not a grasp that happens to fail."""
-    for i, g in enumerate(candidates):
-        for e in effectors:
-            if g.end_effector not in ("", e.name):
-                continue
-            mode = next((m for m in e.modes if m.name == g.grasp_mode), None)
-            why = None if mode is None else malformation(g, mode)
-            if why:
-                return f"candidate_grasps[{i}] ({e.name}, {g.grasp_mode}): {why}"
-    return ""
 
 
 class GraNode(Node):
@@ -470,7 +456,7 @@ class GraNode(Node):
             latest = self._latest
         try:
             candidates = [grasp_from_msg(g) for g in request.candidate_grasps]
-            problem = _candidate_problem(candidates, chosen)
+            problem = candidate_problem(candidates, chosen)
             if problem:
                 self.get_logger().warning(f"select_end_effector rejected: {problem}")
                 response.success = False

@@ -28,7 +28,7 @@ from shapely.geometry.base import BaseGeometry
 from .mcg import EndEffector, GraspMode
 from .planar import EMPTY, PlaneFrame, clip_triangles_to_region, open_region, snap, triangle_areas
 from .pruning import PrunedSurface
-from .surfaces import GraspableSubsurface
+from .surfaces import GraspableSubsurface, _frozen
 from .transforms import RigidTransform, cross3, rotation_about_axis
 
 
@@ -70,14 +70,9 @@ class _Clipped:
     local: np.ndarray
     area: float
     contact_region: BaseGeometry
-    pose: object = None  # the memo pose_key ``triangles`` and ``parent`` were computed for
+    posed_for: object = None  # the memo pose_key ``triangles`` and ``parent`` were computed for
     triangles: np.ndarray | None = None
     parent: np.ndarray | None = None
-
-
-def _frozen(a: np.ndarray) -> np.ndarray:
-    a.setflags(write=False)
-    return a
 
 
 def _context(pruned: Sequence[PrunedSurface], delta: float, radius: float, params: ConstraintParameters) -> tuple:
@@ -406,11 +401,12 @@ def satisfy_constraints(
                 if found.local.shape[0] == 0:
                     new.clipped[clip_key] = found
                     continue
-                if found.pose is not pose_key:
+                if found.posed_for is not pose_key:
                     parent = parents.get(id(p.surface))
                     if parent is None:
                         parent = parents[id(p.surface)] = _frozen(pose.apply(p.surface.triangles))
-                    found = replace(found, pose=pose_key, triangles=_frozen(pose.apply(found.local)), parent=parent)
+                    found = replace(found, posed_for=pose_key, triangles=_frozen(pose.apply(found.local)),
+                                    parent=parent)
                 new.clipped[clip_key] = found
                 tris, parent, area, contact_region = found.triangles, found.parent, found.area, found.contact_region
                 out.append(GraspableSubsurface(

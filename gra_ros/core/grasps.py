@@ -135,7 +135,7 @@ def _close_fingers(
     with an opposing normal. Per rotation (contacts, pads, normals), or None when some contact finds no place."""
     k, r = len(mode.contacts), len(rots)
     local = [_contact_pose(mode, j, 0.0) for j in range(k)]
-    pads = np.einsum("rab,jb->rja", rots, np.array([n for _, n in local]))  # (R, k, 3)
+    pads = _pads(mode, rots)
     contacts = np.zeros((r, k, 3))
     normals = np.zeros((r, k, 3))
     contacts[:, anchor_index] = anchor
@@ -357,7 +357,7 @@ def _walk(
     while start < len(candidates) and not (stop_at_first and kept):
         ids = range(start, min(len(candidates), start + size))
         start, size = ids.stop, min(CHUNK, 2 * size)
-        ready: dict[str, list[int]] = {}  # mode name -> candidates that passed the cheap checks
+        ready: dict[GraspMode, list[int]] = {}  # mode -> candidates that passed the cheap checks
         for i in ids:
             g = candidates[i]
             mode = _mode_or_none(effector, g)
@@ -365,19 +365,18 @@ def _walk(
                       if malformation(g, mode) is not None else None if _aperture_ok(mode, g)
                       else RejectReason.APERTURE)
             if reason is None:
-                ready.setdefault(mode.name, []).append(i)
+                ready.setdefault(mode, []).append(i)
             else:
                 rejected.append((i, reason))
         placed: dict[int, tuple] = {}
-        for mode_name, group in ready.items():
+        for mode, group in ready.items():
             scene_grasps = _in_scene([candidates[i] for i in group], target)
             if index is not None:
-                on = _on_surfaces(index, mode_name, scene_grasps[2], tolerance)
+                on = _on_surfaces(index, mode.name, scene_grasps[2], tolerance)
                 rejected += [(i, RejectReason.NO_SURFACE) for i, ok in zip(group, on, strict=True) if not ok]
                 group = [i for i, ok in zip(group, on, strict=True) if ok]
                 scene_grasps = tuple(a[on] for a in scene_grasps)
             if group:
-                mode = effector.mode(mode_name)
                 boxes = place_boxes_batch(effector, mode, *scene_grasps, _pads(mode, scene_grasps[0]))
                 placed.update({i: (scene_grasps, boxes, k) for k, i in enumerate(group)})
         for i in sorted(placed):
@@ -403,6 +402,18 @@ def malformation(g: Grasp, mode: GraspMode) -> str | None:
     if not (np.all(np.isfinite(g.contacts)) and np.isfinite(g.aperture) and np.isfinite(g.score)):
         return "contacts, aperture and score must be finite numbers"
     return None
+
+
+def candidate_problem(candidates: Sequence[Grasp], effectors: Sequence[EndEffector]) -> str:
+    """The first candidate grasp that an end-effector it applies to cannot evaluate as the grasp it names ("" if
+    none): a wrong number of contacts or a non-finite number is a client error, not a grasp that happens to fail."""
+    for i, g in enumerate(candidates):
+        for e in effectors:
+            mode = _mode_or_none(e, g) if g.end_effector in ("", e.name) else None
+            why = None if mode is None else malformation(g, mode)
+            if why:
+                return f"candidate_grasps[{i}] ({e.name}, {g.grasp_mode}): {why}"
+    return ""
 
 
 def _mode_or_none(effector: EndEffector, g: Grasp) -> GraspMode | None:
