@@ -23,7 +23,7 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-shapely</exec_depend>
   <exec_depend>python3-trimesh-pip</exec_depend>
-  <exec_depend>python3-fcl-pip</exec_depend>
+  <exec_depend>python-fcl-pip</exec_depend>
   <exec_depend>python3-numba</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
 

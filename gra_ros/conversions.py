@@ -11,8 +11,10 @@ from shape_msgs.msg import Mesh, MeshTriangle
 from gra_ros_interfaces.msg import Grasp as GraspMsg
 from gra_ros_interfaces.msg import GraspableSurface
 
+from .core.errors import GraError
 from .core.grasps import Grasp
 from .core.mesh import DEFAULT_MAX_FACES, TriangleMesh, mesh_from_arrays
+from .core.planner import RequestError
 from .core.surfaces import GraspableSubsurface
 from .core.transforms import RigidTransform
 
@@ -98,3 +100,14 @@ def grasp_to_msg(g: Grasp) -> GraspMsg:
 def grasp_from_msg(m: GraspMsg) -> Grasp:
     contacts = np.array([[p.x, p.y, p.z] for p in m.contacts], dtype=np.float64).reshape(-1, 3)
     return Grasp(m.end_effector, m.grasp_mode, pose_from_msg(m.pose), float(m.aperture), contacts, float(m.score))
+
+
+def candidates_from_msgs(msgs) -> tuple[Grasp, ...]:
+    """A request's candidate_grasps; a bad one raises RequestError naming ``candidate_grasps[i]``."""
+    out = []
+    for i, m in enumerate(msgs):
+        try:
+            out.append(grasp_from_msg(m))
+        except GraError as exc:
+            raise RequestError(f"request rejected: candidate_grasps[{i}]: {exc}") from exc
+    return tuple(out)

@@ -98,7 +98,7 @@ def evaluate(scene: SceneSnapshot, target: str, effectors: tuple[EndEffector, ..
     for effector in effectors:
         t0 = time.perf_counter()
         analysis = analyze(scene, [effector], targets=[target], cache=ClusteringCache())
-        selection = select_end_effector(scene, analysis, target, [effector], SAMPLES, checker=checker)
+        selection = select_end_effector(scene, analysis, target, [effector], n_samples=SAMPLES, checker=checker)
         elapsed = time.perf_counter() - t0
         report = selection.reports[0]
         rand60 = None  # not run where MCG is feasible: only an infeasible MCG can be incomplete

@@ -36,11 +36,12 @@ def ros_domain(monkeypatch: pytest.MonkeyPatch) -> int:
 
 
 def shared_mesh(name: str) -> Path:
-    """A real mesh from ../shared/meshes, or a clean skip when the folder is absent."""
-    path = SHARED_MESHES / name
-    if not path.is_file():
-        pytest.skip(f"real mesh {name} not available (../shared/meshes absent)")
-    return path
+    """A real mesh: the package's own copy in data/meshes (always there, so CI runs these tests), else the one in
+    ../shared/meshes, else a clean skip."""
+    for path in (REPO / "data" / "meshes" / name, SHARED_MESHES / name):
+        if path.is_file():
+            return path
+    pytest.skip(f"real mesh {name} not available (neither data/meshes nor ../shared/meshes has it)")
 
 
 @pytest.fixture(scope="session")

@@ -50,9 +50,11 @@ def pose(x: float = 0.0, y: float = 0.0, z: float = 0.0, q=(0.0, 0.0, 0.0, 1.0))
 
 
 class GraHarness:
-    def __init__(self, tmp: Path, params: dict | None = None, name: str = "harness") -> None:
+    def __init__(self, tmp: Path, params: dict | None = None, name: str = "harness", namespace: str = "",
+                 ros_args: list[str] | None = None) -> None:
+        """``namespace``: where the node runs (e.g. '/left', also pass ``-r __ns:=/left`` in ``ros_args``)."""
         self.log_path = tmp / "gra_node.log"
-        args = [str(GRA_NODE), "--ros-args"]
+        args = [str(GRA_NODE), "--ros-args", *(ros_args or [])]
         for k, v in (params or {}).items():
             args += ["-p", f"{k}:={v}"]
         self._log = open(self.log_path, "w")  # noqa: SIM115 - closed in close()
@@ -65,12 +67,13 @@ class GraHarness:
         self.surfaces: list[GraspableSurfaceArray] = []
         self.markers: list[MarkerArray] = []
         self.errors: list[str] = []
-        self.node.create_subscription(GraspableSurfaceArray, "/gra/surfaces", self._keep(self.surfaces), LATCHED)
-        self.node.create_subscription(MarkerArray, "/gra/graspable_surfaces", self._keep(self.markers), LATCHED)
-        self.node.create_subscription(String, "/gra/input_errors", lambda m: self._add(self.errors, m.data), 50)
-        self.objects = self.node.create_publisher(ObjectMesh, "/objects", OBJECTS_QOS)
-        self.poses = self.node.create_publisher(ObjectPoses, "/object_poses", 10)
-        self.client = self.node.create_client(SelectEndEffector, "/gra/select_end_effector")
+        gra = f"{namespace}/gra"
+        self.node.create_subscription(GraspableSurfaceArray, f"{gra}/surfaces", self._keep(self.surfaces), LATCHED)
+        self.node.create_subscription(MarkerArray, f"{gra}/graspable_surfaces", self._keep(self.markers), LATCHED)
+        self.node.create_subscription(String, f"{gra}/input_errors", lambda m: self._add(self.errors, m.data), 50)
+        self.objects = self.node.create_publisher(ObjectMesh, f"{namespace}/objects", OBJECTS_QOS)
+        self.poses = self.node.create_publisher(ObjectPoses, f"{namespace}/object_poses", 10)
+        self.client = self.node.create_client(SelectEndEffector, f"{namespace}/gra/select_end_effector")
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self._spinning = threading.Event()

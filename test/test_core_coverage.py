@@ -38,7 +38,7 @@ def lying_cylinder(radius: float, length: float = 0.12) -> SceneObject:
 def graspable_by_gripper(target: SceneObject, end_effectors, samples: int = 500):
     snap = scene(target)
     result = analyze(snap, end_effectors, targets=[target.id], cache=ClusteringCache())
-    selection = select_end_effector(snap, result, target.id, end_effectors, samples)
+    selection = select_end_effector(snap, result, target.id, end_effectors, n_samples=samples)
     return snap, result, next(r for r in selection.reports if r.name == GRIPPER)
 
 
@@ -107,7 +107,7 @@ def test_reasons_name_what_stopped_the_end_effector(end_effectors) -> None:
 
     snap = boxed_in()
     r = analyze(snap, end_effectors, targets=["target"], cache=ClusteringCache())
-    sel = select_end_effector(snap, r, "target", end_effectors, 300)
+    sel = select_end_effector(snap, r, "target", end_effectors, n_samples=300)
     gripper = next(x for x in sel.reports if x.name == GRIPPER)
     assert not gripper.feasible
     assert "wall0" in gripper.reason or "partners" in gripper.reason, gripper.reason

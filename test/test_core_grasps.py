@@ -143,7 +143,7 @@ def boxed_in() -> SceneSnapshot:
 def test_boxed_in_target_makes_the_gripper_infeasible_with_a_reason(end_effectors) -> None:
     snap = boxed_in()
     r = analyze(snap, end_effectors, targets=["target"])
-    sel = select_end_effector(snap, r, "target", end_effectors, 300)
+    sel = select_end_effector(snap, r, "target", end_effectors, n_samples=300)
     gripper = next(x for x in sel.reports if x.name == GRIPPER)
     assert not gripper.feasible and gripper.valid_grasp_count == 0
     assert "no graspable subsurface" in gripper.reason
@@ -154,7 +154,7 @@ def test_hand_feasible_where_the_gripper_is_not(end_effectors) -> None:
     """A 10 cm cube: wider than the gripper's 8.5 cm opening, within the hand's 13 cm thumb-finger range."""
     snap = scene(box_on_table("target", (0.1, 0.1, 0.1)))
     r = analyze(snap, end_effectors, targets=["target"])
-    sel = select_end_effector(snap, r, "target", end_effectors, 400)
+    sel = select_end_effector(snap, r, "target", end_effectors, n_samples=400)
     reports = {x.name: x for x in sel.reports}
     assert not reports[GRIPPER].feasible and "no graspable subsurface" in reports[GRIPPER].reason
     assert reports[HAND].feasible and reports[HAND].valid_grasp_count > 0, reports[HAND].reason

@@ -41,12 +41,43 @@ def test_installed_package_is_the_one_imported() -> None:
     assert str(INSTALL) in gra_ros.__file__, gra_ros.__file__
 
 
-def test_gra_yaml_holds_every_parameter_default() -> None:
+def test_gra_yaml_is_generated_from_the_parameter_spec() -> None:
     import yaml
 
-    from gra_ros.node import PARAMETERS
+    from gra_ros.params import SPECS, yaml_text
 
-    values = yaml.safe_load((REPO / "config" / "gra.yaml").read_text())["gra"]["ros__parameters"]
-    assert set(values) == set(PARAMETERS)
-    for name, (default, _) in PARAMETERS.items():
-        assert values[name] == default, name
+    text = (REPO / "config" / "gra.yaml").read_text()
+    assert text == yaml_text(), "config/gra.yaml is stale: regenerate it with gra_ros.params.yaml_text()"
+    values = yaml.safe_load(text)["/**"]["ros__parameters"]  # '/**': any node name, any namespace
+    assert values == {s.name: s.default for s in SPECS}
+
+
+def test_readme_parameter_table_names_every_parameter_and_its_default() -> None:
+    from gra_ros.params import SPECS
+
+    rows = [line for line in (REPO / "README.md").read_text().splitlines() if line.startswith("| `")]
+    for s in SPECS:
+        row = next((r for r in rows if f"`{s.name}`" in r.split("|")[1]), None)
+        assert row is not None, f"README's parameter table has no row for {s.name}"
+        names = [n.strip(" `") for n in row.split("|")[1].split(",")]
+        defaults = [d.strip(" `") for d in row.split("|")[2].split(",")]
+        shown = defaults[names.index(s.name)] if len(defaults) == len(names) else defaults[0]
+        if s.kind in ("double", "integer"):
+            assert float(shown) == s.default, (s.name, shown)
+        else:
+            assert shown == (f'[{", ".join(chr(34) + v + chr(34) for v in s.default)}]' if s.kind == "string_array"
+                             else s.default or '""'), (s.name, shown)
+
+
+def test_every_package_xml_key_exists_in_the_rosdep_database() -> None:
+    """`rosdep install --from-paths src` fails on a key the database does not know (python3-fcl-pip did)."""
+    import xml.etree.ElementTree as ET
+
+    known = {line.strip() for line in (REPO / "test" / "data" / "rosdep_keys.txt").read_text().splitlines()
+             if line.strip() and not line.startswith("#")}
+    workspace = {"gra_ros_interfaces"}  # built from this repository
+    for xml in (REPO / "package.xml", REPO / "gra_ros_interfaces" / "package.xml"):
+        root = ET.parse(xml).getroot()
+        keys = [e.text.strip() for e in root if e.tag.endswith("depend") and e.text]
+        unknown = sorted(set(keys) - known - workspace)
+        assert not unknown, f"{xml.name}: rosdep keys not in the rosdep database: {unknown}"

@@ -199,7 +199,6 @@ def test_bad_meshes_rejected_scene_kept(tmp_path, ros_domain, kind) -> None:
         ("zero_quaternion", "zero length"),
         ("nan_quaternion", "finite"),
         ("wrong_frame", "frame 'camera' but this node works in frame 'world'"),
-        ("unknown_pose", "pose for unknown object 'ghost'"),
         ("unknown_remove", "REMOVE of unknown object 'ghost'"),
         ("mismatched", "2 ids but 1 poses"),
     ],
@@ -213,8 +212,6 @@ def test_bad_poses_and_ids_rejected(gra: GraHarness, kind, words) -> None:
         gra.move({"a": pose(0.1, 0, 0.05, (float("nan"), 0.0, 0.0, 1.0))})
     elif kind == "wrong_frame":
         gra.move({"a": pose(0.1, 0, 0.05)}, frame="camera")
-    elif kind == "unknown_pose":
-        gra.move({"ghost": pose(0.1, 0, 0.05)})
     elif kind == "unknown_remove":
         gra.remove("ghost")
     else:
@@ -231,8 +228,9 @@ def test_bad_poses_and_ids_rejected(gra: GraHarness, kind, words) -> None:
 def test_add_replaces_remove_removes_and_pose_waits_for_mesh(gra: GraHarness) -> None:
     table_and_boxes(gra, {"a": (0.0, 0.0)})
     gra.wait_version_covering({"table", "a"})
-    gra.move({"late": pose(0.3, 0.0, 0.05)})  # the pose first ...
-    gra.wait_for(lambda: any("'late'" in e for e in gra.errors), 10, "the held-pose notice")
+    gra.move({"late": pose(0.3, 0.0, 0.05)})  # the pose first (held: not an error) ...
+    time.sleep(0.5)
+    assert not any("'late'" in e for e in gra.errors), gra.errors
     gra.add("late", box_mesh([0.06, 0.06, 0.1]))  # ... then the mesh, without a pose: it takes the held one
     msg = gra.wait_version_covering({"table", "a", "late"})
     assert abs(vertices_of(msg, "late")[:, 0].mean() - 0.3) < 0.01

@@ -8,7 +8,7 @@ import numpy as np
 
 from gra_ros.core.scene_files import primitive_mesh
 from gra_ros.core.transforms import RigidTransform
-from gra_ros.scene import SceneModel
+from gra_ros.scene_model import SceneModel
 
 BOX = primitive_mesh({"box": [0.05, 0.05, 0.05]})
 

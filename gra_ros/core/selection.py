@@ -45,7 +45,7 @@ class Selection:
 
 
 def select_end_effector(
-    scene: SceneSnapshot, analysis: AnalysisResult, target_id: str, effectors: Sequence[EndEffector],
+    scene: SceneSnapshot, analysis: AnalysisResult, target_id: str, effectors: Sequence[EndEffector], *,
     n_samples: int = 500, theta: float = np.deg2rad(15.0), candidates: Sequence[Grasp] = (), seed: int = 0,
     checker: SceneCollisionChecker | None = None, normal_tolerance: float = np.deg2rad(20.0),
 ) -> Selection:

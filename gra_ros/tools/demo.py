@@ -16,11 +16,12 @@ import time
 from pathlib import Path
 
 import rclpy
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.executors import ExternalShutdownException
 
 from gra_ros_interfaces.msg import GraspableSurfaceArray
 from gra_ros_interfaces.srv import SelectEndEffector
 
+from .. import qos
 from ..core.scene_files import load_scene
 
 
@@ -49,8 +50,7 @@ def main(argv: list[str] | None = None) -> int:
     rclpy.init()
     node = rclpy.create_node("gra_demo")
     latest: list[GraspableSurfaceArray] = []
-    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
-    node.create_subscription(GraspableSurfaceArray, "/gra/surfaces", latest.append, latched)
+    node.create_subscription(GraspableSurfaceArray, "/gra/surfaces", latest.append, qos.OUTPUT_LATCHED)
     client = node.create_client(SelectEndEffector, "/gra/select_end_effector")
     rc = 0
     try:
@@ -96,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
             print("[demo] node and scene publisher keep running; Ctrl-C to stop", flush=True)
             while True:
                 time.sleep(1.0)
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
         node.destroy_node()

@@ -1,25 +1,36 @@
 """Render a live node's graspable-surface MarkerArray (and the scene meshes, grey) to a PNG.
 
-    ros2 run gra_ros render_markers --output surfaces.png [--topic /gra/graspable_surfaces] [--timeout 60]
+    ros2 run gra_ros render_markers --output surfaces.png [--topic /gra/graspable_surfaces] [--node /gra]
+                                   [--timeout 60]
+
+The object meshes come from ``objects`` (latched) and, when the node loaded a ``scene_file`` itself, from that file.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import rclpy
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.executors import SingleThreadedExecutor
 from visualization_msgs.msg import Marker, MarkerArray
 
 from gra_ros_interfaces.msg import ObjectMesh, ObjectPoses
 
+from .. import qos, runtime
 from ..conversions import pose_from_msg
+from ..core.errors import GraError
+from ..core.scene import SceneSnapshot
+from ..core.scene_files import load_scene
+from ..params import share_dir
 
 
-def render(markers: MarkerArray, objects: dict, poses: dict, output: str, title: str = "") -> int:
+def render(markers: MarkerArray, objects: dict[str, tuple[np.ndarray, bool]], output: str, title: str = "") -> int:
+    """Draw the objects ((F, 3, 3) scene-frame triangles, obstacles skipped) grey and the markers in colour."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -29,16 +40,11 @@ def render(markers: MarkerArray, objects: dict, poses: dict, output: str, title:
     fig = plt.figure(figsize=(10, 8), dpi=110)
     ax = fig.add_subplot(111, projection="3d")
     everything = []
-    for oid, msg in objects.items():
-        if msg.is_obstacle:
+    for tris, is_obstacle in objects.values():
+        if is_obstacle or not len(tris):
             continue
-        v = np.array([[p.x, p.y, p.z] for p in msg.mesh.vertices])
-        f = np.array([list(t.vertex_indices) for t in msg.mesh.triangles])
-        if oid in poses:
-            v = poses[oid].apply(v)
-        tris = v[f]
         ax.add_collection3d(Poly3DCollection(tris, facecolor=(0.75, 0.75, 0.75, 0.25), edgecolor="none"))
-        everything.append(v)
+        everything.append(tris.reshape(-1, 3))
     count = 0
     for m in markers.markers:
         if m.type != Marker.TRIANGLE_LIST or m.action != Marker.ADD or not m.points:
@@ -66,41 +72,102 @@ def render(markers: MarkerArray, objects: dict, poses: dict, output: str, title:
     return count
 
 
+class SceneMeshes:
+    """The object meshes to draw, in the scene frame: from ``objects`` (ADD with or without an initial pose,
+    REMOVE), posed by ``object_poses``, and from the node's ``scene_file`` when it loaded one itself."""
+
+    def __init__(self) -> None:
+        self.meshes: dict[str, tuple[np.ndarray, np.ndarray, bool]] = {}  # id -> (vertices, faces, is_obstacle)
+        self.poses: dict = {}
+
+    def on_object(self, msg: ObjectMesh) -> None:
+        if msg.operation == ObjectMesh.REMOVE:
+            self.meshes.pop(msg.id, None)
+            self.poses.pop(msg.id, None)
+            return
+        v = np.array([[p.x, p.y, p.z] for p in msg.mesh.vertices], dtype=float).reshape(-1, 3)
+        f = np.array([list(t.vertex_indices) for t in msg.mesh.triangles], dtype=np.int64).reshape(-1, 3)
+        if len(f) and (f.min() < 0 or f.max() >= len(v)):
+            return  # the node rejects it too
+        self.meshes[msg.id] = (v, f, msg.is_obstacle)
+        if msg.has_initial_pose:
+            with contextlib.suppress(GraError):
+                self.poses[msg.id] = pose_from_msg(msg.initial_pose)
+
+    def on_poses(self, msg: ObjectPoses) -> None:
+        for oid, p in zip(msg.ids, msg.poses, strict=False):
+            with contextlib.suppress(GraError):
+                self.poses[oid] = pose_from_msg(p)
+
+    def add_scene(self, scene: SceneSnapshot) -> None:
+        for o in scene.objects.values():
+            self.meshes.setdefault(o.id, (o.mesh.vertices, o.mesh.faces, o.is_obstacle))
+            self.poses.setdefault(o.id, o.pose)
+
+    def posed(self) -> dict[str, tuple[np.ndarray, bool]]:
+        """id -> ((F, 3, 3) scene-frame triangles, is_obstacle) of every object that has a pose."""
+        return {oid: (self.poses[oid].apply(v)[f], obstacle) for oid, (v, f, obstacle) in self.meshes.items()
+                if oid in self.poses}
+
+
+def marked_objects(markers: MarkerArray) -> set[str]:
+    """The object ids the markers are on (each marker's text starts with its object id)."""
+    return {m.text.split(" ")[0] for m in markers.markers if m.action == Marker.ADD and m.text}
+
+
+def node_scene_file(node, gra: str, timeout: float) -> str:
+    """The live node's scene_file parameter ('' when it has none or does not answer)."""
+    from rcl_interfaces.srv import GetParameters
+
+    client = node.create_client(GetParameters, f"{gra}/get_parameters")
+    if not client.wait_for_service(timeout_sec=timeout):
+        return ""
+    future = client.call_async(GetParameters.Request(names=["scene_file"]))
+    rclpy.spin_until_future_complete(node, future, timeout_sec=timeout)
+    values = future.result().values if future.result() else []
+    return values[0].string_value if values else ""
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--output", "-o", default="graspable_surfaces.png")
     parser.add_argument("--topic", default="/gra/graspable_surfaces")
+    parser.add_argument("--node", default="/gra", help="the gra_node whose scene_file is drawn too (default /gra)")
     parser.add_argument("--timeout", type=float, default=60.0, help="seconds to wait for a non-empty MarkerArray")
     args, ros_args = parser.parse_known_args(argv if argv is not None else sys.argv[1:])
-    rclpy.init(args=ros_args)
+    stop = runtime.init(ros_args)
     node = rclpy.create_node("render_markers")
-    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
     got: list[MarkerArray] = []
-    objects: dict = {}
-    poses: dict = {}
-    node.create_subscription(MarkerArray, args.topic, got.append, latched)
-    node.create_subscription(ObjectMesh, "objects", lambda m: objects.__setitem__(m.id, m),
-                             QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
-                                        durability=DurabilityPolicy.TRANSIENT_LOCAL))
-
-    def on_poses(msg: ObjectPoses) -> None:
-        for oid, p in zip(msg.ids, msg.poses, strict=False):
-            poses[oid] = pose_from_msg(p)
-
-    node.create_subscription(ObjectPoses, "object_poses", on_poses, 10)
+    scene = SceneMeshes()
+    node.create_subscription(MarkerArray, args.topic, got.append, qos.OUTPUT_LATCHED)
+    node.create_subscription(ObjectMesh, "objects", scene.on_object, qos.OBJECTS_LATCHED)
+    node.create_subscription(ObjectPoses, "object_poses", scene.on_poses, qos.POSES)
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
     end = time.monotonic() + args.timeout
     try:
-        while time.monotonic() < end and not (got and len(got[-1].markers) > 1):
-            rclpy.spin_once(node, timeout_sec=0.2)
-        for _ in range(10):
-            rclpy.spin_once(node, timeout_sec=0.1)
+        runtime.spin(executor, stop, until=lambda: time.monotonic() > end or bool(got and len(got[-1].markers) > 1))
+        if got:
+            scene_file = node_scene_file(node, args.node, 5.0)
+            if scene_file:
+                path = Path(scene_file)
+                scene.add_scene(load_scene(path if path.is_file() else share_dir() / scene_file))
+            # the meshes of the marked objects may still be arriving (large latched messages): wait for them
+            runtime.spin(executor, stop, until=lambda: time.monotonic() > end
+                         or marked_objects(got[-1]) <= set(scene.posed()))
+    except GraError as exc:
+        return runtime.fail("render_markers", f"scene_file: {exc}", 1)
     finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+        executor.shutdown(timeout_sec=1.0)
+        runtime.shutdown(node)
+    if stop.is_set():
+        return 0
     if not got:
-        sys.stderr.write(f"render_markers: no MarkerArray on {args.topic} within {args.timeout:.0f} s\n")
-        return 1
-    n = render(got[-1], objects, poses, args.output)
+        return runtime.fail("render_markers", f"no MarkerArray on {args.topic} within {args.timeout:.0f} s", 1)
+    missing = sorted(marked_objects(got[-1]) - set(scene.posed()))
+    if missing:
+        sys.stderr.write(f"render_markers: no mesh or pose for {missing}: drawn without them\n")
+    n = render(got[-1], scene.posed(), args.output)
     print(f"wrote {args.output} ({n} subsurfaces)")
     return 0
 

@@ -10,18 +10,15 @@ import sys
 import time
 
 import rclpy
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.executors import SingleThreadedExecutor
 
 from gra_ros_interfaces.msg import ObjectMesh, ObjectPoses
 
+from .. import qos, runtime
 from ..conversions import mesh_to_msg, pose_to_msg
 from ..core.errors import GraError
 from ..core.scene import SceneSnapshot
 from ..core.scene_files import load_scene
-
-OBJECTS_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
-POSES_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 
 
 def publish_scene(node, scene: SceneSnapshot, objects_pub, poses_pub) -> None:
@@ -48,28 +45,28 @@ def main(argv: list[str] | None = None) -> int:
     try:
         scene = load_scene(args.scene, args.mesh_dir)
     except GraError as exc:
-        sys.stderr.write(f"scene_publisher: {exc}\n")
-        return 2
-    rclpy.init(args=ros_args)
+        return runtime.fail("scene_publisher", str(exc))
+    stop = runtime.init(ros_args)
     node = rclpy.create_node("scene_publisher")
-    objects_pub = node.create_publisher(ObjectMesh, "objects", OBJECTS_QOS)
-    poses_pub = node.create_publisher(ObjectPoses, "object_poses", POSES_QOS)
+    objects_pub = node.create_publisher(ObjectMesh, "objects", qos.OBJECTS_LATCHED)
+    poses_pub = node.create_publisher(ObjectPoses, "object_poses", qos.POSES)
     node.get_logger().info(f"publishing {len(scene.objects)} objects from {args.scene}")
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
     try:
         publish_scene(node, scene, objects_pub, poses_pub)
         end = time.monotonic() + args.wait
-        while rclpy.ok():
-            rclpy.spin_once(node, timeout_sec=1.0 / max(args.rate, 1e-3))
-            if args.once and time.monotonic() > end:
-                break
+        period = 1.0 / max(args.rate, 1e-3)
+        while not stop.is_set() and rclpy.ok() and not (args.once and time.monotonic() > end):
+            next_pose = time.monotonic() + period
+            runtime.spin(executor, stop, until=lambda t=next_pose: time.monotonic() >= t)
             poses = ObjectPoses(ids=list(scene.objects), poses=[pose_to_msg(o.pose) for o in scene.objects.values()])
             poses.header.frame_id = scene.frame_id
+            poses.header.stamp = node.get_clock().now().to_msg()
             poses_pub.publish(poses)
-    except KeyboardInterrupt:
-        pass
     finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+        executor.shutdown(timeout_sec=1.0)
+        runtime.shutdown(node)
     return 0
 
 

@@ -1,9 +1,10 @@
 """The node's one scene model: objects by id, versioned, with MoveIt-like ADD/REMOVE semantics.
 
-ADD replaces an object with the same id; REMOVE of an unknown id is reported, not fatal; a pose for an
-id whose mesh has not arrived yet waits (bounded in count and time) and is applied when the mesh comes; a
-mesh that comes without a pose (and has none waiting) is held out of the analysed scene until its pose comes.
-Every accepted change bumps ``version``; pose updates below the tolerance are ignored. Thread-safe.
+ADD replaces an object with the same id (an ADD identical to what is there changes nothing); REMOVE of an unknown
+id is reported, not fatal; a pose for an id whose mesh has not arrived yet waits (bounded in count and time) and is
+applied when the mesh comes, unless it has expired; a mesh that comes without a pose (and has none waiting) is held
+out of the analysed scene until its pose comes. Every accepted change bumps ``version`` (``touch`` bumps it for a
+change outside the scene, e.g. a parameter); pose updates below the tolerance are ignored. Thread-safe.
 """
 
 from __future__ import annotations
@@ -46,14 +47,22 @@ class SceneModel:
         with self._lock:
             return SceneSnapshot(dict(self._objects), self.frame_id, self._version)
 
+    def touch(self) -> int:
+        """A new version for the same objects (the output changes for another reason); returns it."""
+        with self._lock:
+            self._version += 1
+            return self._version
+
     def add(self, oid: str, mesh: TriangleMesh, is_obstacle: bool, pose: RigidTransform | None) -> str:
-        """Add or replace; returns 'added', 'replaced' or 'waiting for pose'.
+        """Add or replace; returns 'added', 'replaced', 'unchanged' or 'waiting for pose'.
 
         Without a pose the object takes a pose that was waiting for it, or keeps its old pose; a new object
         with neither waits (out of the analysed scene) for its first ObjectPoses entry.
         """
         with self._lock:
             pending = self._pending.pop(oid, None)
+            if pending is not None and time.monotonic() - pending.received > self.pending_timeout:
+                pending = None  # expired: never applied
             old = self._objects.get(oid)
             if pose is None:
                 pose = pending.pose if pending else (old.pose if old else None)
@@ -61,7 +70,10 @@ class SceneModel:
                 self._unplaced[oid] = (mesh, is_obstacle)
                 return "waiting for pose"
             self._unplaced.pop(oid, None)
-            self._objects[oid] = SceneObject(oid, mesh, pose, is_obstacle)
+            new = SceneObject(oid, mesh, pose, is_obstacle)
+            if old is not None and old.state_key == new.state_key:
+                return "unchanged"
+            self._objects[oid] = new
             self._version += 1
             return "replaced" if old else "added"
 
@@ -101,6 +113,11 @@ class SceneModel:
                 self._version += 1
             expired = self._expire_pending(now)
         return moved, waiting, expired
+
+    def expire_pending(self) -> list[str]:
+        """Drop the held poses older than ``pending_timeout``; returns their ids (call it periodically)."""
+        with self._lock:
+            return self._expire_pending(time.monotonic())
 
     def _expire_pending(self, now: float) -> list[str]:
         expired = [k for k, p in self._pending.items() if now - p.received > self.pending_timeout]

@@ -1,0 +1,99 @@
+"""The grasp planner behind the node: one object that analyses scene snapshots and answers selection requests.
+
+It holds what both share and what is worth keeping between calls (the clustering cache, one collision checker per
+scene version) and takes plain values: a snapshot, the settings' end-effectors and parameters, a
+``SelectionRequest``. Anything wrong with a request raises ``RequestError`` with the message a client sees; the
+node only converts messages and never decides anything here. Thread-safe: the analysis thread and the service
+use it at the same time.
+"""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass
+from typing import Sequence
+
+from .analysis import AnalysisResult, GraParameters, analyze
+from .clustering import ClusteringCache
+from .collision import SceneCollisionChecker
+from .errors import GraError
+from .grasps import Grasp, candidate_problem
+from .mcg import EndEffector
+from .scene import SceneSnapshot
+from .selection import Selection, select_end_effector
+
+
+class RequestError(GraError):
+    """A selection request that cannot be answered as asked; the message says why and what would work."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class SelectionRequest:
+    """What a client asks: a target, optionally a subset of end-effectors and a database of candidate grasps
+    (object frame; none: grasps are generated with N = ``n_samples`` and Theta = ``theta``, radians)."""
+
+    target_id: str
+    end_effectors: tuple[str, ...] = ()
+    candidates: tuple[Grasp, ...] = ()
+    n_samples: int = 500
+    theta: float = 0.2617993877991494
+    seed: int = 0
+
+
+class GraspPlanner:
+    def __init__(self, cache: ClusteringCache | None = None) -> None:
+        self.cache = cache or ClusteringCache()
+        self._checker: tuple[int, SceneCollisionChecker] | None = None
+        self._lock = threading.Lock()
+
+    def analyse(self, snapshot: SceneSnapshot, effectors: Sequence[EndEffector], params: GraParameters,
+                previous: AnalysisResult | None = None) -> AnalysisResult:
+        """GRA of every target of the snapshot, incremental on ``previous``."""
+        return analyze(snapshot, effectors, params, previous=previous, cache=self.cache)
+
+    def checker(self, snapshot: SceneSnapshot) -> SceneCollisionChecker:
+        """One collision checker per scene version (BVHs are cached per mesh; this reuses the broad phase too)."""
+        with self._lock:
+            if self._checker is None or self._checker[0] != snapshot.version:
+                self._checker = (snapshot.version, SceneCollisionChecker(snapshot))
+            return self._checker[1]
+
+    def select(self, snapshot: SceneSnapshot, effectors: Sequence[EndEffector], params: GraParameters,
+               request: SelectionRequest, latest: AnalysisResult | None = None) -> Selection:
+        """Sec. V-C for the request's target; ``latest``: the analysis thread's newest result (reused where the
+        scene has not changed since)."""
+        chosen = self._chosen(snapshot, effectors, request)
+        problem = candidate_problem(request.candidates, chosen)
+        if problem:
+            raise RequestError(f"request rejected: {problem}")
+        names = tuple(e.name for e in chosen)
+        previous = latest if latest is not None and latest.end_effectors == names else None
+        try:
+            result = analyze(snapshot, chosen, params, targets=[request.target_id], previous=previous,
+                             cache=self.cache)
+            return select_end_effector(
+                snapshot, result, request.target_id, chosen, n_samples=request.n_samples, theta=request.theta,
+                candidates=request.candidates, seed=request.seed, checker=self.checker(snapshot),
+                normal_tolerance=params.constraints.normal_tolerance)
+        except RequestError:
+            raise
+        except GraError as exc:
+            raise RequestError(f"request rejected: {exc}") from exc
+
+    @staticmethod
+    def _chosen(snapshot: SceneSnapshot, effectors: Sequence[EndEffector],
+                request: SelectionRequest) -> list[EndEffector]:
+        if not snapshot.objects:
+            raise RequestError("the scene is empty: publish ObjectMesh messages on 'objects' (or set scene_file)")
+        target = snapshot.objects.get(request.target_id)
+        if target is None:
+            raise RequestError(f"unknown target_id '{request.target_id}'; objects in the scene: "
+                               f"{sorted(snapshot.targets)}")
+        if target.is_obstacle:
+            raise RequestError(f"'{request.target_id}' is an obstacle and cannot be a target; choose one of "
+                               f"{sorted(snapshot.targets)}")
+        known = {e.name: e for e in effectors}
+        unknown = [n for n in request.end_effectors if n not in known]
+        if unknown:
+            raise RequestError(f"unknown end-effectors {unknown}; configured: {sorted(known)}")
+        return [known[n] for n in request.end_effectors] if request.end_effectors else list(effectors)

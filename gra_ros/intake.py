@@ -1,0 +1,111 @@
+"""Input messages -> scene model changes: every check an ObjectMesh or ObjectPoses goes through, and what it did.
+
+Each call returns an ``Outcome``: whether the analysed scene changed (and whether to wait for the rest of a burst),
+and the rejections, each one line for ``~/input_errors`` and the log. A rejected input changes nothing; the last
+good scene stays. ``objects`` arrives on two subscriptions (latched and volatile, see ``qos.py``): a message seen on
+both is applied once (``seen``), keyed by its publisher-side timestamp and sequence number. No DDS here.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from dataclasses import dataclass
+from typing import Any, Callable, Mapping
+
+from std_msgs.msg import Header
+
+from gra_ros_interfaces.msg import ObjectMesh, ObjectPoses
+
+from .conversions import mesh_from_msg, pose_from_msg
+from .core.errors import GraError
+from .scene_model import SceneModel
+
+
+@dataclass(frozen=True, kw_only=True)
+class Outcome:
+    changed: bool = False  # the analysed scene changed: analyse it
+    settle: bool = True  # wait for the rest of a burst first (meshes); poses are analysed at once
+    errors: tuple[str, ...] = ()  # one line per rejected input
+    note: str = ""  # what happened, for a DEBUG line
+
+
+def message_key(info: Mapping[str, Any] | None, msg: ObjectMesh) -> tuple | None:
+    """The identity of one publication (the same on both subscriptions); None when the middleware gives none."""
+    if not info:
+        return None
+    stamp = info.get("source_timestamp", 0)
+    return (stamp, info.get("publication_sequence_number", 0), msg.id, msg.operation) if stamp else None
+
+
+class Intake:
+    def __init__(self, scene: SceneModel, max_faces: Callable[[], int], max_seen: int = 4096) -> None:
+        self.scene = scene
+        self._max_faces = max_faces
+        self._seen: OrderedDict[tuple, None] = OrderedDict()
+        self._max_seen = max_seen
+
+    def _frame_error(self, header: Header, what: str) -> str:
+        frame = header.frame_id or self.scene.frame_id
+        if frame == self.scene.frame_id:
+            return ""
+        return (f"{what} is in frame '{frame}' but this node works in frame '{self.scene.frame_id}' "
+                "(parameter frame_id); transform it first")
+
+    def seen(self, key: tuple | None) -> bool:
+        """Whether this publication was applied already (and remember it)."""
+        if key is None:
+            return False
+        if key in self._seen:
+            return True
+        self._seen[key] = None
+        while len(self._seen) > self._max_seen:
+            self._seen.popitem(last=False)
+        return False
+
+    def object(self, msg: ObjectMesh) -> Outcome:
+        if not msg.id:
+            return Outcome(errors=("ObjectMesh with an empty id",))
+        if msg.operation == ObjectMesh.REMOVE:
+            if self.scene.remove(msg.id):
+                return Outcome(changed=True, note=f"object '{msg.id}' removed")
+            return Outcome(errors=(f"REMOVE of unknown object '{msg.id}'; known: {self.scene.ids()}",))
+        if msg.operation != ObjectMesh.ADD:
+            return Outcome(errors=(f"ObjectMesh '{msg.id}': unknown operation {msg.operation} (use ADD=0 or "
+                                   "REMOVE=1)",))
+        if msg.has_initial_pose:
+            wrong = self._frame_error(msg.header, f"ObjectMesh '{msg.id}'")
+            if wrong:
+                return Outcome(errors=(wrong,))
+        try:
+            mesh = mesh_from_msg(msg.mesh, self._max_faces())
+            pose = pose_from_msg(msg.initial_pose) if msg.has_initial_pose else None
+        except GraError as exc:
+            return Outcome(errors=(f"ObjectMesh '{msg.id}': {exc}; the previous scene is kept",))
+        what = self.scene.add(msg.id, mesh, msg.is_obstacle, pose)
+        return Outcome(changed=what in ("added", "replaced"),
+                       note=f"object '{msg.id}' {what} ({mesh.face_count} faces)")
+
+    def poses(self, msg: ObjectPoses) -> Outcome:
+        wrong = self._frame_error(msg.header, "ObjectPoses")
+        if wrong:
+            return Outcome(errors=(wrong,))
+        if len(msg.ids) != len(msg.poses):
+            return Outcome(errors=(f"ObjectPoses has {len(msg.ids)} ids but {len(msg.poses)} poses",))
+        poses, errors = {}, []
+        for oid, p in zip(msg.ids, msg.poses, strict=True):
+            try:
+                poses[oid] = pose_from_msg(p)
+            except GraError as exc:
+                errors.append(f"pose of '{oid}': {exc}; its last good pose is kept")
+        moved, waiting, expired = self.scene.set_poses(poses)
+        errors += self._expired(expired)
+        note = f"{len(waiting)} poses held for their meshes: {waiting[:5]}" if waiting else ""
+        return Outcome(changed=bool(moved), settle=False, errors=tuple(errors), note=note)
+
+    def expire(self) -> Outcome:
+        """Drop held poses whose mesh did not come in time (the node calls this from a timer)."""
+        return Outcome(errors=tuple(self._expired(self.scene.expire_pending())))
+
+    def _expired(self, ids: list[str]) -> list[str]:
+        return [f"pose for '{oid}' dropped: no ObjectMesh with that id arrived within "
+                f"{self.scene.pending_timeout:g} s" for oid in ids]

@@ -1,0 +1,118 @@
+"""The node's two outputs of an analysis, serialised: ``~/graspable_surfaces`` (MarkerArray) and ``~/surfaces``
+(GraspableSurfaceArray), with the per-region message cache that makes a pose update cheap.
+
+A region's marker (object frame) and mesh (object frame) are converted once; when only its object moves, only the
+marker's pose and the re-posed mesh change. Entries of regions no longer in the result are dropped at every
+publish (the cache is bounded by the live result). The CDR fast paths (``cdr.py``) check themselves once against
+rclpy's serialiser. Runs on the analysis thread only; no DDS here, so it is tested without a node.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from std_msgs.msg import Header
+from visualization_msgs.msg import Marker
+
+from gra_ros_interfaces.msg import GraspableSurfaceArray
+
+from .cdr import ElementBytes, MarkerArrayAssembler, SurfaceArrayAssembler, marker_tail
+from .conversions import ObjectFrameMesh, object_frame_mesh, subsurface_to_msg
+from .core.analysis import AnalysisResult
+from .core.surfaces import GraspableSubsurface
+from .core.transforms import RigidTransform
+from .markers import result_to_markers, subsurface_marker
+
+
+@dataclass(eq=False)
+class _Converted:
+    """The messages of one region: its marker and mesh (object frame), and the serialised GraspableSurface of the
+    subsurface last published with it."""
+
+    region: object
+    marker: Marker
+    mesh: ObjectFrameMesh | None = None
+    subsurface: GraspableSubsurface | None = None  # the subsurface ``element`` was built for
+    element: ElementBytes | None = None  # its GraspableSurface message, serialised
+    tail: bytes | None = None  # the marker's bytes after its pose, for assembling the MarkerArray
+
+
+@dataclass(frozen=True, kw_only=True)
+class Serialised:
+    """One output ready to publish: CDR bytes, and a warning when the fast path had to be given up."""
+
+    data: bytes
+    warning: str | None = None
+
+
+class OutputBuilder:
+    def __init__(self) -> None:
+        self._cache: dict[tuple[int, str, int, float], _Converted] = {}
+        self._surfaces = SurfaceArrayAssembler()
+        self._markers = MarkerArrayAssembler()
+
+    def __len__(self) -> int:
+        return len(self._cache)
+
+    @staticmethod
+    def _key(s: GraspableSubsurface, simplify: float) -> tuple[int, str, int, float]:
+        """What a cached marker depends on: the region, the mode and assignment (its text), the simplification."""
+        return id(s.region), s.grasp_mode, s.assignment_id, simplify
+
+    def _entry(self, s: GraspableSubsurface, ee_index: int, simplify: float) -> _Converted:
+        key = self._key(s, simplify)
+        hit = self._cache.get(key)
+        if hit is None or hit.region is not s.region:
+            hit = _Converted(s.region, subsurface_marker(s, ee_index, simplify))
+            self._cache[key] = hit
+        return hit
+
+    def markers(self, result: AnalysisResult, header: Header, simplify: float) -> Serialised:
+        """The MarkerArray of ``result`` (a DELETEALL, then one TRIANGLE_LIST per subsurface); prunes the cache."""
+        entries: dict[int, _Converted] = {}
+
+        def make(s: GraspableSubsurface, ee_index: int) -> Marker:
+            entry = self._entry(s, ee_index, simplify)
+            entries[id(entry.marker)] = entry
+            return entry.marker
+
+        markers = result_to_markers(result, header, make).markers
+
+        # the tail bytes of every marker after its pose: cached per region
+        tails = [marker_tail(markers[0])]
+        for m in markers[1:]:
+            entry = entries[id(m)]
+            if entry.tail is None:
+                entry.tail = marker_tail(m)
+            tails.append(entry.tail)
+
+        # entries of regions gone from the result are released here
+        keep = {self._key(s, simplify) for s in result.subsurfaces()}
+        for key in [k for k in self._cache if k not in keep]:
+            del self._cache[key]
+        data, warning = self._markers.serialize_array(markers, tails)
+        return Serialised(data=data, warning=warning)
+
+    def _element(self, s: GraspableSubsurface, ee_index: int, pose: RigidTransform, simplify: float) -> ElementBytes:
+        """A subsurface's GraspableSurface, serialised; re-made only when the subsurface changed (moved)."""
+        hit = self._entry(s, ee_index, simplify)
+        if hit.mesh is None:
+            hit.mesh = object_frame_mesh(s.triangles, pose)
+        if hit.subsurface is not s or hit.element is None:
+            hit.subsurface, hit.element = s, ElementBytes(subsurface_to_msg(s, hit.mesh.in_scene(pose)))
+            if self._surfaces.trusted:
+                hit.element.release()
+        return hit.element
+
+    def surfaces(self, result: AnalysisResult, header: Header, simplify: float) -> Serialised:
+        index = {ee: i for i, ee in enumerate(result.end_effectors)}
+        shell = GraspableSurfaceArray(header=header, scene_version=result.scene_version,
+                                      computation_time=float(result.timings["total"]),
+                                      object_ids=sorted(result.object_states))
+        elements = [self._element(s, index[s.end_effector], result.object_poses[s.object_id], simplify)
+                    for s in result.subsurfaces()]
+        data, warning = self._surfaces.serialize_array(shell, elements)
+        if self._surfaces.trusted:  # checked: the message objects are not needed any more, only their bytes
+            for e in elements:
+                e.release()
+        return Serialised(data=data, warning=warning)

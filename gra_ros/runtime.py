@@ -1,0 +1,77 @@
+"""Start-up and shutdown shared by gra_ros's executables: ROS initialised without rclpy's signal handlers, and
+SIGINT / SIGTERM turned into a stop request that the main loop sees within one spin step.
+
+rclpy's own handler shuts the context down from inside the signal, which left gra_node hanging in the executor's
+wait while its analysis thread was busy (2 of 9 Ctrl-Cs) and made the tools print ExternalShutdownException
+tracebacks. Here a signal only sets an event; the main loop then stops the worker, destroys the node and shuts
+ROS down itself, and the process exits 0. A second signal while stopping exits at once.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import sys
+import threading
+from typing import Callable
+
+import rclpy
+from rclpy.signals import SignalHandlerOptions
+
+
+class StopRequest:
+    """Set by SIGINT / SIGTERM (and by ``set()``); ``wait(timeout)`` sleeps until then."""
+
+    def __init__(self) -> None:
+        self._event = threading.Event()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, self._handle)
+
+    def _handle(self, signum: int, _frame: object) -> None:
+        if self._event.is_set():  # asked twice: do not wait for anything
+            os._exit(0)
+        self._event.set()
+
+    def set(self) -> None:
+        self._event.set()
+
+    def is_set(self) -> bool:
+        return self._event.is_set()
+
+    def wait(self, timeout: float) -> bool:
+        return self._event.wait(timeout)
+
+
+def init(args: list[str] | None) -> StopRequest:
+    """``rclpy.init`` without its signal handlers; returns the stop request the signals set."""
+    stop = StopRequest()
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    return stop
+
+
+def spin(executor, stop: StopRequest, step: float = 0.1, until: Callable[[], bool] | None = None) -> None:
+    """Spin in ``step``-second slices until a signal, ROS shutdown or ``until()``."""
+    while not stop.is_set() and rclpy.ok() and not (until and until()):
+        executor.spin_once(timeout_sec=step)
+
+
+def shutdown(*nodes) -> None:
+    for node in nodes:
+        if node is not None:
+            node.destroy_node()
+    rclpy.try_shutdown()
+
+
+def fail(program: str, message: str, code: int = 2) -> int:
+    """One line on stderr (no traceback) and the exit status."""
+    sys.stderr.write(f"{program}: {message}\n")
+    return code
+
+
+def exit_now(code: int) -> None:
+    """End the process without interpreter finalisation (after flushing the standard streams)."""
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(OSError, ValueError):
+            stream.flush()
+    os._exit(code)

@@ -1,0 +1,227 @@
+"""gra_node and its tools as users run them from a terminal, one test per defect a user hit with the real ros2 tools:
+Ctrl-C (SIGINT to the process group), integers for doubles, bad start-up values, read-only parameters, a default-QoS
+publisher, a namespaced node with the shipped params file, input errors that are errors, on time, and parameter
+changes that re-analyse only when the output changes."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import time
+from concurrent.futures import ThreadPoolExecutor
+
+import pytest
+from conftest import INSTALL, REPO
+from node_harness import GRA_NODE, GraHarness, box_mesh, pose, table_and_boxes
+
+pytestmark = pytest.mark.ros
+
+LIB = INSTALL / "gra_ros" / "lib" / "gra_ros"
+DEFAULT_SCENE = REPO / "config" / "scenes" / "default_tabletop.yaml"
+TWO_BOXES = ("frame_id: world\nobjects:\n"
+             "  - {id: table, primitive: {box: [1.0, 1.0, 0.05]}, obstacle: true, pose: {position: [0, 0, -0.025]}}\n"
+             "  - {id: box, primitive: {box: [0.06, 0.06, 0.1]}, pose: {position: [0.1, 0, 0.05]}}\n")
+
+
+def _env() -> dict:
+    return dict(os.environ, PYTHONUNBUFFERED="1", RCUTILS_LOGGING_BUFFERED_STREAM="0")
+
+
+def _start(args: list[str]) -> subprocess.Popen:
+    """A process in a session of its own, as a terminal would start it (so SIGINT can go to its group)."""
+    return subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=_env(),
+                            start_new_session=True)
+
+
+def _ctrl_c_during_cold_analysis(delay: float) -> tuple[int, float, str]:
+    p = _start([str(GRA_NODE), "--ros-args", "-p", f"scene_file:={DEFAULT_SCENE}"])
+    out = []
+    while True:
+        line = p.stdout.readline()
+        out.append(line)
+        if "ready" in line or not line:
+            break
+    time.sleep(delay)  # into the debounce or the cold analysis (8-13 s of it)
+    t0 = time.monotonic()
+    os.killpg(p.pid, signal.SIGINT)
+    try:
+        rest, _ = p.communicate(timeout=10)
+    except subprocess.TimeoutExpired:
+        p.kill()
+        rest, _ = p.communicate()
+        return -9, time.monotonic() - t0, "".join(out) + rest
+    return p.returncode, time.monotonic() - t0, "".join(out) + rest
+
+
+def test_ctrl_c_during_a_cold_analysis_exits_at_once_20_times(ros_domain) -> None:
+    delays = [0.05 + 0.05 * (i % 10) for i in range(20)]  # from the debounce into the analysis
+    with ThreadPoolExecutor(max_workers=4) as pool:  # four nodes at a time: the machine is busy, as in real use
+        results = list(pool.map(_ctrl_c_during_cold_analysis, delays))
+    for rc, took, log in results:
+        assert rc == 0 and took <= 2.0, f"rc {rc} after {took:.2f} s:\n{log[-2000:]}"
+        assert "Traceback" not in log and "ERROR" not in log, log[-2000:]
+
+
+@pytest.mark.parametrize("tool", ["scene_publisher", "render_markers"])
+def test_tools_exit_quietly_on_ctrl_c(tmp_path, ros_domain, tool) -> None:
+    scene = tmp_path / "two_boxes.yaml"
+    scene.write_text(TWO_BOXES)
+    args = [str(LIB / tool), str(scene)] if tool == "scene_publisher" else \
+        [str(LIB / tool), "--output", str(tmp_path / "x.png"), "--timeout", "30"]
+    p = _start(args)
+    time.sleep(2.0)
+    os.killpg(p.pid, signal.SIGINT)
+    out, _ = p.communicate(timeout=10)
+    assert p.returncode == 0 and "Traceback" not in out, out
+
+
+@pytest.mark.parametrize(("args", "words"), [
+    (["-p", "theta_deg:=500"], "theta_deg = 500.0 is outside [1, 180]"),
+    (["-p", "n_samples:=abc"], "n_samples must be integer"),
+    (["-p", "scene_file:=/no/such/scene.yaml"], "scene_file '/no/such/scene.yaml'"),
+    (["-p", "frame_id:=''"], "frame_id must be a non-empty"),
+    (["-p", "end_effector_files:=[/no/such/ee.yaml]"], "/no/such/ee.yaml: end-effector file not found"),
+])
+def test_bad_start_up_values_stop_the_node_with_one_clear_line(ros_domain, args, words) -> None:
+    p = _start([str(GRA_NODE), "--ros-args", *args])
+    out, _ = p.communicate(timeout=30)
+    assert p.returncode == 2, out
+    assert words in out and "Traceback" not in out, out
+
+
+def _set(h: GraHarness, name: str, value):
+    """Set one parameter the way `ros2 param set` does: the value typed as the command line reads it."""
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+
+    v = ParameterValue()
+    if isinstance(value, bool):
+        v.type, v.bool_value = ParameterType.PARAMETER_BOOL, value
+    elif isinstance(value, int):
+        v.type, v.integer_value = ParameterType.PARAMETER_INTEGER, value
+    elif isinstance(value, float):
+        v.type, v.double_value = ParameterType.PARAMETER_DOUBLE, value
+    elif isinstance(value, list):
+        v.type, v.string_array_value = ParameterType.PARAMETER_STRING_ARRAY, value
+    else:
+        v.type, v.string_value = ParameterType.PARAMETER_STRING, value
+    return _call(h, SetParameters, "/gra/set_parameters",
+                 SetParameters.Request(parameters=[Parameter(name=name, value=v)])).results[0]
+
+
+def _get(h: GraHarness, name: str, node: str = "/gra"):
+    from rcl_interfaces.srv import GetParameters
+
+    return _call(h, GetParameters, f"{node}/get_parameters", GetParameters.Request(names=[name])).values[0]
+
+
+def _call(h: GraHarness, srv_type, name: str, request):
+    client = h.node.create_client(srv_type, name)
+    assert client.wait_for_service(timeout_sec=15), name
+    future = client.call_async(request)
+    end = time.monotonic() + 15
+    while not future.done() and time.monotonic() < end:
+        time.sleep(0.01)
+    assert future.done(), name
+    return future.result()
+
+
+def test_integer_for_a_double_at_start_and_at_run_time(tmp_path, ros_domain) -> None:
+    from rcl_interfaces.msg import ParameterType
+
+    h = GraHarness(tmp_path, {"theta_deg": 20})  # `-p theta_deg:=20` crashed the node before
+    try:
+        value = _get(h, "theta_deg")
+        assert value.type == ParameterType.PARAMETER_DOUBLE and value.double_value == 20.0
+        result = _set(h, "theta_deg", 30)  # `ros2 param set /gra theta_deg 30`
+        assert result.successful, result.reason
+        value = _get(h, "theta_deg")
+        assert value.type == ParameterType.PARAMETER_DOUBLE and value.double_value == 30.0
+        refused = _set(h, "theta_deg", 500)  # out of range: refused for its value, not its type
+        assert not refused.successful and "out of range" in refused.reason
+        assert _get(h, "theta_deg").double_value == 30.0
+        for name, value in [("frame_id", "map"), ("scene_file", str(DEFAULT_SCENE))]:
+            result = _set(h, name, value)
+            assert not result.successful and "read-only" in result.reason, (name, result.reason)
+        assert _get(h, "frame_id").string_value == "world"
+    finally:
+        assert h.close() == 0
+
+
+def test_a_default_qos_publisher_is_heard_and_latched_copies_are_applied_once(tmp_path, ros_domain) -> None:
+    from gra_ros_interfaces.msg import ObjectMesh
+
+    h = GraHarness(tmp_path)
+    try:
+        plain = h.node.create_publisher(ObjectMesh, "/objects", 10)  # what `ros2 topic pub /objects ...` creates
+        deadline = time.monotonic() + 10
+        while h.node.count_subscribers("/objects") < 2 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        for oid, extents, p in [("table", [1.0, 1.0, 0.05], pose(z=-0.025)), ("a", [0.06, 0.06, 0.1], pose(z=0.05))]:
+            msg = ObjectMesh(id=oid, operation=ObjectMesh.ADD, is_obstacle=oid == "table", mesh=box_mesh(extents),
+                             has_initial_pose=True, initial_pose=p)
+            msg.header.frame_id = "world"
+            plain.publish(msg)
+        h.wait_version_covering({"table", "a"})
+        # the harness's latched publisher reaches both subscriptions: ADD then REMOVE must apply once each
+        h.add("b", box_mesh([0.06, 0.06, 0.1]), pose(0.3, 0.0, 0.05))
+        h.wait_version_covering({"table", "a", "b"})
+        h.remove("b")
+        h.wait_version_covering({"table", "a"})
+        time.sleep(0.5)
+        assert not any("unknown object" in e for e in h.errors), h.errors
+    finally:
+        assert h.close() == 0
+
+
+def test_namespaced_node_takes_the_shipped_params_file(tmp_path, ros_domain) -> None:
+    params = tmp_path / "gra.yaml"
+    params.write_text((REPO / "config" / "gra.yaml").read_text().replace("theta_deg: 15.0", "theta_deg: 25.0"))
+    from rcl_interfaces.srv import GetParameters
+
+    h = GraHarness(tmp_path, namespace="/left", ros_args=["-r", "__ns:=/left", "--params-file", str(params)])
+    try:
+        value = _call(h, GetParameters, "/left/gra/get_parameters", GetParameters.Request(names=["theta_deg"]))
+        assert value.values[0].double_value == 25.0
+        table_and_boxes(h, {"a": (0.0, 0.0)})  # and it works there: inputs and outputs under /left
+        assert h.wait_version_covering({"table", "a"}).surfaces
+    finally:
+        assert h.close() == 0
+
+
+def test_input_errors_carry_errors_only_and_expiry_on_time(tmp_path, ros_domain) -> None:
+    h = GraHarness(tmp_path, {"pending_pose_timeout_s": 1.0})
+    try:
+        table_and_boxes(h, {"a": (0.0, 0.0)})
+        h.wait_version_covering({"table", "a"})
+        h.move({"ghost": pose(0.1, 0.0, 0.05)})  # held for its mesh: no error yet
+        time.sleep(0.5)
+        assert not h.errors, h.errors
+        took = h.wait_for(lambda: any("pose for 'ghost' dropped" in e for e in h.errors), 5, "the expiry")
+        assert took < 2.0, took  # reported by the node's timer, without another pose message
+    finally:
+        assert h.close() == 0
+
+
+def test_parameter_changes_reanalyse_only_when_the_output_changes(tmp_path, ros_domain) -> None:
+    h = GraHarness(tmp_path)
+    try:
+        table_and_boxes(h, {"a": (0.0, 0.0)})
+        before = h.wait_version_covering({"table", "a"})
+        count = len(h.surfaces)
+        assert _set(h, "end_effector_files", [""]).successful  # the same files again (e.g. `ros2 param load`)
+        assert _set(h, "n_samples", 300).successful  # the service's budget: no new analysis
+        time.sleep(1.5)
+        assert len(h.surfaces) == count and "analysis" not in h.log().split("ready")[-1].split("scene_version")[-1]
+        assert _set(h, "normal_tolerance_deg", 25.0).successful  # changes the output: a new scene_version
+        h.wait_for(lambda: h.surfaces[-1].scene_version > before.scene_version, 30, "a new version")
+        # a pose stream logs one summary line, not one INFO line per analysis
+        for i in range(40):
+            h.move({"a": pose(0.002 * (i + 1), 0.0, 0.05)})
+            time.sleep(0.02)
+        time.sleep(1.0)
+        info = [line for line in h.log().splitlines() if "[INFO]" in line and "scene_version" in line]
+        assert len(info) <= 3, info
+    finally:
+        assert h.close() == 0

@@ -1,0 +1,256 @@
+"""The node's pieces without DDS: parameter spec and settings, the analysis worker, input intake, the outputs'
+builder, the planner's typed request errors and render_markers' scene bookkeeping."""
+
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from geometry_msgs.msg import Pose
+from rclpy.serialization import deserialize_message
+from scenes import box_on_table, scene
+from std_msgs.msg import Header
+from visualization_msgs.msg import Marker, MarkerArray
+
+from gra_ros.conversions import mesh_to_msg, pose_to_msg
+from gra_ros.core.analysis import analyze
+from gra_ros.core.planner import GraspPlanner, RequestError, SelectionRequest
+from gra_ros.core.scene import SceneSnapshot
+from gra_ros.core.scene_files import primitive_mesh
+from gra_ros.core.transforms import RigidTransform
+from gra_ros.intake import Intake
+from gra_ros.params import BY_NAME, ParameterError, Settings, coerce_changes
+from gra_ros.publishing import OutputBuilder
+from gra_ros.scene_model import SceneModel
+from gra_ros.tools.render_markers import SceneMeshes
+from gra_ros.worker import AnalysisWorker
+from gra_ros_interfaces.msg import GraspableSurfaceArray, ObjectMesh, ObjectPoses
+
+
+# ---------------------------------------------------------------- parameters
+def test_integers_are_accepted_for_doubles_and_bad_values_named() -> None:
+    assert coerce_changes({"theta_deg": 20}) == {"theta_deg": 20.0}
+    assert isinstance(coerce_changes({"theta_deg": 20})["theta_deg"], float)
+    for change, words in [({"theta_deg": 500}, "theta_deg = 500.0 is outside [1, 180]"),
+                          ({"n_samples": 2.5}, "n_samples must be integer"),
+                          ({"theta_deg": "abc"}, "theta_deg must be double"),
+                          ({"theta_deg": float("nan")}, "finite"),
+                          ({"theta_deg": True}, "theta_deg must be double"),
+                          ({"no_such": 1}, "unknown parameter 'no_such'")]:
+        with pytest.raises(ParameterError, match=words.replace("[", r"\[").replace("]", r"\]")):
+            coerce_changes(change)
+
+
+def test_start_values_checked_in_one_place() -> None:
+    s = Settings.create({"theta_deg": 20, "n_samples": 100})
+    assert s["theta_deg"] == 20.0 and s["n_samples"] == 100 and [e.name for e in s.effectors]
+    with pytest.raises(ParameterError, match="frame_id must be a non-empty"):
+        Settings.create({"frame_id": ""})
+    with pytest.raises(ParameterError, match="max_epsilon_deg"):
+        Settings.create({"max_epsilon_deg": 5.0, "initial_epsilon_deg": 10.0})
+    with pytest.raises(ParameterError, match="unknown parameters"):
+        Settings.create({"thetadeg": 20.0})
+
+
+def test_unchanged_end_effector_files_keep_the_same_effectors_and_need_no_analysis(tmp_path) -> None:
+    s = Settings.create()
+    again = s.changed({"end_effector_files": [""]})
+    assert again.effectors is s.effectors and not again.needs_analysis(s)
+    assert not s.changed({"n_samples": 100, "theta_deg": 30.0, "seed": 3}).needs_analysis(s)
+    assert s.changed({"normal_tolerance_deg": 25.0}).needs_analysis(s)
+
+    # the same files under other names: same content, same effectors
+    from gra_ros.params import effector_paths
+
+    copies = []
+    for p in effector_paths([""]):
+        dst = tmp_path / p.split("/")[-1]
+        dst.write_bytes(Path(p).read_bytes())
+        copies.append(str(dst))
+    assert s.changed({"end_effector_files": copies}).effectors is s.effectors
+
+
+@pytest.mark.parametrize(("content", "words"), [
+    (b"\xff\xfe\x00bad", "UnicodeDecodeError|utf-8"),
+    (b"name: [unclosed", "end_effector"),
+    (b"just a string", "end_effector|mapping|must"),
+])
+def test_any_broken_end_effector_file_is_a_refusal(tmp_path, content, words) -> None:
+    bad = tmp_path / "bad.yaml"
+    bad.write_bytes(content)
+    with pytest.raises(ParameterError, match=words):
+        Settings.create().changed({"end_effector_files": [str(bad)]})
+    with pytest.raises(ParameterError, match=r"missing\.yaml: end-effector file not found"):
+        Settings.create().changed({"end_effector_files": [str(tmp_path / "missing.yaml")]})
+
+
+def test_frame_id_and_scene_file_are_read_only() -> None:
+    assert BY_NAME["frame_id"].descriptor().read_only and BY_NAME["scene_file"].descriptor().read_only
+    assert not BY_NAME["theta_deg"].descriptor().read_only
+
+
+# ---------------------------------------------------------------- worker
+def test_worker_coalesces_requests_and_stops_promptly() -> None:
+    runs, started, release = [], threading.Event(), threading.Event()
+
+    def run() -> None:
+        runs.append(time.monotonic())
+        started.set()
+        release.wait(5.0)
+
+    w = AnalysisWorker(run, lambda: 0.0, lambda exc: None)
+    w.start()
+    w.request()
+    assert started.wait(2.0)
+    for _ in range(5):  # five requests during one run: exactly one more run
+        w.request(settle=False)
+    assert w.superseded
+    release.set()
+    deadline = time.monotonic() + 2.0
+    while len(runs) < 2 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    time.sleep(0.2)
+    assert len(runs) == 2
+    t0 = time.monotonic()
+    assert w.stop(1.0) and time.monotonic() - t0 < 0.5
+
+
+def test_worker_stop_during_debounce_and_during_a_run() -> None:
+    w = AnalysisWorker(lambda: None, lambda: 30.0, lambda exc: None)  # a 30 s debounce
+    w.start()
+    w.request()
+    time.sleep(0.1)
+    t0 = time.monotonic()
+    assert w.stop(1.0) and time.monotonic() - t0 < 0.3
+
+    busy = threading.Event()
+    w = AnalysisWorker(lambda: (busy.set(), time.sleep(3.0)), lambda: 0.0, lambda exc: None)
+    w.start()
+    w.request()
+    assert busy.wait(2.0)
+    t0 = time.monotonic()
+    assert not w.stop(0.2) and w.stopping and time.monotonic() - t0 < 0.5  # the run finishes on its own
+
+
+def test_worker_survives_a_failing_run() -> None:
+    errors, calls = [], []
+
+    def run() -> None:
+        calls.append(1)
+        if len(calls) == 1:
+            raise np.linalg.LinAlgError("Eigenvalues did not converge")
+
+    w = AnalysisWorker(run, lambda: 0.0, errors.append)
+    w.start()
+    w.request()
+    time.sleep(0.2)
+    w.request()
+    time.sleep(0.2)
+    assert len(calls) == 2 and len(errors) == 1 and w.stop(1.0)
+
+
+# ---------------------------------------------------------------- intake
+def _add(oid: str, extents=(0.05, 0.05, 0.05), at=None, op=ObjectMesh.ADD) -> ObjectMesh:
+    msg = ObjectMesh(id=oid, operation=op, mesh=mesh_to_msg(primitive_mesh({"box": list(extents)})))
+    if at is not None:
+        msg.has_initial_pose, msg.initial_pose = True, pose_to_msg(RigidTransform(np.eye(3), at))
+    msg.header.frame_id = "world"
+    return msg
+
+
+def test_a_message_on_both_subscriptions_is_applied_once() -> None:
+    intake = Intake(SceneModel(), lambda: 1000)
+    add, remove = _add("a", at=[0, 0, 0]), ObjectMesh(id="a", operation=ObjectMesh.REMOVE)
+    key_add, key_remove = (123, 1, "a", 0), (124, 2, "a", 1)
+    assert not intake.seen(key_add) and intake.object(add).changed
+    assert intake.seen(key_add)  # the volatile copy
+    assert not intake.seen(key_remove) and intake.object(remove).changed
+    assert intake.seen(key_remove)  # the second REMOVE is never applied: no "unknown object" error
+    assert not intake.seen(None) and not intake.seen(None)  # no identity: never treated as a copy
+
+
+def test_an_identical_add_changes_nothing_and_a_held_pose_is_not_an_error() -> None:
+    model = SceneModel()
+    intake = Intake(model, lambda: 1000)
+    assert intake.object(_add("a", at=[0, 0, 0])).changed
+    version = model.version
+    same = intake.object(_add("a", at=[0, 0, 0]))
+    assert not same.changed and not same.errors and model.version == version
+    held = intake.poses(ObjectPoses(ids=["ghost"], poses=[Pose()]))
+    assert not held.errors and not held.changed
+
+
+def test_held_pose_expires_on_time_and_is_never_applied_late() -> None:
+    model = SceneModel(pending_timeout=0.2)
+    intake = Intake(model, lambda: 1000)
+    intake.poses(ObjectPoses(ids=["late"], poses=[pose_to_msg(RigidTransform(np.eye(3), [0.3, 0, 0]))]))
+    assert not intake.expire().errors
+    time.sleep(0.3)
+    out = intake.expire()
+    assert len(out.errors) == 1 and "pose for 'late' dropped" in out.errors[0]
+
+    # a mesh after expiry (no expire() call in between) does not take the stale pose: it waits for a new one
+    intake.poses(ObjectPoses(ids=["late2"], poses=[pose_to_msg(RigidTransform(np.eye(3), [0.3, 0, 0]))]))
+    time.sleep(0.3)
+    assert not intake.object(_add("late2")).changed
+    assert "late2" not in model.snapshot().objects
+
+
+def test_intake_rejections_name_the_problem() -> None:
+    intake = Intake(SceneModel(), lambda: 5)
+    assert "more than max_faces=5" in intake.object(_add("big")).errors[0]
+    assert "empty id" in intake.object(_add("")).errors[0]
+    wrong = _add("a", at=[0, 0, 0])
+    wrong.header.frame_id = "camera"
+    assert "frame 'camera'" in intake.object(wrong).errors[0]
+
+
+# ---------------------------------------------------------------- outputs and planner
+def test_output_builder_serialises_and_keeps_only_live_regions(end_effectors) -> None:
+    snap = scene(box_on_table("a", [0.06, 0.06, 0.1]), box_on_table("b", [0.06, 0.06, 0.1], x=0.3))
+    result = analyze(snap, end_effectors)
+    out = OutputBuilder()
+    header = Header(frame_id="world")
+    markers = deserialize_message(out.markers(result, header, 0.001).data, MarkerArray)
+    surfaces = deserialize_message(out.surfaces(result, header, 0.001).data, GraspableSurfaceArray)
+    assert markers.markers[0].action == Marker.DELETEALL
+    assert len(markers.markers) - 1 == len(surfaces.surfaces) == len(result.subsurfaces()) > 0
+    assert len(out) == len(result.subsurfaces())
+
+    # 'b' removed: its cached messages go at the next publish
+    smaller = analyze(scene(box_on_table("a", [0.06, 0.06, 0.1])), end_effectors)
+    out.markers(smaller, header, 0.001)
+    assert len(out) == len(smaller.subsurfaces()) < len(result.subsurfaces())
+
+
+def test_planner_refuses_bad_requests_with_typed_errors(end_effectors) -> None:
+    planner = GraspPlanner()
+    params = Settings.create().gra
+    snap = scene(box_on_table("a", [0.06, 0.06, 0.1]))
+    for snapshot, req, words in [
+        (SceneSnapshot.of([]), SelectionRequest(target_id="a"),
+         "the scene is empty"),
+        (snap, SelectionRequest(target_id="zz"), "unknown target_id 'zz'"),
+        (snap, SelectionRequest(target_id="table"), "is an obstacle"),
+        (snap, SelectionRequest(target_id="a", end_effectors=("claw",)), "unknown end-effectors"),
+    ]:
+        with pytest.raises(RequestError, match=words):
+            planner.select(snapshot, end_effectors, params, req)
+    sel = planner.select(snap, end_effectors, params, SelectionRequest(target_id="a", n_samples=100))
+    assert sel.selected and sel.grasps
+
+
+# ---------------------------------------------------------------- render_markers
+def test_render_scene_uses_initial_poses_and_survives_remove() -> None:
+    meshes = SceneMeshes()
+    meshes.on_object(_add("a", at=[0.5, 0.0, 0.0]))
+    meshes.on_object(_add("b"))  # no pose yet: not drawn
+    tris, _ = meshes.posed()["a"]
+    assert abs(tris[..., 0].mean() - 0.5) < 1e-9 and "b" not in meshes.posed()
+    meshes.on_object(ObjectMesh(id="a", operation=ObjectMesh.REMOVE))
+    meshes.on_object(ObjectMesh(id="never_added", operation=ObjectMesh.REMOVE))
+    meshes.on_poses(ObjectPoses(ids=["b"], poses=[pose_to_msg(RigidTransform(np.eye(3), [0, 0.2, 0]))]))
+    assert set(meshes.posed()) == {"b"}
