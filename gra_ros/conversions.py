@@ -2,19 +2,21 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 from geometry_msgs.msg import Point, Pose, Vector3
 from shape_msgs.msg import Mesh, MeshTriangle
 
+from gra_ros_interfaces.msg import EndEffectorReport, GraspableSurface
 from gra_ros_interfaces.msg import Grasp as GraspMsg
-from gra_ros_interfaces.msg import GraspableSurface
 
 from .core.errors import GraError
 from .core.grasps import Grasp
 from .core.mesh import DEFAULT_MAX_FACES, TriangleMesh, mesh_from_arrays
-from .core.planner import RequestError
+from .core.planner import RequestError, SelectionRequest
+from .core.selection import Selection
 from .core.surfaces import GraspableSubsurface
 from .core.transforms import RigidTransform
 
@@ -111,3 +113,26 @@ def candidates_from_msgs(msgs) -> tuple[Grasp, ...]:
         except GraError as exc:
             raise RequestError(f"request rejected: candidate_grasps[{i}]: {exc}") from exc
     return tuple(out)
+
+
+def selection_request(msg, settings) -> SelectionRequest:
+    """A SelectEndEffector request as the planner's plain values (N, Theta and the seed from the parameters)."""
+    return SelectionRequest(
+        target_id=msg.target_id, end_effectors=tuple(msg.end_effectors),
+        candidates=candidates_from_msgs(msg.candidate_grasps), n_samples=settings["n_samples"],
+        theta=math.radians(settings["theta_deg"]), seed=settings["seed"])
+
+
+def fill_response(response, selection: Selection, limit: int):
+    """The planner's Selection into a SelectEndEffector response (``limit`` grasps at most)."""
+    response.reports = [EndEffectorReport(
+        name=r.name, feasible=r.feasible, reason=r.reason, graspable_area=float(r.graspable_area),
+        surface_count=r.surface_count, valid_grasp_count=r.valid_grasp_count,
+        computation_time=float(r.computation_time)) for r in selection.reports]
+    response.selected_end_effector = selection.selected
+    response.grasps = [grasp_to_msg(g) for g in selection.grasps[:limit]]
+    response.success = True
+    response.message = (f"selected '{selection.selected}' with {len(response.grasps)} grasps" if selection.selected
+                        else f"no end-effector can grasp '{selection.target_id}' here: "
+                        + "; ".join(f"{r.name}: {r.reason}" for r in selection.reports))
+    return response

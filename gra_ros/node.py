@@ -11,8 +11,6 @@ from __future__ import annotations
 import gc
 import math
 import sys
-import time
-from pathlib import Path
 
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
@@ -23,20 +21,19 @@ from std_msgs.msg import Header, String
 from visualization_msgs.msg import MarkerArray
 
 from . import qos, runtime
-from .conversions import candidates_from_msgs, grasp_to_msg
+from .conversions import fill_response, selection_request
 from .core.analysis import AnalysisResult
 from .core.errors import GraError
-from .core.planner import GraspPlanner, RequestError, SelectionRequest
+from .core.planner import GraspPlanner, RequestError
 from .core.proximity import compile_kernels
-from .core.scene_files import load_scene
 from .intake import Intake, Outcome, message_key
-from .params import BY_NAME, SPECS, ParameterError, Settings, coerce_changes, share_dir
+from .params import SPECS, Settings, coerce_changes, integers_as_doubles, load_scene_file, start_overrides
 from .publishing import OutputBuilder
 from .scene_model import SceneModel
-from .worker import AnalysisWorker
+from .worker import AnalysisWorker, RunLog
 
 try:
-    from gra_ros_interfaces.msg import EndEffectorReport, GraspableSurfaceArray, ObjectMesh, ObjectPoses
+    from gra_ros_interfaces.msg import GraspableSurfaceArray, ObjectMesh, ObjectPoses
     from gra_ros_interfaces.srv import SelectEndEffector
 except ImportError:  # pragma: no cover - exercised only on a broken install
     sys.stderr.write("gra_node: the gra_ros_interfaces package is not built or not sourced. Build both packages, "
@@ -44,17 +41,15 @@ except ImportError:  # pragma: no cover - exercised only on a broken install
                      "then `source install/setup.bash`.\n")
     raise
 
-SUMMARY_PERIOD_S = 30.0  # pose-driven analyses are logged at DEBUG, with an INFO summary this often
-
 
 class GraNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__("gra", **kwargs)
-        self._settings = Settings.create(self._start_overrides())  # ParameterError: the node does not start
+        self._settings = Settings.create(start_overrides(self))  # ParameterError: the node does not start
         for spec in SPECS:
             self.declare_parameter(spec.name, self._settings[spec.name], spec.descriptor(), ignore_override=True)
         self._pending: Settings | None = None  # validated in the on-set callback, applied in the post-set one
-        self.add_pre_set_parameters_callback(self._coerce_parameters)
+        self.add_pre_set_parameters_callback(integers_as_doubles)
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
 
@@ -67,7 +62,7 @@ class GraNode(Node):
         self._latest: AnalysisResult | None = None  # immutable; replaced whole by the worker
         self._previous: AnalysisResult | None = None  # worker thread only
         self._structural = True  # the next analysis follows a mesh or parameter change (logged at INFO)
-        self._summary = {"analyses": 0, "since": time.monotonic()}
+        self._run_log = RunLog(self.get_logger().info, self.get_logger().debug)
         self._worker = AnalysisWorker(self._analyse_once, lambda: self._settings["debounce_s"],
                                       lambda exc: self.get_logger().error(
                                           f"analysis failed, last good result kept: {exc!r}"))
@@ -84,31 +79,16 @@ class GraNode(Node):
         self.create_timer(0.5, lambda: self._report(self._intake.expire()), callback_group=inputs)
 
         if s["scene_file"]:
-            self._load_scene_file(s["scene_file"])
+            snap = load_scene_file(s["scene_file"], s["frame_id"], s["max_faces"])
+            for o in snap.objects.values():
+                self._scene.add(o.id, o.mesh, o.is_obstacle, o.pose)
+            self.get_logger().info(f"loaded scene file {s['scene_file']}: {len(snap.objects)} objects")
             self._worker.request()
         self._worker.start()
         self.get_logger().info(f"ready: frame '{s['frame_id']}', end-effectors {[e.name for e in s.effectors]}, "
                                f"{len(self._scene.ids())} objects")
 
     # ---------------------------------------------------------------- parameters
-    def _start_overrides(self) -> dict:
-        """The -p / --params-file values given for our parameters (rclpy has no public accessor for them)."""
-        given = {name: p.value for name, p in getattr(self, "_parameter_overrides", {}).items()}
-        unknown = sorted(n for n in given if n not in BY_NAME and n != "use_sim_time")
-        if unknown:
-            self.get_logger().warning(f"ignoring unknown parameters {unknown}")
-        return {n: v for n, v in given.items() if n in BY_NAME}
-
-    def _coerce_parameters(self, params: list[Parameter]) -> list[Parameter]:
-        """An integer given for a double parameter (``ros2 param set /gra theta_deg 20``) becomes a double."""
-        out = []
-        for p in params:
-            spec = BY_NAME.get(p.name)
-            if spec is not None and spec.kind == "double" and p.type_ == Parameter.Type.INTEGER:
-                p = Parameter(p.name, Parameter.Type.DOUBLE, float(p.value))
-            out.append(p)
-        return out
-
     def _validate_parameters(self, params: list[Parameter]) -> SetParametersResult:
         try:
             self._pending = self._settings.changed(coerce_changes({p.name: p.value for p in params}))
@@ -130,21 +110,6 @@ class GraNode(Node):
             self._scene.touch()  # the output changes: a new scene_version
             self._structural = True
             self._worker.request()
-
-    def _load_scene_file(self, path: str) -> None:
-        p = Path(path)
-        if not p.is_absolute() and not p.is_file():
-            p = share_dir() / path
-        try:
-            snap = load_scene(p, max_faces=self._settings["max_faces"])
-        except GraError as exc:
-            raise ParameterError(f"scene_file '{path}': {exc}") from exc
-        if snap.frame_id != self._scene.frame_id:
-            raise ParameterError(f"scene_file '{path}' is in frame '{snap.frame_id}', not the node's frame_id "
-                                 f"'{self._scene.frame_id}'")
-        for o in snap.objects.values():
-            self._scene.add(o.id, o.mesh, o.is_obstacle, o.pose)
-        self.get_logger().info(f"loaded scene file {p}: {len(snap.objects)} objects")
 
     # ---------------------------------------------------------------- inputs
     def _report(self, outcome: Outcome) -> None:
@@ -175,7 +140,10 @@ class GraNode(Node):
         self._publish(result, settings["marker_simplify_m"])
         self._planner.checker(snapshot)  # BVHs and the broad phase of this scene, built here, not in a call
         compile_kernels()  # database pruning's kernel (once): here, not in the first service call
-        self._log_analysis(result, snapshot, structural)
+        counts = {e: len(result.subsurfaces(e)) for e in result.end_effectors}
+        self._run_log.record(f"scene_version {snapshot.version}: {len(snapshot.objects)} objects, surfaces {counts}, "
+                             f"recomputed {sorted(result.recomputed)}, {result.timings['total'] * 1000:.0f} ms",
+                             structural)
 
     def _publish(self, result: AnalysisResult, simplify: float) -> None:
         header = Header(frame_id=result.frame_id)
@@ -195,47 +163,18 @@ class GraNode(Node):
         gc.collect()
         gc.freeze()
 
-    def _log_analysis(self, result: AnalysisResult, snapshot, structural: bool) -> None:
-        counts = {e: len(result.subsurfaces(e)) for e in result.end_effectors}
-        line = (f"scene_version {snapshot.version}: {len(snapshot.objects)} objects, surfaces {counts}, "
-                f"recomputed {sorted(result.recomputed)}, {result.timings['total'] * 1000:.0f} ms")
-        if structural:
-            self.get_logger().info(line)
-            return
-        self.get_logger().debug(line)
-        self._summary["analyses"] += 1
-        elapsed = time.monotonic() - self._summary["since"]
-        if elapsed >= SUMMARY_PERIOD_S:
-            self.get_logger().info(f"{self._summary['analyses']} pose-driven analyses in the last {elapsed:.0f} s; "
-                                   f"latest: {line}")
-            self._summary = {"analyses": 0, "since": time.monotonic()}
-
     # ---------------------------------------------------------------- service
     def _on_select(self, request: SelectEndEffector.Request, response: SelectEndEffector.Response):
         snapshot, settings = self._scene.snapshot(), self._settings
         response.scene_version = snapshot.version
         try:
-            selection = self._planner.select(snapshot, settings.effectors, settings.gra, SelectionRequest(
-                target_id=request.target_id, end_effectors=tuple(request.end_effectors),
-                candidates=candidates_from_msgs(request.candidate_grasps),
-                n_samples=settings["n_samples"], theta=math.radians(settings["theta_deg"]), seed=settings["seed"],
-            ), latest=self._latest)
+            selection = self._planner.select(snapshot, settings.effectors, settings.gra,
+                                             selection_request(request, settings), latest=self._latest)
         except RequestError as exc:
             self.get_logger().warning(f"select_end_effector: {exc}")
             response.success, response.message = False, str(exc)
             return response
-        limit = request.max_grasps or settings["max_grasps"]
-        response.reports = [EndEffectorReport(
-            name=r.name, feasible=r.feasible, reason=r.reason, graspable_area=float(r.graspable_area),
-            surface_count=r.surface_count, valid_grasp_count=r.valid_grasp_count,
-            computation_time=float(r.computation_time)) for r in selection.reports]
-        response.selected_end_effector = selection.selected
-        response.grasps = [grasp_to_msg(g) for g in selection.grasps[:limit]]
-        response.success = True
-        response.message = (f"selected '{selection.selected}' with {len(response.grasps)} grasps"
-                            if selection.selected else f"no end-effector can grasp '{request.target_id}' here: "
-                            + "; ".join(f"{r.name}: {r.reason}" for r in selection.reports))
-        return response
+        return fill_response(response, selection, request.max_grasps or settings["max_grasps"])
 
     def stop(self, timeout: float = 1.0) -> bool:
         """Stop the analysis thread; False if a run is still finishing (it publishes nothing more)."""

@@ -16,12 +16,15 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.parameter import Parameter
 
 from .core.analysis import GraParameters
 from .core.clustering import ClusteringParameters
 from .core.constraints import ConstraintParameters
 from .core.errors import GraError
 from .core.mcg import EndEffector, load_end_effectors
+from .core.scene import SceneSnapshot
+from .core.scene_files import load_scene
 
 
 class ParameterError(GraError):
@@ -233,6 +236,44 @@ def coerce_changes(changes: Mapping[str, Any]) -> dict[str, Any]:
             raise ParameterError(f"unknown parameter '{name}'")
         out[name] = spec.coerce(value)
     return out
+
+
+def start_overrides(node) -> dict[str, Any]:
+    """The -p / --params-file values given to ``node`` for our parameters, read before they are declared (so an
+    integer given for a double is converted, not a crash). rclpy has no public accessor for them; unknown names
+    are logged and ignored, as ROS does."""
+    given = {name: p.value for name, p in getattr(node, "_parameter_overrides", {}).items()}
+    unknown = sorted(n for n in given if n not in BY_NAME and n != "use_sim_time")
+    if unknown:
+        node.get_logger().warning(f"ignoring unknown parameters {unknown}")
+    return {n: v for n, v in given.items() if n in BY_NAME}
+
+
+def integers_as_doubles(params: list[Parameter]) -> list[Parameter]:
+    """Pre-set callback: an integer for a double parameter (``ros2 param set /gra theta_deg 20``) is a double."""
+    out = []
+    for p in params:
+        spec = BY_NAME.get(p.name)
+        if spec is not None and spec.kind == "double" and p.type_ == Parameter.Type.INTEGER:
+            p = Parameter(p.name, Parameter.Type.DOUBLE, float(p.value))
+        out.append(p)
+    return out
+
+
+def load_scene_file(path: str, frame_id: str, max_faces: int) -> SceneSnapshot:
+    """The scene_file parameter's scene (a relative path is also looked up in share/gra_ros); ParameterError if it
+    is missing, invalid or in another frame (the node then does not start)."""
+    p = Path(path)
+    if not p.is_absolute() and not p.is_file():
+        p = share_dir() / path
+    try:
+        snap = load_scene(p, max_faces=max_faces)
+    except GraError as exc:
+        raise ParameterError(f"scene_file '{path}': {exc}") from exc
+    if snap.frame_id != frame_id:
+        raise ParameterError(f"scene_file '{path}' is in frame '{snap.frame_id}', not the node's frame_id "
+                             f"'{frame_id}'")
+    return snap
 
 
 def _yaml_value(v: Any) -> str:

@@ -10,6 +10,7 @@ thread is a daemon, so it never holds the process), and ``stopping`` lets the ru
 from __future__ import annotations
 
 import threading
+import time
 from typing import Callable
 
 
@@ -74,3 +75,23 @@ class AnalysisWorker:
             except Exception as exc:  # never let the worker die: the last good result stays published
                 if not self.stopping:
                     self._on_error(exc)
+
+
+class RunLog:
+    """One line per analysis: INFO after a mesh or parameter change, DEBUG for pose-driven ones, with an INFO
+    summary of those every ``period`` seconds (a 100 Hz tracker must not flood the log)."""
+
+    def __init__(self, info: Callable[[str], None], debug: Callable[[str], None], period: float = 30.0) -> None:
+        self._info, self._debug, self._period = info, debug, period
+        self._count, self._since = 0, time.monotonic()
+
+    def record(self, line: str, structural: bool) -> None:
+        if structural:
+            self._info(line)
+            return
+        self._debug(line)
+        self._count += 1
+        elapsed = time.monotonic() - self._since
+        if elapsed >= self._period:
+            self._info(f"{self._count} pose-driven analyses in the last {elapsed:.0f} s; latest: {line}")
+            self._count, self._since = 0, time.monotonic()

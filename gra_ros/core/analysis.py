@@ -39,7 +39,7 @@ class GraParameters:
     same_region_width: float = 5e-6  # m: pruned regions whose differences are all thinner are the same (grid noise)
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, kw_only=True)
 class ObjectResult:
     """GRA of one object for one end-effector."""
 
@@ -62,7 +62,7 @@ class ObjectResult:
         return float(sum(s.area for s in self.subsurfaces))
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, kw_only=True)
 class AnalysisResult:
     """Everything one analysis found; immutable, safe to hand to publishers and services on other threads."""
 
@@ -225,17 +225,19 @@ def analyze(
             t2 = time.perf_counter()
             t_prune += t1 - t0
             t_constraints += t2 - t1
-            results[key] = ObjectResult(oid, effector.name, len(surface_sets[oid].surfaces), pruned, subs, memo,
-                                        solved_with)
+            results[key] = ObjectResult(object_id=oid, end_effector=effector.name,
+                                        surface_count=len(surface_sets[oid].surfaces), pruned=pruned,
+                                        subsurfaces=subs, memo=memo, solved_with=solved_with)
     timings = {
         "clustering": t_cluster, "pruning": t_prune, "constraints": t_constraints,
         "total": time.perf_counter() - t_start,
     }
     return AnalysisResult(
-        scene.version, scene.frame_id, tuple(e.name for e in end_effectors), MappingProxyType(results),
-        MappingProxyType({oid: o.state_key for oid, o in scene.objects.items()}),
-        MappingProxyType({oid: o.bounds for oid, o in scene.objects.items()}),
-        MappingProxyType(timings), frozenset(recomputed),
-        MappingProxyType({oid: o.pose for oid, o in scene.objects.items()}), tuple(end_effectors), params,
-        frozenset(resolved),
+        scene_version=scene.version, frame_id=scene.frame_id, end_effectors=tuple(e.name for e in end_effectors),
+        objects=MappingProxyType(results),
+        object_states=MappingProxyType({oid: o.state_key for oid, o in scene.objects.items()}),
+        object_bounds=MappingProxyType({oid: o.bounds for oid, o in scene.objects.items()}),
+        timings=MappingProxyType(timings), recomputed=frozenset(recomputed),
+        object_poses=MappingProxyType({oid: o.pose for oid, o in scene.objects.items()}),
+        effectors=tuple(end_effectors), params=params, resolved=frozenset(resolved),
     )

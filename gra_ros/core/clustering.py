@@ -15,14 +15,13 @@ never re-clusters.
 
 from __future__ import annotations
 
-import threading
 import time
-from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
 
+from .cache import BoundedCache
 from .mesh import TriangleMesh
 from .planar import PlaneFrame, coverage_union, polygons_from_coords
 from .surfaces import Surface, SurfaceSet
@@ -240,35 +239,30 @@ def cluster_mesh(mesh: TriangleMesh, contact_radius: float, params: ClusteringPa
     )
 
 
-class ClusteringCache:
-    """Thread-safe LRU of SurfaceSets keyed by (mesh content, contact radius, parameters)."""
+CLUSTERING_BYTES_PER_FACE = 1200  # a SurfaceSet with its surfaces' memos (~820 measured on a sphere) + margin
 
-    def __init__(self, capacity: int = 256) -> None:
-        self._capacity = capacity
-        self._items: OrderedDict[tuple, SurfaceSet] = OrderedDict()
-        self._lock = threading.Lock()
-        self.hits = 0
-        self.misses = 0
+
+class ClusteringCache:
+    """SurfaceSets keyed by (mesh content, contact radius, parameters), in the core's bounded cache."""
+
+    def __init__(self, capacity: int = 256, max_bytes: int = 1 << 30) -> None:
+        self.store: BoundedCache[SurfaceSet] = BoundedCache(capacity, max_bytes, "clustering",
+                                                            content_of=lambda key: key[0])
 
     def get(self, mesh: TriangleMesh, contact_radius: float, params: ClusteringParameters,
             line_radius: float | None = None) -> SurfaceSet:
         key = (mesh.content_hash, round(contact_radius, 9), params,
                None if line_radius is None else round(line_radius, 9))
-        with self._lock:
-            found = self._items.get(key)
-            if found is not None:
-                self._items.move_to_end(key)
-                self.hits += 1
-                return found
-            self.misses += 1
-        result = cluster_mesh(mesh, contact_radius, params, line_radius)
-        with self._lock:
-            self._items[key] = result
-            while len(self._items) > self._capacity:
-                self._items.popitem(last=False)
-        return result
+        return self.store.get(key, lambda: cluster_mesh(mesh, contact_radius, params, line_radius),
+                              CLUSTERING_BYTES_PER_FACE * mesh.face_count)
+
+    @property
+    def hits(self) -> int:
+        return self.store.hits
+
+    @property
+    def misses(self) -> int:
+        return self.store.misses
 
     def clear(self) -> None:
-        with self._lock:
-            self._items.clear()
-            self.hits = self.misses = 0
+        self.store.clear()

@@ -13,27 +13,28 @@ from dataclasses import dataclass
 import fcl
 import numpy as np
 
+from .cache import BoundedCache
 from .mcg import EndEffector, GraspMode
 from .mesh import TriangleMesh
 from .scene import SceneSnapshot
 from .transforms import RigidTransform, cross3
 
-_BVH_CACHE: dict[str, fcl.BVHModel] = {}
-_BVH_LOCK = threading.Lock()
+BVH_BYTES_PER_FACE = 600  # an FCL OBBRSS BVH with its copy of the mesh (~550 measured)
+BVH_CACHE: BoundedCache[fcl.BVHModel] = BoundedCache(512, 512 << 20, "bvh")
 
 
 def mesh_bvh(mesh: TriangleMesh) -> fcl.BVHModel:
-    """The BVH of a (validated, non-empty) mesh, built once per mesh content."""
-    with _BVH_LOCK:
-        bvh = _BVH_CACHE.get(mesh.content_hash)
-        if bvh is None:
-            bvh = fcl.BVHModel()
-            bvh.beginModel(mesh.vertices.shape[0], mesh.face_count)
-            bvh.addSubModel(np.ascontiguousarray(mesh.vertices, dtype=np.float64),
-                            np.ascontiguousarray(mesh.faces, dtype=np.int32))
-            bvh.endModel()
-            _BVH_CACHE[mesh.content_hash] = bvh
+    """The BVH of a (validated, non-empty) mesh, built once per mesh content (bounded: see core.cache)."""
+
+    def build() -> fcl.BVHModel:
+        bvh = fcl.BVHModel()
+        bvh.beginModel(mesh.vertices.shape[0], mesh.face_count)
+        bvh.addSubModel(np.ascontiguousarray(mesh.vertices, dtype=np.float64),
+                        np.ascontiguousarray(mesh.faces, dtype=np.int32))
+        bvh.endModel()
         return bvh
+
+    return BVH_CACHE.get(mesh.content_hash, build, BVH_BYTES_PER_FACE * mesh.face_count)
 
 
 @dataclass(frozen=True)

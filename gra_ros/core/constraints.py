@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import itertools
 from dataclasses import dataclass, field, replace
-from typing import Sequence
+from typing import NamedTuple, Sequence
 
 import numpy as np
 import shapely
@@ -40,7 +40,7 @@ from .planar import (
     union2,
 )
 from .pruning import PrunedSurface
-from .surfaces import GraspableSubsurface, _frozen
+from .surfaces import GraspableSubsurface, read_only
 from .transforms import RigidTransform, cross3, rotation_about_axis
 
 
@@ -181,25 +181,26 @@ class _Candidate:
     order: tuple[int, int, int, int]  # (first contact, surface, spin, tilt) sample indices: pose-free tie-break
 
 
-def _contact_pose(mode: GraspMode, k: int, angle: float) -> tuple[np.ndarray, np.ndarray]:
-    c = mode.contacts[k]
-    if c.rotation is None or angle == 0.0:
-        return c.position, c.normal
-    rot = rotation_about_axis(c.rotation.axis, angle)
-    return c.rotation.pivot + rot @ (c.position - c.rotation.pivot), rot @ c.normal
-
-
 def _contact_normal_options(mode: GraspMode, params: ConstraintParameters) -> list[tuple[np.ndarray, np.ndarray]]:
     """Per contact: its own rotation samples and the pad normal (end-effector frame) at each."""
     out = []
     for j, c in enumerate(mode.contacts):
         thetas = c.rotation.samples(params.rotation_step) if c.rotation else np.zeros(1)
-        out.append((thetas, np.array([_contact_pose(mode, j, float(t))[1] for t in thetas])))
+        out.append((thetas, np.array([mode.contact_pose(j, float(t)).normal for t in thetas])))
     return out
 
 
+class BestFits(NamedTuple):
+    """One contact's best own rotation against every surface, under each of T hand rotations."""
+
+    thetas: np.ndarray  # (Q,) the contact's own rotation samples
+    best: np.ndarray  # (T, S) index into ``thetas`` of the best-aligned sample per surface
+    error: np.ndarray  # (T, S) its normal mismatch, rad
+    ok: np.ndarray  # (T, S) within delta (and, once edges are applied, within reach)
+
+
 def _best_fits(option: tuple[np.ndarray, np.ndarray], rots: list[np.ndarray], normals: np.ndarray,
-               delta: float | np.ndarray) -> list[np.ndarray]:
+               delta: float | np.ndarray) -> BestFits:
     """For one contact with own rotation samples ``option`` (thetas, pad normals in the hand frame), under each of
     T hand rotations: per surface the best rotation sample (T, S), its normal mismatch (T, S) and whether that is
     within delta (T, S; ``delta`` may be per surface, (S,)); [thetas, best, best_err, ok]."""
@@ -208,7 +209,7 @@ def _best_fits(option: tuple[np.ndarray, np.ndarray], rots: list[np.ndarray], no
     err = _angles(pads, -normals).reshape(len(rots), len(thetas), len(normals))
     best = err.argmin(axis=1)
     best_err = np.take_along_axis(err, best[:, None, :], axis=1)[:, 0, :]
-    return [thetas, best, best_err, best_err <= delta]
+    return BestFits(thetas, best, best_err, best_err <= delta)
 
 
 def _match(mode: GraspMode, pruned: Sequence[PrunedSurface], delta: float,
@@ -248,7 +249,7 @@ def _match(mode: GraspMode, pruned: Sequence[PrunedSurface], delta: float,
             for j in fits:
                 edge = mode.edge(first, j)
                 if edge is not None:
-                    fits[j][3] &= ((dmin_a <= edge.max_distance) & (dmax_a >= edge.min_distance))[None]
+                    fits[j].ok[...] &= ((dmin_a <= edge.max_distance) & (dmax_a >= edge.min_distance))[None]
             for turn_i, (spin_i, tilt_i, _) in enumerate(turns):
                 rot = rots[turn_i]
                 options: list[list[tuple[int, float, float]]] = []
@@ -293,7 +294,7 @@ def _refine(mode: GraspMode, cand: _Candidate, pruned: Sequence[PrunedSurface], 
     k = len(mode.contacts)
     surf = [pruned[s] for s in cand.mapping]
     regions: list[BaseGeometry] = [s.region for s in surf]
-    pos = [cand.rotation @ _contact_pose(mode, j, cand.angles[j])[0] for j in range(k)]
+    pos = [cand.rotation @ mode.contact_pose(j, cand.angles[j]).position for j in range(k)]
     for pass_index in range(params.passes):
         before = [r.area for r in regions]
         for i, j in itertools.permutations(range(k), 2):
@@ -433,13 +434,15 @@ def satisfy_constraints(
                 if found.posed_for is not pose_key:
                     parent = parents.get(id(p.surface))
                     if parent is None:
-                        parent = parents[id(p.surface)] = _frozen(pose.apply(p.surface.triangles))
-                    found = replace(found, posed_for=pose_key, triangles=_frozen(pose.apply(found.local)),
+                        parent = parents[id(p.surface)] = read_only(pose.apply(p.surface.triangles))
+                    found = replace(found, posed_for=pose_key, triangles=read_only(pose.apply(found.local)),
                                     parent=parent)
                 new.clipped[clip_key] = found
                 tris, parent, area, contact_region = found.triangles, found.parent, found.area, found.contact_region
                 out.append(GraspableSubsurface(
-                    object_id, effector.name, mode.name, ci, assignment_id, p.surface.index, p.normal,
-                    area, tris, region, p.frame, contact_region, p.surface, parent,
+                    object_id=object_id, end_effector=effector.name, grasp_mode=mode.name, contact_index=ci,
+                    assignment_id=assignment_id, surface_index=p.surface.index, normal=p.normal, area=area,
+                    triangles=tris, region=region, frame=p.frame, contact_region=contact_region,
+                    surface=p.surface, frame_triangles=parent,
                 ))
     return tuple(out), new

@@ -17,14 +17,14 @@ import time
 import weakref
 from dataclasses import dataclass
 from enum import StrEnum
-from typing import Sequence
+from typing import NamedTuple, Sequence
 
 import numpy as np
 import shapely
 
 from .analysis import ObjectResult
 from .collision import SceneCollisionChecker, hand_pose, hand_translations, place_boxes, place_boxes_batch
-from .constraints import _contact_pose, align_contact
+from .constraints import align_contact
 from .mcg import EndEffector, GraspMode
 from .planar import PlaneFrame, triangle_areas
 from .proximity import RayTargets, TriangleSet, first_hits
@@ -133,15 +133,23 @@ def _tangent_frame(sub: GraspableSubsurface, point: np.ndarray, normal: np.ndarr
     return PlaneFrame(point, np.stack([u, cross3(normal, u), normal]))
 
 
+class FingerPlacement(NamedTuple):
+    """Where every contact of one closed grasp lies (scene frame)."""
+
+    contacts: np.ndarray  # (k, 3) points on the object
+    pads: np.ndarray  # (k, 3) the pads' outward normals
+    normals: np.ndarray  # (k, 3) the object's surface normals under the pads
+
+
 def _close_fingers(
     mode: GraspMode, rots: np.ndarray, anchor_index: int, anchor: np.ndarray, delta: float,
     targets: Sequence[np.ndarray],
-) -> list[tuple[np.ndarray, np.ndarray, np.ndarray] | None]:
+) -> list[FingerPlacement | None]:
     """Other contacts fixed by the MCG, for each of R hand rotations at once: from the anchored contact, along
     each MCG direction, the first point on that contact's target triangles within the edge's distance range and
     with an opposing normal. Per rotation (contacts, pads, normals), or None when some contact finds no place."""
     k, r = len(mode.contacts), len(rots)
-    local = [_contact_pose(mode, j, 0.0) for j in range(k)]
+    local = [mode.contact_pose(j) for j in range(k)]
     pads = _pads(mode, rots)
     contacts = np.zeros((r, k, 3))
     normals = np.zeros((r, k, 3))
@@ -150,7 +158,7 @@ def _close_fingers(
     for j in range(k):
         if j == anchor_index:
             continue
-        offset = local[j][0] - local[anchor_index][0]
+        offset = local[j].position - local[anchor_index].position
         norm = float(np.linalg.norm(offset))
         tris = targets[j]
         if norm < 1e-9 or tris.shape[0] == 0:
@@ -163,7 +171,7 @@ def _close_fingers(
         contacts[:, j] = anchor + np.where(np.isfinite(t), t, 0.0)[:, None] * directions
         normals[:, j] = n
     ok &= _edges_hold(mode, contacts)
-    return [(contacts[i], pads[i], normals[i]) if ok[i] else None for i in range(r)]
+    return [FingerPlacement(contacts[i], pads[i], normals[i]) if ok[i] else None for i in range(r)]
 
 
 def _edges_hold(mode: GraspMode, contacts: np.ndarray) -> np.ndarray:
@@ -258,8 +266,8 @@ def generate_grasps(
             unclosed += count - len(valid)
             if not valid:
                 continue
-            contacts_v = np.array([closed[i][0] for i in valid])
-            pads_v = np.array([closed[i][1] for i in valid])
+            contacts_v = np.array([closed[i].contacts for i in valid])
+            pads_v = np.array([closed[i].pads for i in valid])
             rots_v = rots[valid]
             translations = hand_translations(mode, rots_v, contacts_v)
             placed = place_boxes_batch(effector, mode, rots_v, translations, contacts_v, pads_v)

@@ -11,12 +11,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, NamedTuple, Sequence
 
 import numpy as np
 import yaml
 
 from .errors import EndEffectorConfigError
+from .transforms import rotation_about_axis
 
 
 @dataclass(frozen=True, eq=False)
@@ -61,6 +62,11 @@ class CollisionBox:
     attached_to: int = -1
 
 
+class ContactPose(NamedTuple):
+    position: np.ndarray  # (3,) hand frame
+    normal: np.ndarray  # (3,) unit, the pad's outward normal, hand frame
+
+
 @dataclass(frozen=True, eq=False)
 class GraspMode:
     name: str
@@ -73,6 +79,14 @@ class GraspMode:
             if {e.i, e.j} == {i, j}:
                 return e
         return None
+
+    def contact_pose(self, index: int, angle: float = 0.0) -> ContactPose:
+        """Contact ``index``'s position and pad normal (hand frame) with its own rotation turned by ``angle``."""
+        c = self.contacts[index]
+        if c.rotation is None or angle == 0.0:
+            return ContactPose(c.position, c.normal)
+        rot = rotation_about_axis(c.rotation.axis, angle)
+        return ContactPose(c.rotation.pivot + rot @ (c.position - c.rotation.pivot), rot @ c.normal)
 
     @property
     def aperture_range(self) -> tuple[float, float]:

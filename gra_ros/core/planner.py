@@ -15,7 +15,7 @@ from typing import Sequence
 
 from .analysis import AnalysisResult, GraParameters, analyze
 from .clustering import ClusteringCache
-from .collision import SceneCollisionChecker
+from .collision import BVH_CACHE, SceneCollisionChecker
 from .errors import GraError
 from .grasps import Grasp, candidate_problem
 from .mcg import EndEffector
@@ -48,8 +48,18 @@ class GraspPlanner:
 
     def analyse(self, snapshot: SceneSnapshot, effectors: Sequence[EndEffector], params: GraParameters,
                 previous: AnalysisResult | None = None) -> AnalysisResult:
-        """GRA of every target of the snapshot, incremental on ``previous``."""
+        """GRA of every target of the snapshot, incremental on ``previous``; the caches keep this scene's meshes
+        and may release every other."""
+        live = frozenset(o.mesh.content_hash for o in snapshot.objects.values())
+        self.cache.store.keep(live)
+        BVH_CACHE.keep(live)
         return analyze(snapshot, effectors, params, previous=previous, cache=self.cache)
+
+    def limit_memory(self, megabytes: float) -> None:
+        """Bound the caches to about ``megabytes`` in all (2/3 clustering and memos, 1/3 BVHs)."""
+        total = int(megabytes * (1 << 20))
+        self.cache.store.resize(max_bytes=2 * total // 3)
+        BVH_CACHE.resize(max_bytes=total // 3)
 
     def checker(self, snapshot: SceneSnapshot) -> SceneCollisionChecker:
         """One collision checker per scene version (BVHs are cached per mesh; this reuses the broad phase too)."""

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import threading
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 
 import numpy as np
@@ -79,7 +79,7 @@ class SurfaceSet:
     time_s: float
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, kw_only=True)
 class GraspableSubsurface:
     """Where one contact of one grasp mode can be placed, for one contact->surface assignment (scene frame)."""
 
@@ -107,17 +107,17 @@ class GraspableSubsurface:
         def move(a: np.ndarray) -> np.ndarray:
             out = cache.get(id(a))
             if out is None:
-                out = cache[id(a)] = _frozen(motion.apply(a))
+                out = cache[id(a)] = read_only(motion.apply(a))
             return out
 
-        return GraspableSubsurface(
-            self.object_id, self.end_effector, self.grasp_mode, self.contact_index, self.assignment_id,
-            self.surface_index, motion.apply_vectors(self.normal), self.area, move(self.triangles),
-            self.region, self.frame.transformed(motion), self.contact_region, self.surface,
-            None if self.frame_triangles is None else move(self.frame_triangles),
+        return replace(
+            self, normal=motion.apply_vectors(self.normal), triangles=move(self.triangles),
+            frame=self.frame.transformed(motion),
+            frame_triangles=None if self.frame_triangles is None else move(self.frame_triangles),
         )
 
 
-def _frozen(a: np.ndarray) -> np.ndarray:
+def read_only(a: np.ndarray) -> np.ndarray:
+    """``a``, made read-only (shared between threads and cached results)."""
     a.setflags(write=False)
     return a
