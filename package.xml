@@ -16,6 +16,7 @@
   <depend>geometry_msgs</depend>
   <depend>shape_msgs</depend>
   <depend>visualization_msgs</depend>
+  <depend>diagnostic_msgs</depend>
   <depend>gra_ros_interfaces</depend>
 
   <exec_depend>python3-numpy</exec_depend>

@@ -12,6 +12,10 @@
     pose_tolerance_m: 0.001         # pose changes below this (and below pose_tolerance_deg) do not re-analyse
     pose_tolerance_deg: 0.5         # a rotation below this is ignored, degrees
     max_faces: 2000000              # meshes with more faces are rejected
+    max_vertices: 1000000           # meshes with more vertices are rejected (before conversion)
+    workspace_bound_m: 100.0        # mesh coordinates and positions beyond this are rejected (wrong units, garbage)
+    max_candidate_grasps: 20000     # select_end_effector requests with more candidate grasps are refused (send a database in parts)
+    cache_mb: 1536.0                # per-mesh result caches, MiB (LRU)
     pending_pose_timeout_s: 10.0    # how long a pose for an unknown id waits for its mesh, s
     initial_epsilon_deg: 0.0        # clustering (paper IV-A)
     epsilon_step_deg: 5.0           # clustering: threshold increment, degrees

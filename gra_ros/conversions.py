@@ -12,24 +12,26 @@ from shape_msgs.msg import Mesh, MeshTriangle
 from gra_ros_interfaces.msg import EndEffectorReport, GraspableSurface
 from gra_ros_interfaces.msg import Grasp as GraspMsg
 
-from .core.errors import GraError
+from .core.errors import GraError, TooManyFacesError, TooManyVerticesError
 from .core.grasps import Grasp
-from .core.mesh import DEFAULT_MAX_FACES, TriangleMesh, mesh_from_arrays
+from .core.mesh import DEFAULT_BOUND, DEFAULT_MAX_FACES, DEFAULT_MAX_VERTICES, TriangleMesh, mesh_from_arrays
 from .core.planner import RequestError, SelectionRequest
 from .core.selection import Selection
 from .core.surfaces import GraspableSubsurface
 from .core.transforms import RigidTransform
 
 
-def mesh_from_msg(msg: Mesh, max_faces: int = DEFAULT_MAX_FACES) -> TriangleMesh:
-    """Validate a shape_msgs/Mesh (raises a MeshError subclass naming the problem)."""
+def mesh_from_msg(msg: Mesh, max_faces: int = DEFAULT_MAX_FACES, *, max_vertices: int = DEFAULT_MAX_VERTICES,
+                  bound: float = DEFAULT_BOUND) -> TriangleMesh:
+    """Validate a shape_msgs/Mesh (raises a MeshError subclass or OutOfBoundsError naming the problem); the counts
+    are checked before any conversion."""
     if len(msg.triangles) > max_faces:
-        from .core.errors import TooManyFacesError
-
         raise TooManyFacesError(f"mesh has {len(msg.triangles)} faces, more than max_faces={max_faces}")
+    if len(msg.vertices) > max_vertices:
+        raise TooManyVerticesError(f"mesh has {len(msg.vertices)} vertices, more than max_vertices={max_vertices}")
     vertices = np.array([[p.x, p.y, p.z] for p in msg.vertices], dtype=np.float64).reshape(-1, 3)
     faces = np.array([list(t.vertex_indices) for t in msg.triangles], dtype=np.int64).reshape(-1, 3)
-    return mesh_from_arrays(vertices, faces, max_faces)
+    return mesh_from_arrays(vertices, faces, max_faces, max_vertices=max_vertices, bound=bound)
 
 
 @dataclass(frozen=True, eq=False)
@@ -116,7 +118,12 @@ def candidates_from_msgs(msgs) -> tuple[Grasp, ...]:
 
 
 def selection_request(msg, settings) -> SelectionRequest:
-    """A SelectEndEffector request as the planner's plain values (N, Theta and the seed from the parameters)."""
+    """A SelectEndEffector request as the planner's plain values (N, Theta and the seed from the parameters);
+    RequestError for more candidates than ``max_candidate_grasps``."""
+    limit = settings["max_candidate_grasps"]
+    if len(msg.candidate_grasps) > limit:
+        raise RequestError(f"request rejected: {len(msg.candidate_grasps)} candidate_grasps, more than "
+                           f"max_candidate_grasps={limit}; send them in parts")
     return SelectionRequest(
         target_id=msg.target_id, end_effectors=tuple(msg.end_effectors),
         candidates=candidates_from_msgs(msg.candidate_grasps), n_samples=settings["n_samples"],

@@ -12,12 +12,14 @@ from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Any, Callable, Mapping
 
+import numpy as np
 from std_msgs.msg import Header
 
 from gra_ros_interfaces.msg import ObjectMesh, ObjectPoses
 
 from .conversions import mesh_from_msg, pose_from_msg
-from .core.errors import GraError
+from .core.errors import GraError, OutOfBoundsError
+from .core.mesh import outward
 from .scene_model import SceneModel
 
 
@@ -37,10 +39,44 @@ def message_key(info: Mapping[str, Any] | None, msg: ObjectMesh) -> tuple | None
     return (stamp, info.get("publication_sequence_number", 0), msg.id, msg.operation) if stamp else None
 
 
+@dataclass(frozen=True, kw_only=True)
+class IntakeLimits:
+    """What an input may be (parameters max_faces, max_vertices, workspace_bound_m)."""
+
+    max_faces: int = 2_000_000
+    max_vertices: int = 1_000_000
+    bound: float = 100.0  # m
+
+
+class ErrorThrottle:
+    """At most ``rate`` error lines per second on ~/input_errors; the rest are counted and summarised."""
+
+    def __init__(self, rate: int = 20) -> None:
+        self.rate = rate
+        self._window, self._sent, self.dropped = 0.0, 0, 0
+
+    def admit(self, now: float) -> bool:
+        if now - self._window >= 1.0:
+            self._window, self._sent = now, 0
+        if self._sent < self.rate:
+            self._sent += 1
+            return True
+        self.dropped += 1
+        return False
+
+    def summary(self) -> str:
+        """A line for the errors not published since the last summary ('' when none)."""
+        if not self.dropped:
+            return ""
+        line = f"{self.dropped} more rejected inputs not listed (more than {self.rate} per second); see the log"
+        self.dropped = 0
+        return line
+
+
 class Intake:
-    def __init__(self, scene: SceneModel, max_faces: Callable[[], int], max_seen: int = 4096) -> None:
+    def __init__(self, scene: SceneModel, limits: Callable[[], IntakeLimits], max_seen: int = 4096) -> None:
         self.scene = scene
-        self._max_faces = max_faces
+        self._limits = limits
         self._seen: OrderedDict[tuple, None] = OrderedDict()
         self._max_seen = max_seen
 
@@ -76,14 +112,27 @@ class Intake:
             wrong = self._frame_error(msg.header, f"ObjectMesh '{msg.id}'")
             if wrong:
                 return Outcome(errors=(wrong,))
+        limits = self._limits()
         try:
-            mesh = mesh_from_msg(msg.mesh, self._max_faces())
-            pose = pose_from_msg(msg.initial_pose) if msg.has_initial_pose else None
+            mesh = mesh_from_msg(msg.mesh, limits.max_faces, max_vertices=limits.max_vertices, bound=limits.bound)
+            pose = self._pose(msg.initial_pose, limits) if msg.has_initial_pose else None
         except GraError as exc:
             return Outcome(errors=(f"ObjectMesh '{msg.id}': {exc}; the previous scene is kept",))
+        mesh, volume = outward(mesh)
+        notes = (f"ObjectMesh '{msg.id}': every face was wound inward (closed mesh, volume {volume:.3g} m^3); "
+                 "faces flipped to face outward",) if volume < 0 else ()
         what = self.scene.add(msg.id, mesh, msg.is_obstacle, pose)
-        return Outcome(changed=what in ("added", "replaced"),
+        return Outcome(changed=what in ("added", "replaced"), errors=notes,
                        note=f"object '{msg.id}' {what} ({mesh.face_count} faces)")
+
+    @staticmethod
+    def _pose(p, limits: IntakeLimits):
+        pose = pose_from_msg(p)
+        reach = float(np.abs(pose.translation).max())
+        if reach > limits.bound:
+            raise OutOfBoundsError(f"position {reach:.3g} m from the origin, beyond workspace_bound_m="
+                                   f"{limits.bound:g}")
+        return pose
 
     def poses(self, msg: ObjectPoses) -> Outcome:
         wrong = self._frame_error(msg.header, "ObjectPoses")
@@ -92,9 +141,10 @@ class Intake:
         if len(msg.ids) != len(msg.poses):
             return Outcome(errors=(f"ObjectPoses has {len(msg.ids)} ids but {len(msg.poses)} poses",))
         poses, errors = {}, []
+        limits = self._limits()
         for oid, p in zip(msg.ids, msg.poses, strict=True):
             try:
-                poses[oid] = pose_from_msg(p)
+                poses[oid] = self._pose(p, limits)
             except GraError as exc:
                 errors.append(f"pose of '{oid}': {exc}; its last good pose is kept")
         moved, waiting, expired = self.scene.set_poses(poses)

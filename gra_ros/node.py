@@ -11,9 +11,12 @@ from __future__ import annotations
 import gc
 import math
 import sys
+import time
 
+from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -26,10 +29,12 @@ from .core.analysis import AnalysisResult
 from .core.errors import GraError
 from .core.planner import GraspPlanner, RequestError
 from .core.proximity import compile_kernels
-from .intake import Intake, Outcome, message_key
+from .diagnostics import Health
+from .intake import ErrorThrottle, Intake, IntakeLimits, Outcome, message_key
 from .params import SPECS, Settings, coerce_changes, integers_as_doubles, load_scene_file, start_overrides
 from .publishing import OutputBuilder
 from .scene_model import SceneModel
+from .service_host import ServiceHost
 from .worker import AnalysisWorker, RunLog
 
 try:
@@ -40,6 +45,9 @@ except ImportError:  # pragma: no cover - exercised only on a broken install
                      "e.g.\n  colcon build --base-paths src/gra_ros src/gra_ros/gra_ros_interfaces\n"
                      "then `source install/setup.bash`.\n")
     raise
+
+
+BURST_QUIET_S = 0.5  # after a publisher of objects matches, an analysis waits for this much quiet on the inputs
 
 
 class GraNode(Node):
@@ -56,27 +64,40 @@ class GraNode(Node):
         s = self._settings
         self._scene = SceneModel(s["frame_id"], s["pose_tolerance_m"], math.radians(s["pose_tolerance_deg"]),
                                  s["pending_pose_timeout_s"])
-        self._intake = Intake(self._scene, lambda: self._settings["max_faces"])
+        self._intake = Intake(self._scene, lambda: IntakeLimits(
+            max_faces=self._settings["max_faces"], max_vertices=self._settings["max_vertices"],
+            bound=self._settings["workspace_bound_m"]))
+        self._throttle = ErrorThrottle()
         self._planner = GraspPlanner()
+        self._planner.limit_memory(s["cache_mb"])
         self._outputs = OutputBuilder()
         self._latest: AnalysisResult | None = None  # immutable; replaced whole by the worker
         self._previous: AnalysisResult | None = None  # worker thread only
+        self._failed: set[tuple] = set()  # (object id, state) whose failure was reported (worker thread only)
         self._structural = True  # the next analysis follows a mesh or parameter change (logged at INFO)
         self._run_log = RunLog(self.get_logger().info, self.get_logger().debug)
         self._worker = AnalysisWorker(self._analyse_once, lambda: self._settings["debounce_s"],
                                       lambda exc: self.get_logger().error(
                                           f"analysis failed, last good result kept: {exc!r}"))
 
+        self._health = Health(f"gra_ros: {self.get_fully_qualified_name()}")
+        self._diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", qos.INPUT_ERRORS)
         self._input_errors = self.create_publisher(String, "~/input_errors", qos.INPUT_ERRORS)
         self._markers_pub = self.create_publisher(MarkerArray, "~/graspable_surfaces", qos.OUTPUT_LATCHED)
         self._surfaces_pub = self.create_publisher(GraspableSurfaceArray, "~/surfaces", qos.OUTPUT_LATCHED)
         inputs = MutuallyExclusiveCallbackGroup()
+        # a publisher that matches brings its latched objects as a burst: analyse them together, not piecemeal
+        matched = SubscriptionEventCallbacks(matched=lambda info: info.current_count_change > 0
+                                             and self._worker.expect_burst(BURST_QUIET_S))
         for profile in (qos.OBJECTS_LATCHED, qos.OBJECTS_VOLATILE):
-            self.create_subscription(ObjectMesh, "objects", self._on_object, profile, callback_group=inputs)
+            self.create_subscription(ObjectMesh, "objects", self._on_object, profile, callback_group=inputs,
+                                     event_callbacks=matched)
         self.create_subscription(ObjectPoses, "object_poses", self._on_poses, qos.POSES, callback_group=inputs)
-        self.create_service(SelectEndEffector, "~/select_end_effector", self._on_select,
-                            callback_group=MutuallyExclusiveCallbackGroup())
-        self.create_timer(0.5, lambda: self._report(self._intake.expire()), callback_group=inputs)
+        # requests are answered on a thread of their own: a long one never holds up intake or parameters
+        self._requests = ServiceHost(self, SelectEndEffector, "select_end_effector", self._on_select)
+        self.create_timer(0.5, self._housekeeping, callback_group=inputs)
+        self.create_timer(1.0, lambda: self._diagnostics.publish(self._health.array(
+            self.get_clock().now().to_msg(), self._planner.cache_bytes() / 2**20)), callback_group=inputs)
 
         if s["scene_file"]:
             snap = load_scene_file(s["scene_file"], s["frame_id"], s["max_faces"])
@@ -85,6 +106,7 @@ class GraNode(Node):
             self.get_logger().info(f"loaded scene file {s['scene_file']}: {len(snap.objects)} objects")
             self._worker.request()
         self._worker.start()
+        self._requests.start()
         self.get_logger().info(f"ready: frame '{s['frame_id']}', end-effectors {[e.name for e in s.effectors]}, "
                                f"{len(self._scene.ids())} objects")
 
@@ -106,6 +128,7 @@ class GraNode(Node):
         self._scene.translation_tolerance = new["pose_tolerance_m"]
         self._scene.rotation_tolerance = math.radians(new["pose_tolerance_deg"])
         self._scene.pending_timeout = new["pending_pose_timeout_s"]
+        self._planner.limit_memory(new["cache_mb"])
         if new.needs_analysis(old):
             self._scene.touch()  # the output changes: a new scene_version
             self._structural = True
@@ -115,18 +138,32 @@ class GraNode(Node):
     def _report(self, outcome: Outcome) -> None:
         for reason in outcome.errors:
             self.get_logger().warning(f"rejected input: {reason}", throttle_duration_sec=1.0)
-            self._input_errors.publish(String(data=reason))
+            if self._throttle.admit(time.monotonic()):
+                self._input_errors.publish(String(data=reason))
         if outcome.note:
             self.get_logger().debug(outcome.note)
         if outcome.changed:
             self._structural = self._structural or outcome.settle
             self._worker.request(settle=outcome.settle)
 
+    def _housekeeping(self) -> None:
+        """Every 0.5 s: expire held poses on time, summarise throttled errors."""
+        self._report(self._intake.expire())
+        summary = self._throttle.summary()
+        if summary:
+            self._input_errors.publish(String(data=summary))
+
     def _on_object(self, msg: ObjectMesh, info) -> None:
-        if not self._intake.seen(message_key(info, msg)):  # the same message on the second subscription: once
-            self._report(self._intake.object(msg))
+        if self._intake.seen(message_key(info, msg)):  # the same message on the second subscription: once
+            return
+        with self._worker.holding():  # an analysis waiting for the burst to settle waits for this mesh too
+            outcome = self._intake.object(msg)
+        self._report(outcome)
 
     def _on_poses(self, msg: ObjectPoses) -> None:
+        stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+        if stamp:
+            self._health.pose_received(max(0.0, (self.get_clock().now().nanoseconds - stamp) * 1e-9))
         self._report(self._intake.poses(msg))
 
     # ---------------------------------------------------------------- analysis (worker thread)
@@ -137,6 +174,9 @@ class GraNode(Node):
         self._previous = self._latest = result
         if self._worker.stopping:
             return
+        self._report_failures(result)
+        self._health.analysed(snapshot.version, len(snapshot.objects), result.timings["total"],
+                              len(result.failures))
         self._publish(result, settings["marker_simplify_m"])
         self._planner.checker(snapshot)  # BVHs and the broad phase of this scene, built here, not in a call
         compile_kernels()  # database pruning's kernel (once): here, not in the first service call
@@ -144,6 +184,15 @@ class GraNode(Node):
         self._run_log.record(f"scene_version {snapshot.version}: {len(snapshot.objects)} objects, surfaces {counts}, "
                              f"recomputed {sorted(result.recomputed)}, {result.timings['total'] * 1000:.0f} ms",
                              structural)
+
+    def _report_failures(self, result: AnalysisResult) -> None:
+        """An object whose analysis failed is reported once per state (mesh and pose), then skipped quietly."""
+        failed = {(oid, result.object_states.get(oid)) for oid in result.failures}
+        for oid, _state in failed - self._failed:
+            reason = f"object '{oid}' skipped: {result.failures[oid]}; the other objects are analysed as usual"
+            self.get_logger().error(reason)
+            self._input_errors.publish(String(data=reason))
+        self._failed = failed
 
     def _publish(self, result: AnalysisResult, simplify: float) -> None:
         header = Header(frame_id=result.frame_id)
@@ -165,20 +214,31 @@ class GraNode(Node):
 
     # ---------------------------------------------------------------- service
     def _on_select(self, request: SelectEndEffector.Request, response: SelectEndEffector.Response):
+        t0 = time.monotonic()
+        try:
+            return self._answer(request, response)
+        finally:
+            self._health.answered(time.monotonic() - t0)
+
+    def _answer(self, request: SelectEndEffector.Request, response: SelectEndEffector.Response):
         snapshot, settings = self._scene.snapshot(), self._settings
         response.scene_version = snapshot.version
         try:
             selection = self._planner.select(snapshot, settings.effectors, settings.gra,
                                              selection_request(request, settings), latest=self._latest)
+            return fill_response(response, selection, request.max_grasps or settings["max_grasps"])
         except RequestError as exc:
             self.get_logger().warning(f"select_end_effector: {exc}")
             response.success, response.message = False, str(exc)
-            return response
-        return fill_response(response, selection, request.max_grasps or settings["max_grasps"])
+        except Exception as exc:  # never an uncaught exception in a service: the node keeps running
+            self.get_logger().error(f"select_end_effector failed: {exc!r}")
+            response.success, response.message = False, f"internal error: {type(exc).__name__}: {exc}"
+        return response
 
     def stop(self, timeout: float = 1.0) -> bool:
-        """Stop the analysis thread; False if a run is still finishing (it publishes nothing more)."""
-        return self._worker.stop(timeout)
+        """Stop the analysis and request threads; False if one is still busy (it publishes nothing more)."""
+        worker = self._worker.stop(timeout)
+        return self._requests.stop(timeout / 2) and worker
 
 
 def main(args: list[str] | None = None) -> int:

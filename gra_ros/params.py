@@ -101,6 +101,14 @@ SPECS: tuple[ParamSpec, ...] = (
        "pose changes below this (and below pose_tolerance_deg) do not re-analyse"),
     _d("pose_tolerance_deg", 0.5, 0.0, 90.0, "a rotation below this is ignored, degrees"),
     _i("max_faces", 2000000, 1, 50000000, "meshes with more faces are rejected"),
+    _i("max_vertices", 1000000, 3, 50000000, "meshes with more vertices are rejected (before conversion)"),
+    _d("workspace_bound_m", 100.0, 0.01, 1.0e6, "no mesh coordinate (object frame) or object position may be "
+       "farther from the origin, m: finite but absurd numbers are rejected, not analysed",
+       "mesh coordinates and positions beyond this are rejected (wrong units, garbage)"),
+    _i("max_candidate_grasps", 20000, 0, 10000000, "select_end_effector requests with more candidate grasps are "
+       "refused (send a database in parts)"),
+    _d("cache_mb", 1536.0, 16.0, 1.0e6, "memory for cached per-mesh results (clustering, memos, BVHs), MiB; the live "
+       "scene's are always kept, others are released oldest first", "per-mesh result caches, MiB (LRU)"),
     _d("pending_pose_timeout_s", 10.0, 0.0, 3600.0, "how long a pose for an unknown id waits for its mesh, s"),
     _d("initial_epsilon_deg", 0.0, 0.0, 90.0, "clustering: initial normal threshold, degrees",
        "clustering (paper IV-A)"),

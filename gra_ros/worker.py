@@ -1,17 +1,23 @@
 """The analysis thread: wakes on a request, waits out a burst (debounce), coalesces every request that arrived
 meanwhile into one run, and stops promptly.
 
-``request(settle=True)`` is for meshes and parameters (they come in bursts: wait ``debounce()`` seconds first);
-poses use ``settle=False`` and run at once. A request that arrives during a run triggers exactly one more run, so
-nothing is lost and nothing queues up. ``stop()`` wakes the thread; a run in progress finishes on its own (the
-thread is a daemon, so it never holds the process), and ``stopping`` lets the run skip its publishing.
+``request(settle=True)`` is for meshes and parameters (they come in bursts): the run waits until the inputs have
+been quiet for ``debounce()`` seconds, not counting time spent converting a mesh (``holding``), so a latched scene
+arriving at start lands in one analysis, never as a partial scene (capped at ``MAX_SETTLE_S``, so a steady
+stream of meshes is still analysed). Poses use ``settle=False`` and run at once, with whatever meshes are in.
+A request that arrives during a run triggers exactly one more run, so nothing is lost and nothing queues up.
+``stop()`` wakes the thread; a run in progress finishes on its own (the thread is a daemon, so it never holds the
+process), and ``stopping`` lets the run skip its publishing.
 """
 
 from __future__ import annotations
 
 import threading
 import time
-from typing import Callable
+from contextlib import contextmanager
+from typing import Callable, Iterator
+
+MAX_SETTLE_S = 1.0  # a settling run waits at most this long (or 4 quiet periods) for its burst to end
 
 
 class AnalysisWorker:
@@ -22,16 +28,44 @@ class AnalysisWorker:
         self._dirty = False
         self._settle = False
         self._stop = False
+        self._busy = 0  # inputs being converted right now
+        self._quiet = 0.0  # the current burst's quiet period when longer than the debounce
+        self._urgent = False  # a pose is waiting: stop waiting for quiet
+        self._last = 0.0  # monotonic time of the last settling request or finished conversion
         self._thread = threading.Thread(target=self._loop, name=name, daemon=True)
 
     def start(self) -> None:
         self._thread.start()
 
-    def request(self, settle: bool = True) -> None:
+    def request(self, settle: bool = True, quiet: float = 0.0) -> None:
+        """``quiet``: for this burst, wait for at least this much quiet (a new publisher's latched history)."""
         with self._wake:
             self._dirty = True
-            self._settle = self._settle or settle
+            if settle:
+                self._settle, self._last = True, time.monotonic()
+                self._quiet = max(self._quiet, quiet)
+            else:
+                self._urgent = True
             self._wake.notify()
+
+    def expect_burst(self, quiet: float) -> None:
+        """More input is on its way (a publisher just matched): the next settling run waits ``quiet`` s of quiet
+        (it is not itself a reason to run)."""
+        with self._wake:
+            self._quiet, self._last = max(self._quiet, quiet), time.monotonic()
+
+    @contextmanager
+    def holding(self) -> Iterator[None]:
+        """An input is being converted (a mesh): a settling run waits for it and for the quiet after it."""
+        with self._wake:
+            self._busy += 1
+        try:
+            yield
+        finally:
+            with self._wake:
+                self._busy -= 1
+                self._last = time.monotonic()
+                self._wake.notify()
 
     @property
     def superseded(self) -> bool:
@@ -61,12 +95,24 @@ class AnalysisWorker:
             if self._stop:
                 return False
             if self._settle:
-                # every new request restarts nothing: the debounce runs from the first request of the burst
-                self._wake.wait_for(lambda: self._stop, timeout=max(0.0, float(self._debounce())))
+                self._wait_for_quiet()
                 if self._stop:
                     return False
-            self._dirty = self._settle = False  # requests from here on trigger another run: none is lost
+            self._dirty = self._settle = self._urgent = False  # requests from here on trigger another run
             return True
+
+    def _wait_for_quiet(self) -> None:
+        """(lock held) Until no input was converted or requested for ``debounce()`` s, or MAX_SETTLE_S passed."""
+        start = time.monotonic()
+        while not self._stop:
+            now = time.monotonic()
+            debounce = max(0.0, float(self._debounce()), self._quiet)
+            quiet = now - self._last
+            if self._urgent or now - start >= max(MAX_SETTLE_S, 4 * debounce) or \
+                    (self._busy == 0 and quiet >= debounce):
+                self._quiet = 0.0
+                return
+            self._wake.wait(timeout=0.05 if self._busy else max(0.001, debounce - quiet))
 
     def _loop(self) -> None:
         while self._next():

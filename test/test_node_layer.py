@@ -21,7 +21,7 @@ from gra_ros.core.planner import GraspPlanner, RequestError, SelectionRequest
 from gra_ros.core.scene import SceneSnapshot
 from gra_ros.core.scene_files import primitive_mesh
 from gra_ros.core.transforms import RigidTransform
-from gra_ros.intake import Intake
+from gra_ros.intake import Intake, IntakeLimits
 from gra_ros.params import BY_NAME, ParameterError, Settings, coerce_changes
 from gra_ros.publishing import OutputBuilder
 from gra_ros.scene_model import SceneModel
@@ -162,7 +162,7 @@ def _add(oid: str, extents=(0.05, 0.05, 0.05), at=None, op=ObjectMesh.ADD) -> Ob
 
 
 def test_a_message_on_both_subscriptions_is_applied_once() -> None:
-    intake = Intake(SceneModel(), lambda: 1000)
+    intake = Intake(SceneModel(), IntakeLimits)
     add, remove = _add("a", at=[0, 0, 0]), ObjectMesh(id="a", operation=ObjectMesh.REMOVE)
     key_add, key_remove = (123, 1, "a", 0), (124, 2, "a", 1)
     assert not intake.seen(key_add) and intake.object(add).changed
@@ -174,7 +174,7 @@ def test_a_message_on_both_subscriptions_is_applied_once() -> None:
 
 def test_an_identical_add_changes_nothing_and_a_held_pose_is_not_an_error() -> None:
     model = SceneModel()
-    intake = Intake(model, lambda: 1000)
+    intake = Intake(model, IntakeLimits)
     assert intake.object(_add("a", at=[0, 0, 0])).changed
     version = model.version
     same = intake.object(_add("a", at=[0, 0, 0]))
@@ -185,7 +185,7 @@ def test_an_identical_add_changes_nothing_and_a_held_pose_is_not_an_error() -> N
 
 def test_held_pose_expires_on_time_and_is_never_applied_late() -> None:
     model = SceneModel(pending_timeout=0.2)
-    intake = Intake(model, lambda: 1000)
+    intake = Intake(model, IntakeLimits)
     intake.poses(ObjectPoses(ids=["late"], poses=[pose_to_msg(RigidTransform(np.eye(3), [0.3, 0, 0]))]))
     assert not intake.expire().errors
     time.sleep(0.3)
@@ -200,7 +200,7 @@ def test_held_pose_expires_on_time_and_is_never_applied_late() -> None:
 
 
 def test_intake_rejections_name_the_problem() -> None:
-    intake = Intake(SceneModel(), lambda: 5)
+    intake = Intake(SceneModel(), lambda: IntakeLimits(max_faces=5))
     assert "more than max_faces=5" in intake.object(_add("big")).errors[0]
     assert "empty id" in intake.object(_add("")).errors[0]
     wrong = _add("a", at=[0, 0, 0])

@@ -25,7 +25,7 @@ from .errors import UnknownObjectError
 from .mcg import EndEffector
 from .pruning import PrunedSurface, prune_object
 from .scene import SceneObject, SceneSnapshot, boxes_overlap
-from .surfaces import GraspableSubsurface
+from .surfaces import GraspableSubsurface, SurfaceSet
 from .transforms import RigidTransform
 
 DEFAULT_CACHE = ClusteringCache()
@@ -78,6 +78,7 @@ class AnalysisResult:
     effectors: tuple[EndEffector, ...] = ()  # the definitions used (a reloaded file invalidates everything)
     params: GraParameters | None = None
     resolved: frozenset[str] = frozenset()  # object ids whose constraints were solved again (not reused)
+    failures: Mapping[str, str] = MappingProxyType({})  # object id -> why its analysis failed (no surfaces)
 
     def subsurfaces(self, end_effector: str | None = None, object_id: str | None = None) -> list[GraspableSubsurface]:
         out: list[GraspableSubsurface] = []
@@ -175,7 +176,9 @@ def analyze(
     if not _reusable(previous, end_effectors, params):
         previous = None
     dirty = _dirty_objects(scene, previous, margin)
-    t_cluster = t_prune = t_constraints = 0.0
+    t_cluster = 0.0
+    timing = {"pruning": 0.0, "constraints": 0.0}
+    failures: dict[str, str] = {}  # object id -> why its analysis failed (it is skipped; the others go on)
     results: dict[tuple[str, str], ObjectResult] = {}
     recomputed: set[str] = set()
     resolved: set[str] = set()
@@ -184,52 +187,40 @@ def analyze(
     for effector in end_effectors:
         # every movable object is clustered (the paper's timing includes this), results are cached by mesh
         t0 = time.perf_counter()
-        surface_sets = {
-            o.id: cache.get(o.mesh, effector.contact_radius, params.clustering, effector.line_contact_radius)
-            for o in movable if o.id in target_ids or previous is None
-        }
+        surface_sets = {}
+        for o in movable:
+            if o.id in failures or not (o.id in target_ids or previous is None):
+                continue
+            try:
+                surface_sets[o.id] = cache.get(o.mesh, effector.contact_radius, params.clustering,
+                                               effector.line_contact_radius)
+            except Exception as exc:  # a numeric failure stays with its object; the others are analysed
+                failures[o.id] = f"clustering failed: {type(exc).__name__}: {exc}"
         t_cluster += time.perf_counter() - t0
         for oid in target_ids:
             obj = scene.objects[oid]
             if obj.is_obstacle:
                 continue
             key = (effector.name, oid)
+            if oid in failures:
+                results[key] = ObjectResult(object_id=oid, end_effector=effector.name, surface_count=0, pruned=(),
+                                            subsurfaces=())
+                continue
             if previous is not None and oid not in dirty and key in previous.objects:
                 results[key] = previous.objects[key]
+                if oid in previous.failures:
+                    failures[oid] = previous.failures[oid]
                 continue
             recomputed.add(oid)
-            t0 = time.perf_counter()
-            pruned = prune_object(obj, surface_sets[oid], all_objects, effector.contact_width,
-                                  params.pruning_tolerance)
-            t1 = time.perf_counter()
-            before = previous.objects.get(key) if previous is not None else None
-            same_place = previous is not None and previous.object_states.get(oid) == obj.state_key
-            memo = None
-            solved_with = None
-            if before is not None:
-                pruned = _keep_unchanged(before.solved_pruned, pruned, params.same_region_width, same_place)
-                memo = before.memo
-            if before is not None and oid in previous.object_poses and \
-                    _same_pruned(before.solved_pruned, pruned, params.same_region_width):
-                if same_place:
-                    subs, solved_with = before.subsurfaces, before.solved_pruned
-                else:  # moved: the solved regions, in this pose's frames (the memo turns with them when used)
-                    motion = obj.pose.compose(previous.object_poses[oid].inverse())
-                    moved: dict[int, np.ndarray] = {}  # shared arrays are moved once
-                    subs = tuple(s.moved(motion, moved) for s in before.subsurfaces)
-                    solved_with = tuple(replace(now, region=then.region)
-                                        for now, then in zip(pruned, before.solved_pruned, strict=True))
-            else:
-                subs, memo = satisfy_constraints(oid, obj.pose, pruned, effector, params.constraints, memo)
-                resolved.add(oid)
-            t2 = time.perf_counter()
-            t_prune += t1 - t0
-            t_constraints += t2 - t1
-            results[key] = ObjectResult(object_id=oid, end_effector=effector.name,
-                                        surface_count=len(surface_sets[oid].surfaces), pruned=pruned,
-                                        subsurfaces=subs, memo=memo, solved_with=solved_with)
+            try:
+                results[key] = _analyse_object(obj, surface_sets[oid], all_objects, effector, params, previous,
+                                               key, resolved, timing)
+            except Exception as exc:  # as above: this object is reported and skipped, the scene goes on
+                failures[oid] = f"analysis failed: {type(exc).__name__}: {exc}"
+                results[key] = ObjectResult(object_id=oid, end_effector=effector.name, surface_count=0, pruned=(),
+                                            subsurfaces=())
     timings = {
-        "clustering": t_cluster, "pruning": t_prune, "constraints": t_constraints,
+        "clustering": t_cluster, "pruning": timing["pruning"], "constraints": timing["constraints"],
         "total": time.perf_counter() - t_start,
     }
     return AnalysisResult(
@@ -240,4 +231,40 @@ def analyze(
         timings=MappingProxyType(timings), recomputed=frozenset(recomputed),
         object_poses=MappingProxyType({oid: o.pose for oid, o in scene.objects.items()}),
         effectors=tuple(end_effectors), params=params, resolved=frozenset(resolved),
+        failures=MappingProxyType(failures),
     )
+
+
+def _analyse_object(obj: SceneObject, surface_set: SurfaceSet, all_objects: list[SceneObject],
+                    effector: EndEffector, params: GraParameters, previous: AnalysisResult | None,
+                    key: tuple[str, str], resolved: set[str], timing: dict[str, float]) -> ObjectResult:
+    """Pruning (Alg. 1) and constraint satisfaction (Alg. 2) of one object for one end-effector, reusing what
+    ``previous`` solved where the pruned surfaces did not change."""
+    oid = obj.id
+    t0 = time.perf_counter()
+    pruned = prune_object(obj, surface_set, all_objects, effector.contact_width, params.pruning_tolerance)
+    t1 = time.perf_counter()
+    before = previous.objects.get(key) if previous is not None else None
+    same_place = previous is not None and previous.object_states.get(oid) == obj.state_key
+    memo = None
+    solved_with = None
+    if before is not None:
+        pruned = _keep_unchanged(before.solved_pruned, pruned, params.same_region_width, same_place)
+        memo = before.memo
+    if before is not None and oid in previous.object_poses and \
+            _same_pruned(before.solved_pruned, pruned, params.same_region_width):
+        if same_place:
+            subs, solved_with = before.subsurfaces, before.solved_pruned
+        else:  # moved: the solved regions, in this pose's frames (the memo turns with them when used)
+            motion = obj.pose.compose(previous.object_poses[oid].inverse())
+            moved: dict[int, np.ndarray] = {}  # shared arrays are moved once
+            subs = tuple(s.moved(motion, moved) for s in before.subsurfaces)
+            solved_with = tuple(replace(now, region=then.region)
+                                for now, then in zip(pruned, before.solved_pruned, strict=True))
+    else:
+        subs, memo = satisfy_constraints(oid, obj.pose, pruned, effector, params.constraints, memo)
+        resolved.add(oid)
+    timing["pruning"] += t1 - t0
+    timing["constraints"] += time.perf_counter() - t1
+    return ObjectResult(object_id=oid, end_effector=effector.name, surface_count=len(surface_set.surfaces),
+                        pruned=pruned, subsurfaces=subs, memo=memo, solved_with=solved_with)

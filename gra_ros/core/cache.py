@@ -78,6 +78,11 @@ class BoundedCache[V]:
             self._bytes = 0
             self.hits = self.misses = 0
 
+    def contents(self) -> set:
+        """The mesh contents that have entries now."""
+        with self._lock:
+            return {self._content_of(k) for k in self._items}
+
     def __len__(self) -> int:
         with self._lock:
             return len(self._items)

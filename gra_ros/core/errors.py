@@ -29,6 +29,15 @@ class TooManyFacesError(MeshError):
     """The mesh has more faces than the configured max_faces."""
 
 
+class TooManyVerticesError(MeshError):
+    """The mesh has more vertices than the configured max_vertices."""
+
+
+class OutOfBoundsError(GraError):
+    """Finite but absurd geometry: a coordinate or position beyond the workspace bound, or a mesh too small to be
+    in metres."""
+
+
 class PoseError(GraError):
     """A pose with a non-finite position or a zero / non-finite quaternion."""
 

@@ -510,6 +510,12 @@ def malformation(g: Grasp, mode: GraspMode) -> str | None:
         return f"mode '{mode.name}' has {k} contacts, the grasp has {len(g.contacts)}"
     if not (np.all(np.isfinite(g.contacts)) and np.isfinite(g.aperture) and np.isfinite(g.score)):
         return "contacts, aperture and score must be finite numbers"
+
+    # the hand must be where its contacts are: no contact farther from the hand frame than the mode can reach
+    reach = max(float(np.linalg.norm(c.position)) for c in mode.contacts) + mode.aperture_range[1]
+    far = float(np.linalg.norm(g.contacts - g.pose.translation, axis=1).max())
+    if far > reach + 0.05:
+        return f"a contact lies {far:.3g} m from the hand frame; mode '{mode.name}' reaches {reach:.3f} m"
     return None
 
 

@@ -13,11 +13,22 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import EmptyMeshError, FaceIndexError, MeshShapeError, NonFiniteVertexError, TooManyFacesError
+from .errors import (
+    EmptyMeshError,
+    FaceIndexError,
+    MeshShapeError,
+    NonFiniteVertexError,
+    OutOfBoundsError,
+    TooManyFacesError,
+    TooManyVerticesError,
+)
 from .transforms import RigidTransform, cross3
 
 DEFAULT_MAX_FACES = 2_000_000
 DEGENERATE_AREA = 1e-14  # m^2; faces at or below this are masked out
+DEFAULT_MAX_VERTICES = 1_000_000
+DEFAULT_BOUND = 100.0  # m: no coordinate of a mesh (object frame) or an object position is farther out
+MIN_EXTENT = 1e-4  # m: a mesh smaller than this across is taken as given in the wrong units
 
 
 @dataclass(frozen=True, eq=False)
@@ -76,8 +87,10 @@ class TriangleMesh:
         return TriangleMesh(v, self.faces, self.dropped_degenerate)
 
 
-def mesh_from_arrays(vertices: object, faces: object, max_faces: int = DEFAULT_MAX_FACES) -> TriangleMesh:
-    """Validate raw arrays into a TriangleMesh; raise a MeshError subclass that names what is wrong."""
+def mesh_from_arrays(vertices: object, faces: object, max_faces: int = DEFAULT_MAX_FACES, *,
+                     max_vertices: int = DEFAULT_MAX_VERTICES, bound: float = DEFAULT_BOUND) -> TriangleMesh:
+    """Validate raw arrays into a TriangleMesh; raise a MeshError subclass (or OutOfBoundsError for finite but
+    absurd coordinates: beyond ``bound`` metres, or a mesh under 0.1 mm across) that names what is wrong."""
     try:
         v = np.asarray(vertices, dtype=np.float64)
     except (TypeError, ValueError) as exc:
@@ -102,6 +115,8 @@ def mesh_from_arrays(vertices: object, faces: object, max_faces: int = DEFAULT_M
     f = f_raw.astype(np.int64)
     if f.shape[0] > max_faces:
         raise TooManyFacesError(f"mesh has {f.shape[0]} faces, more than max_faces={max_faces}")
+    if v.shape[0] > max_vertices:
+        raise TooManyVerticesError(f"mesh has {v.shape[0]} vertices, more than max_vertices={max_vertices}")
     bad_v = ~np.all(np.isfinite(v), axis=1)
     if bad_v.any():
         first = int(np.flatnonzero(bad_v)[0])
@@ -116,6 +131,14 @@ def mesh_from_arrays(vertices: object, faces: object, max_faces: int = DEFAULT_M
             f"{int(bad_f.sum())} faces index vertices outside 0..{v.shape[0] - 1} "
             f"(first: face {first} = {f[first].tolist()})"
         )
+    used = v[np.unique(f)]
+    reach = float(np.abs(used).max())
+    if reach > bound:
+        raise OutOfBoundsError(f"vertex coordinates reach {reach:.3g} m, beyond workspace_bound_m={bound:g} "
+                               "(object frame, metres; wrong units?)")
+    extent = float((used.max(axis=0) - used.min(axis=0)).max())
+    if extent < MIN_EXTENT:
+        raise OutOfBoundsError(f"the mesh is {extent:.3g} m across, under {MIN_EXTENT * 1000:g} mm: not in metres?")
     tri = v[f]
     areas = 0.5 * np.linalg.norm(cross3(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
     repeated = (f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 0] == f[:, 2])
@@ -137,3 +160,21 @@ def load_mesh(path: str | Path, max_faces: int = DEFAULT_MAX_FACES, scale: float
         raise EmptyMeshError(f"mesh file not found: {p}")
     loaded = trimesh.load(str(p), force="mesh", process=False)
     return mesh_from_arrays(np.asarray(loaded.vertices) * scale, np.asarray(loaded.faces), max_faces)
+
+
+def outward(mesh: TriangleMesh) -> tuple[TriangleMesh, float]:
+    """A closed mesh wound inward everywhere (negative enclosed volume), flipped; and the volume it had (m^3,
+    negative when flipped). Open meshes (a table top, a bowl) are returned as they are: their winding cannot be
+    judged from a volume."""
+    f = mesh.faces
+    edges = np.sort(np.stack([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]], axis=1).reshape(-1, 2), axis=1)
+    _, counts = np.unique(edges, axis=0, return_counts=True)
+    if not np.all(counts == 2):
+        return mesh, 0.0
+    t = mesh.triangles - mesh.vertices[np.unique(f)].mean(axis=0)
+    volume = float(np.einsum("ij,ij->i", t[:, 0], cross3(t[:, 1], t[:, 2])).sum() / 6.0)
+    if volume >= 0.0:
+        return mesh, volume
+    flipped = np.ascontiguousarray(f[:, ::-1])
+    flipped.setflags(write=False)
+    return TriangleMesh(mesh.vertices, flipped, mesh.dropped_degenerate), volume

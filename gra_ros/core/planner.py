@@ -55,6 +55,10 @@ class GraspPlanner:
         BVH_CACHE.keep(live)
         return analyze(snapshot, effectors, params, previous=previous, cache=self.cache)
 
+    def cache_bytes(self) -> int:
+        """What the caches hold now (estimated), bytes."""
+        return self.cache.store.bytes + BVH_CACHE.bytes
+
     def limit_memory(self, megabytes: float) -> None:
         """Bound the caches to about ``megabytes`` in all (2/3 clustering and memos, 1/3 BVHs)."""
         total = int(megabytes * (1 << 20))
@@ -81,6 +85,10 @@ class GraspPlanner:
         try:
             result = analyze(snapshot, chosen, params, targets=[request.target_id], previous=previous,
                              cache=self.cache)
+            failed = result.failures.get(request.target_id)
+            if failed:
+                raise RequestError(f"'{request.target_id}' could not be analysed ({failed}); it is skipped until "
+                                   "its mesh or pose changes")
             return select_end_effector(
                 snapshot, result, request.target_id, chosen, n_samples=request.n_samples, theta=request.theta,
                 candidates=request.candidates, seed=request.seed, checker=self.checker(snapshot),
@@ -89,6 +97,8 @@ class GraspPlanner:
             raise
         except GraError as exc:
             raise RequestError(f"request rejected: {exc}") from exc
+        except Exception as exc:  # a numeric failure on this target: an answer, never a dead node
+            raise RequestError(f"request failed on '{request.target_id}': {type(exc).__name__}: {exc}") from exc
 
     @staticmethod
     def _chosen(snapshot: SceneSnapshot, effectors: Sequence[EndEffector],

@@ -31,6 +31,9 @@ def quaternion_to_matrix(q: Sequence[float]) -> np.ndarray:
     qa = np.asarray(q, dtype=np.float64)
     if qa.shape != (4,) or not np.all(np.isfinite(qa)):
         raise PoseError(f"quaternion must be 4 finite numbers (x, y, z, w), got {list(np.ravel(qa))}")
+    scale = float(np.abs(qa).max())
+    if scale >= 1e100:  # its norm would overflow: normalise the scaled-down quaternion instead
+        qa = qa / scale
     norm = float(np.linalg.norm(qa))
     if norm < 1e-9:
         raise PoseError("quaternion has zero length; use (0, 0, 0, 1) for no rotation")

@@ -1,0 +1,196 @@
+"""gra_node under hostile input and load (a real process over DDS on loopback, bounded loops): finite but absurd
+geometry, broken parameter files, a tracker that must not lose an update, a long request that must not stall
+intake, a latched burst that must not be published half, and rejections that are named and rate-limited."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+from geometry_msgs.msg import Point
+from node_harness import GraHarness, box_mesh, pose, table_and_boxes, vertices_of
+from test_node_cli import _call, _set
+
+from gra_ros_interfaces.msg import Grasp
+
+pytestmark = pytest.mark.ros
+
+
+def _scaled(mesh, factor: float):
+    for p in mesh.vertices:
+        p.x, p.y, p.z = p.x * factor, p.y * factor, p.z * factor
+    return mesh
+
+
+@pytest.fixture
+def gra(tmp_path, ros_domain):
+    h = GraHarness(tmp_path, {"max_faces": 50000})
+    yield h
+    assert h.close() == 0, h.log()[-3000:]
+
+
+def test_absurd_finite_geometry_is_refused_and_the_node_keeps_serving(gra: GraHarness) -> None:
+    table_and_boxes(gra, {"a": (0.0, 0.0)})
+    before = gra.wait_version_covering({"table", "a"})
+    cases = [("huge160", _scaled(box_mesh([0.06, 0.06, 0.1]), 1e160), pose(0.3, 0, 0.05), "beyond workspace_bound_m"),
+             ("huge200", _scaled(box_mesh([0.06, 0.06, 0.1]), 1e200), pose(0.3, 0, 0.05), "beyond workspace_bound_m"),
+             ("huge100", _scaled(box_mesh([0.06, 0.06, 0.1]), 1e100), pose(0.3, 0, 0.05), "beyond workspace_bound_m"),
+             ("far", box_mesh([0.06, 0.06, 0.1]), pose(1e200, 0, 0.05), "position 1e+200 m from the origin"),
+             ("tera", _scaled(box_mesh([0.06, 0.06, 0.1]), 1e13), pose(0.3, 0, 0.05), "beyond workspace_bound_m"),
+             ("tiny", _scaled(box_mesh([0.06, 0.06, 0.1]), 1e-9), pose(0.3, 0, 0.05), "not in metres")]
+    for oid, mesh, p, words in cases:
+        gra.add(oid, mesh, p)
+        gra.wait_for(lambda o=oid, w=words: any(f"'{o}'" in e and w in e for e in gra.errors), 10, f"{oid} refused")
+    gra.move({"a": pose(1e200, 0.0, 0.05)})
+    gra.wait_for(lambda: any("pose of 'a'" in e and "workspace_bound_m" in e for e in gra.errors), 10, "far pose")
+    resp = gra.call(target_id="a")  # segfaulted or raised before: the scene is the last good one
+    assert resp.success and resp.selected_end_effector, resp.message
+    assert set(gra.latest_surfaces().object_ids) == {"table", "a"}
+    assert gra.latest_surfaces().scene_version == before.scene_version
+
+
+def test_broken_end_effector_file_at_run_time_is_refused(gra: GraHarness, tmp_path) -> None:
+    bad = tmp_path / "latin1.yaml"
+    bad.write_bytes("name: pince_\xe0_doigts\n".encode("latin-1"))  # not UTF-8: crashed the node before
+    result = _set(gra, "end_effector_files", [str(bad)])
+    assert not result.successful and "UnicodeDecodeError" in result.reason, result.reason
+    table_and_boxes(gra, {"a": (0.0, 0.0)})
+    gra.wait_version_covering({"table", "a"})
+    assert gra.call(target_id="a").success
+
+
+def test_no_pose_update_is_lost_behind_a_tracker_and_a_service_call(gra: GraHarness) -> None:
+    table_and_boxes(gra, {"a": (0.0, 0.0), "b": (0.3, 0.0)})
+    gra.wait_version_covering({"table", "a", "b"})
+    for trial in range(4):
+        stop = threading.Event()
+
+        def tracker(stop: threading.Event = stop) -> None:  # 100 Hz, one object per message
+            i = 0
+            while not stop.is_set() and i < 400:
+                gra.move({"a": pose(0.002 * (i % 20), 0.0, 0.05)})
+                i += 1
+                time.sleep(0.01)
+
+        thread = threading.Thread(target=tracker)
+        thread.start()
+        call = threading.Thread(target=lambda: gra.call(target_id="a", n_samples=400))
+        call.start()
+        time.sleep(0.05)
+        y = 0.1 + 0.05 * trial
+        gra.move({"b": pose(0.3, y, 0.05)})  # b's only update, in the middle of the stream and the call
+        call.join(60)
+        stop.set()
+        thread.join(10)
+        gra.wait_for(lambda yy=y: abs(vertices_of(gra.surfaces[-1], "b")[:, 1].mean() - yy) < 0.01, 10,
+                     f"b's update in trial {trial}")
+
+
+def test_a_long_request_does_not_stall_intake_or_parameters(gra: GraHarness) -> None:
+    from rcl_interfaces.srv import GetParameters
+
+    table_and_boxes(gra, {"a": (0.0, 0.0), "b": (0.3, 0.0)})
+    gra.wait_version_covering({"table", "a", "b"})
+    generated = gra.call(target_id="a", end_effectors=["parallel_gripper"], max_grasps=20).grasps
+    db = []
+    for g in generated:  # object frame (box at z = 0.05)
+        g.pose.position.z -= 0.05
+        for c in g.contacts:
+            c.z -= 0.05
+        db.append(g)
+    big = (db * (15000 // len(db) + 1))[:15000]
+    done = threading.Event()
+    answers = []
+    threading.Thread(target=lambda: (answers.append(gra.call(target_id="a", candidate_grasps=big, timeout=120)),
+                                     done.set())).start()
+    time.sleep(1.0)  # the request is being answered now
+    latencies = []
+    while not done.is_set() and len(latencies) < 20:
+        t0 = time.monotonic()
+        _call(gra, GetParameters, "/gra/get_parameters", GetParameters.Request(names=["theta_deg"]))
+        latencies.append(time.monotonic() - t0)
+        time.sleep(0.05)
+    assert latencies, "the request finished before it could be measured"
+    moved_at = time.monotonic()
+    gra.move({"b": pose(0.3, 0.2, 0.05)})
+    gra.wait_for(lambda: abs(vertices_of(gra.surfaces[-1], "b")[:, 1].mean() - 0.2) < 0.01, 30, "b moved")
+    pose_latency = time.monotonic() - moved_at
+    assert done.wait(120) and answers[0].success, answers
+    assert max(latencies) <= 0.1, latencies
+    assert pose_latency < 2.0, pose_latency  # analysed while the request still runs (it ran 1-3 s here)
+    too_many = gra.call(target_id="a", candidate_grasps=(db * 2001)[:20001])
+    assert not too_many.success and "max_candidate_grasps=20000" in too_many.message, too_many.message
+
+
+def test_candidates_named_and_far_hands_refused(gra: GraHarness) -> None:
+    table_and_boxes(gra, {"a": (0.0, 0.0)})
+    gra.wait_version_covering({"table", "a"})
+    good = Grasp(end_effector="parallel_gripper", grasp_mode="fingertip", pose=pose(0.0, 0.0, 0.05), aperture=0.06)
+    good.contacts = [Point(x=0.0, y=-0.03, z=0.05), Point(x=0.0, y=0.03, z=0.05)]
+    nan = Grasp(end_effector="parallel_gripper", grasp_mode="fingertip", pose=pose(float("nan"), 0.0, 0.0),
+                aperture=0.06, contacts=good.contacts)
+    zero = Grasp(end_effector="parallel_gripper", grasp_mode="fingertip", pose=pose(q=(0.0, 0.0, 0.0, 0.0)),
+                 aperture=0.06, contacts=good.contacts)
+    far = Grasp(end_effector="parallel_gripper", grasp_mode="fingertip", pose=pose(1e12, 0.0, 0.0), aperture=0.06,
+                contacts=good.contacts)
+    for bad, words in [(nan, "candidate_grasps[1]"), (zero, "candidate_grasps[1]"), (far, "from the hand frame")]:
+        resp = gra.call(target_id="a", end_effectors=["parallel_gripper"], candidate_grasps=[good, bad])
+        assert not resp.success and words in resp.message, resp.message
+
+
+def test_inward_mesh_is_flipped_and_said_so_and_unknown_ids_are_rate_limited(gra: GraHarness) -> None:
+    table_and_boxes(gra, {"a": (0.0, 0.0)})
+    gra.wait_version_covering({"table", "a"})
+    inward = box_mesh([0.06, 0.06, 0.1])
+    for t in inward.triangles:
+        t.vertex_indices = [t.vertex_indices[0], t.vertex_indices[2], t.vertex_indices[1]]
+    gra.add("inward", inward, pose(0.3, 0.0, 0.05))
+    msg = gra.wait_version_covering({"table", "a", "inward"})
+    assert any("'inward'" in e and "wound inward" in e for e in gra.errors), gra.errors
+    assert {s.object_id for s in msg.surfaces} >= {"inward"}  # flipped: it has graspable surfaces
+    before = len(gra.errors)
+    for i in range(2000):
+        gra.remove(f"ghost{i}")
+    time.sleep(2.5)
+    lines = gra.errors[before:]
+    assert 0 < len(lines) <= 100 and any("more rejected inputs not listed" in e for e in lines), len(lines)
+
+
+def test_a_latched_burst_is_published_whole_at_start(tmp_path, ros_domain) -> None:
+    """The first /gra/surfaces covers the whole scene a late node receives (it was the table alone before)."""
+    import subprocess
+
+    from conftest import INSTALL, REPO
+
+    scene = tmp_path / "ycb.yaml"  # 16k-face scans: large messages, arriving well after the small table
+    scene.write_text(
+        "frame_id: world\nobjects:\n"
+        "  - {id: table, primitive: {box: [1.0, 1.0, 0.05]}, obstacle: true, pose: {position: [0, 0, -0.025]}}\n"
+        + "".join(f"  - {{id: {n}, mesh: {REPO}/data/meshes/{f}, pose: {{position: [{x}, 0.0, 0.0]}}}}\n"
+                  for n, f, x in [("cracker", "ycb_003_cracker_box.obj", -0.3),
+                                  ("gelatin", "ycb_009_gelatin_box.obj", 0.3)]))
+    publisher = subprocess.Popen([str(INSTALL / "gra_ros" / "lib" / "gra_ros" / "scene_publisher"), str(scene),
+                                  "--rate", "0.2"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        time.sleep(2.0)  # the latched objects are waiting before the node starts
+        h = GraHarness(tmp_path)
+        try:
+            h.wait_for(lambda: bool(h.surfaces), 90, "the first analysis")
+            first = h.surfaces[0]
+            assert set(first.object_ids) == {"table", "cracker", "gelatin"}, first.object_ids
+        finally:
+            assert h.close() == 0
+    finally:
+        publisher.terminate()
+        publisher.wait(10)
+
+
+def test_expiry_follows_pending_pose_timeout_set_at_run_time(gra: GraHarness) -> None:
+    assert _set(gra, "pending_pose_timeout_s", 1.0).successful
+    gra.move({"ghost": pose(0.1, 0.0, 0.05)})
+    took = gra.wait_for(lambda: any("pose for 'ghost' dropped" in e for e in gra.errors), 5, "the expiry")
+    assert took < 2.0 and "within 1 s" in next(e for e in gra.errors if "'ghost'" in e)
+    gra.add("ghost", box_mesh([0.06, 0.06, 0.1]))  # its mesh after the expiry: not placed at the stale pose
+    time.sleep(1.0)
+    assert not gra.surfaces or "ghost" not in gra.latest_surfaces().object_ids
