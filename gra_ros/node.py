@@ -8,7 +8,6 @@ publishes ``~/graspable_surfaces`` (MarkerArray), ``~/surfaces`` (GraspableSurfa
 
 from __future__ import annotations
 
-import gc
 import math
 import sys
 import time
@@ -20,8 +19,7 @@ from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from std_msgs.msg import Header, String
-from visualization_msgs.msg import MarkerArray
+from std_msgs.msg import String
 
 from . import qos, runtime
 from .conversions import fill_response, selection_request
@@ -32,13 +30,13 @@ from .core.proximity import compile_kernels
 from .diagnostics import Health
 from .intake import ErrorThrottle, Intake, IntakeLimits, Outcome, message_key
 from .params import SPECS, Settings, coerce_changes, integers_as_doubles, load_scene_file, start_overrides
-from .publishing import OutputBuilder
+from .publishing import OutputPublisher
 from .scene_model import SceneModel
 from .service_host import ServiceHost
 from .worker import AnalysisWorker, RunLog
 
 try:
-    from gra_ros_interfaces.msg import GraspableSurfaceArray, ObjectMesh, ObjectPoses
+    from gra_ros_interfaces.msg import ObjectMesh, ObjectPoses
     from gra_ros_interfaces.srv import SelectEndEffector
 except ImportError:  # pragma: no cover - exercised only on a broken install
     sys.stderr.write("gra_node: the gra_ros_interfaces package is not built or not sourced. Build both packages, "
@@ -70,7 +68,6 @@ class GraNode(Node):
         self._throttle = ErrorThrottle()
         self._planner = GraspPlanner()
         self._planner.limit_memory(s["cache_mb"])
-        self._outputs = OutputBuilder()
         self._latest: AnalysisResult | None = None  # immutable; replaced whole by the worker
         self._previous: AnalysisResult | None = None  # worker thread only
         self._failed: set[tuple] = set()  # (object id, state) whose failure was reported (worker thread only)
@@ -83,8 +80,7 @@ class GraNode(Node):
         self._health = Health(f"gra_ros: {self.get_fully_qualified_name()}")
         self._diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", qos.INPUT_ERRORS)
         self._input_errors = self.create_publisher(String, "~/input_errors", qos.INPUT_ERRORS)
-        self._markers_pub = self.create_publisher(MarkerArray, "~/graspable_surfaces", qos.OUTPUT_LATCHED)
-        self._surfaces_pub = self.create_publisher(GraspableSurfaceArray, "~/surfaces", qos.OUTPUT_LATCHED)
+        self._outputs = OutputPublisher(self, lambda: self._worker.superseded)
         inputs = MutuallyExclusiveCallbackGroup()
         # a publisher that matches brings its latched objects as a burst: analyse them together, not piecemeal
         matched = SubscriptionEventCallbacks(matched=lambda info: info.current_count_change > 0
@@ -100,10 +96,8 @@ class GraNode(Node):
             self.get_clock().now().to_msg(), self._planner.cache_bytes() / 2**20)), callback_group=inputs)
 
         if s["scene_file"]:
-            snap = load_scene_file(s["scene_file"], s["frame_id"], s["max_faces"])
-            for o in snap.objects.values():
-                self._scene.add(o.id, o.mesh, o.is_obstacle, o.pose)
-            self.get_logger().info(f"loaded scene file {s['scene_file']}: {len(snap.objects)} objects")
+            count = self._scene.load(load_scene_file(s["scene_file"], s["frame_id"], s["max_faces"]))
+            self.get_logger().info(f"loaded scene file {s['scene_file']}: {count} objects")
             self._worker.request()
         self._worker.start()
         self._requests.start()
@@ -177,7 +171,7 @@ class GraNode(Node):
         self._report_failures(result)
         self._health.analysed(snapshot.version, len(snapshot.objects), result.timings["total"],
                               len(result.failures))
-        self._publish(result, settings["marker_simplify_m"])
+        self._outputs.publish(result, settings["marker_simplify_m"])
         self._planner.checker(snapshot)  # BVHs and the broad phase of this scene, built here, not in a call
         compile_kernels()  # database pruning's kernel (once): here, not in the first service call
         counts = {e: len(result.subsurfaces(e)) for e in result.end_effectors}
@@ -193,24 +187,6 @@ class GraNode(Node):
             self.get_logger().error(reason)
             self._input_errors.publish(String(data=reason))
         self._failed = failed
-
-    def _publish(self, result: AnalysisResult, simplify: float) -> None:
-        header = Header(frame_id=result.frame_id)
-        header.stamp = self.get_clock().now().to_msg()
-        for name, build, pub in (("markers", self._outputs.markers, self._markers_pub),
-                                 ("surfaces", self._outputs.surfaces, self._surfaces_pub)):
-            if name == "surfaces" and self._worker.superseded:
-                return  # a newer scene is waiting and its analysis publishes both: skip the large message
-            out = build(result, header, simplify)
-            if out.warning:
-                self.get_logger().warning(out.warning)
-            pub.publish(out.data)
-        if not gc.isenabled() or gc.get_freeze_count():
-            return
-        # what exists after the first full publish (modules, numba, the start-up scene's caches) lives as long as
-        # the node: keep the garbage collector from traversing it again on every full collection
-        gc.collect()
-        gc.freeze()
 
     # ---------------------------------------------------------------- service
     def _on_select(self, request: SelectEndEffector.Request, response: SelectEndEffector.Response):

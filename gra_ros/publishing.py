@@ -9,10 +9,12 @@ rclpy's serialiser. Runs on the analysis thread only; no DDS here, so it is test
 
 from __future__ import annotations
 
+import gc
 from dataclasses import dataclass
+from typing import Callable
 
 from std_msgs.msg import Header
-from visualization_msgs.msg import Marker
+from visualization_msgs.msg import Marker, MarkerArray
 
 from gra_ros_interfaces.msg import GraspableSurfaceArray
 
@@ -22,6 +24,7 @@ from .core.analysis import AnalysisResult
 from .core.surfaces import GraspableSubsurface
 from .core.transforms import RigidTransform
 from .markers import result_to_markers, subsurface_marker
+from .qos import OUTPUT_LATCHED
 
 
 @dataclass(eq=False)
@@ -116,3 +119,30 @@ class OutputBuilder:
             for e in elements:
                 e.release()
         return Serialised(data=data, warning=warning)
+
+
+class OutputPublisher:
+    """The node's two latched outputs: ``~/graspable_surfaces`` first (what people watch), then ``~/surfaces``
+    unless a newer analysis is already waiting (``superseded()``: it publishes both again)."""
+
+    def __init__(self, node, superseded: Callable[[], bool]) -> None:
+        self._node, self._superseded = node, superseded
+        self._builder = OutputBuilder()
+        self._markers = node.create_publisher(MarkerArray, "~/graspable_surfaces", OUTPUT_LATCHED)
+        self._surfaces = node.create_publisher(GraspableSurfaceArray, "~/surfaces", OUTPUT_LATCHED)
+
+    def publish(self, result: AnalysisResult, simplify: float) -> None:
+        header = Header(frame_id=result.frame_id)
+        header.stamp = self._node.get_clock().now().to_msg()
+        for build, pub in ((self._builder.markers, self._markers), (self._builder.surfaces, self._surfaces)):
+            if build == self._builder.surfaces and self._superseded():
+                return
+            out = build(result, header, simplify)
+            if out.warning:
+                self._node.get_logger().warning(out.warning)
+            pub.publish(out.data)
+        if gc.isenabled() and not gc.get_freeze_count():
+            # what exists after the first full publish (modules, numba, the start-up scene's caches) lives as long
+            # as the node: keep the garbage collector from traversing it again on every full collection
+            gc.collect()
+            gc.freeze()

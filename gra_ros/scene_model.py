@@ -77,6 +77,12 @@ class SceneModel:
             self._version += 1
             return "replaced" if old else "added"
 
+    def load(self, scene: SceneSnapshot) -> int:
+        """Add every object of a scene (a scene file); returns how many."""
+        for o in scene.objects.values():
+            self.add(o.id, o.mesh, o.is_obstacle, o.pose)
+        return len(scene.objects)
+
     def remove(self, oid: str) -> bool:
         with self._lock:
             self._pending.pop(oid, None)

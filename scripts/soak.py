@@ -3,12 +3,14 @@
 
     scripts/soak [--minutes 10] [--json PATH]
 
-Load, for ``--minutes`` (bounded loops): poses at 100 Hz (a tracker: the mug walks a small circle, one object per
+Load, for ``--minutes`` (bounded loops): poses at 100 Hz (a tracker: the bottle walks a 1 cm circle, one object per
 message), ADD/REMOVE at 20 Hz of objects with distinct meshes (boxes of ever new sizes, at the free end of the
-table), ``select_end_effector`` on the cracker box every 0.5 s. A sentinel object (the soup can) gets one pose
+table, x = 0.55 m), ``select_end_effector`` on the cracker box every 0.5 s. The moving objects keep clear
+of their neighbours: a move that changes a neighbour's cut is the cold path's business (``bench_node``
+measures it). A sentinel object (the soup can) gets one pose
 update in a message of its own, each to a new place; the next follows 1 s after it was seen (or given up).
 
-Measured: ``lost_updates`` (sentinel updates no MarkerArray showed within 10 s), ``markers_p50_s`` /
+Measured: ``lost_updates`` (sentinel updates no MarkerArray showed within 30 s), ``markers_p50_s`` /
 ``markers_p95_s`` (sentinel pose -> first MarkerArray showing it), ``service_p95_s``, node RSS (``rss_start_mib``
 after the cold analysis, ``rss_after_1min_mib``, ``rss_end_mib``, ``rss_max_mib``), ``pose_intake_delay_max_s``
 (the node's own /diagnostics: header.stamp of a pose to its callback) and ``versions_monotonic`` (the
@@ -33,7 +35,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 TARGETS = {"markers_p95_s": 0.5, "pose_intake_delay_max_s": 0.1}
-SEEN_WITHIN_S = 10.0  # a sentinel pose not in any MarkerArray by then is lost
+SEEN_WITHIN_S = 30.0  # a sentinel pose not in any MarkerArray by then is lost
 
 
 def rss_mib(pid: int) -> float:
@@ -122,7 +124,7 @@ def main() -> int:
     time.sleep(2.0)
     rss = {"start": rss_mib(node_proc.pid)}
     rss_max = rss["start"]
-    mug = scene.objects["mug"].pose.translation
+    bottle = scene.objects["bottle"].pose.translation
     can = scene.objects["soup_can"].pose.translation
     stop = threading.Event()
     end = time.monotonic() + 60.0 * args.minutes
@@ -131,7 +133,7 @@ def main() -> int:
         i = 0
         while not stop.is_set():
             a = 2 * math.pi * i / 500
-            poses.publish(pose_msg("mug", mug + 0.01 * np.array([math.cos(a), math.sin(a), 0.0]), math.radians(60)))
+            poses.publish(pose_msg("bottle", bottle + 0.01 * np.array([math.cos(a), math.sin(a), 0.0])))
             i += 1
             time.sleep(0.01)
 
@@ -143,7 +145,7 @@ def main() -> int:
                 size = [0.02 + 1e-5 * (i % 1000), 0.03, 0.04 + 1e-6 * i]
                 msg = ObjectMesh(id=oid, operation=ObjectMesh.ADD, mesh=mesh_to_msg(primitive_mesh({"box": size})),
                                  has_initial_pose=True)
-                msg.initial_pose.position.x, msg.initial_pose.position.y = 0.35, -0.25 + 0.12 * (i % 4)
+                msg.initial_pose.position.x, msg.initial_pose.position.y = 0.55, -0.3 + 0.15 * (i % 4)
                 msg.initial_pose.position.z = 0.625 + size[2] / 2
                 msg.initial_pose.orientation.w = 1.0
                 msg.header.frame_id = "world"

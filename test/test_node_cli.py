@@ -225,3 +225,25 @@ def test_parameter_changes_reanalyse_only_when_the_output_changes(tmp_path, ros_
         assert len(info) <= 3, info
     finally:
         assert h.close() == 0
+
+
+def test_render_markers_draws_scene_file_meshes_and_latched_objects(tmp_path, ros_domain) -> None:
+    scene = tmp_path / "two_boxes.yaml"
+    scene.write_text(TWO_BOXES)
+    h = GraHarness(tmp_path, {"scene_file": str(scene)})
+    try:
+        h.wait_version_covering({"table", "box"})
+        out = subprocess.run([str(LIB / "render_markers"), "--output", str(tmp_path / "a.png"), "--timeout", "30"],
+                             capture_output=True, text=True, timeout=60, env=_env())
+        assert out.returncode == 0 and "on 1 objects" in out.stdout, out.stdout + out.stderr  # drew no mesh before
+        # objects published latched: one with an initial pose, one removed again (a latched REMOVE crashed it)
+        h.add("posed", box_mesh([0.06, 0.06, 0.1]), pose(0.3, 0.0, 0.05))
+        h.add("gone", box_mesh([0.06, 0.06, 0.1]), pose(-0.3, 0.0, 0.05))
+        h.remove("gone")
+        h.wait_version_covering({"table", "box", "posed"})
+        out = subprocess.run([str(LIB / "render_markers"), "--output", str(tmp_path / "b.png"), "--timeout", "30"],
+                             capture_output=True, text=True, timeout=60, env=_env())
+        assert out.returncode == 0 and "on 2 objects" in out.stdout, out.stdout + out.stderr
+        assert (tmp_path / "b.png").stat().st_size > 10000
+    finally:
+        assert h.close() == 0

@@ -49,7 +49,7 @@ class ClusteringParameters:
     smoothing_angle: float = np.deg2rad(20.0)  # only neighbours this close in normal are averaged (edges stay)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _grow_surfaces(faces, normals, vf_ptr, vf_idx, seeds, labels, cos_eps, first_label):  # pragma: no cover - jit
     """Seeded BFS over shared vertices; labels[f] == -1 marks triangles still to be clustered."""
     queue = np.empty(faces.shape[0], dtype=np.int64)

@@ -12,7 +12,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def _closest_sq(px: float, py: float, pz: float, tri: np.ndarray) -> float:
     """Squared distance from a point to one triangle (3, 3)."""
     ax, ay, az = tri[0, 0], tri[0, 1], tri[0, 2]
@@ -55,7 +55,7 @@ def _closest_sq(px: float, py: float, pz: float, tri: np.ndarray) -> float:
     return (px - qx) ** 2 + (py - qy) ** 2 + (pz - qz) ** 2
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def _nearest(points: np.ndarray, tris: np.ndarray, centroids: np.ndarray, radii: np.ndarray,
              cap: float) -> np.ndarray:
     out = np.full(points.shape[0], np.inf)
@@ -77,7 +77,7 @@ def _nearest(points: np.ndarray, tris: np.ndarray, centroids: np.ndarray, radii:
     return out
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def _ray_hits(origin: np.ndarray, directions: np.ndarray, v0: np.ndarray, e1: np.ndarray, e2: np.ndarray
               ) -> tuple[np.ndarray, np.ndarray]:
     """Moller-Trumbore: per direction the nearest hit distance (inf: none) and the first triangle at it."""

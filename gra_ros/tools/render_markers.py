@@ -29,8 +29,10 @@ from ..core.scene_files import load_scene
 from ..params import share_dir
 
 
-def render(markers: MarkerArray, objects: dict[str, tuple[np.ndarray, bool]], output: str, title: str = "") -> int:
-    """Draw the objects ((F, 3, 3) scene-frame triangles, obstacles skipped) grey and the markers in colour."""
+def render(markers: MarkerArray, objects: dict[str, tuple[np.ndarray, bool]], output: str,
+           title: str = "") -> tuple[int, int]:
+    """Draw the objects ((F, 3, 3) scene-frame triangles, obstacles skipped) grey and the markers in colour;
+    returns (subsurfaces drawn, objects drawn)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -40,9 +42,11 @@ def render(markers: MarkerArray, objects: dict[str, tuple[np.ndarray, bool]], ou
     fig = plt.figure(figsize=(10, 8), dpi=110)
     ax = fig.add_subplot(111, projection="3d")
     everything = []
+    drawn = 0
     for tris, is_obstacle in objects.values():
         if is_obstacle or not len(tris):
             continue
+        drawn += 1
         ax.add_collection3d(Poly3DCollection(tris, facecolor=(0.75, 0.75, 0.75, 0.25), edgecolor="none"))
         everything.append(tris.reshape(-1, 3))
     count = 0
@@ -69,7 +73,10 @@ def render(markers: MarkerArray, objects: dict[str, tuple[np.ndarray, bool]], ou
     fig.tight_layout()
     fig.savefig(output)
     plt.close(fig)
-    return count
+    return count, drawn
+
+
+QUIET_S = 0.5  # no ObjectMesh for this long: the latched history has arrived
 
 
 class SceneMeshes:
@@ -79,8 +86,10 @@ class SceneMeshes:
     def __init__(self) -> None:
         self.meshes: dict[str, tuple[np.ndarray, np.ndarray, bool]] = {}  # id -> (vertices, faces, is_obstacle)
         self.poses: dict = {}
+        self.last_message = time.monotonic()
 
     def on_object(self, msg: ObjectMesh) -> None:
+        self.last_message = time.monotonic()
         if msg.operation == ObjectMesh.REMOVE:
             self.meshes.pop(msg.id, None)
             self.poses.pop(msg.id, None)
@@ -115,7 +124,7 @@ def marked_objects(markers: MarkerArray) -> set[str]:
     return {m.text.split(" ")[0] for m in markers.markers if m.action == Marker.ADD and m.text}
 
 
-def node_scene_file(node, gra: str, timeout: float) -> str:
+def node_scene_file(node, executor, gra: str, timeout: float) -> str:
     """The live node's scene_file parameter ('' when it has none or does not answer)."""
     from rcl_interfaces.srv import GetParameters
 
@@ -123,7 +132,7 @@ def node_scene_file(node, gra: str, timeout: float) -> str:
     if not client.wait_for_service(timeout_sec=timeout):
         return ""
     future = client.call_async(GetParameters.Request(names=["scene_file"]))
-    rclpy.spin_until_future_complete(node, future, timeout_sec=timeout)
+    executor.spin_until_future_complete(future, timeout_sec=timeout)
     values = future.result().values if future.result() else []
     return values[0].string_value if values else ""
 
@@ -148,13 +157,14 @@ def main(argv: list[str] | None = None) -> int:
     try:
         runtime.spin(executor, stop, until=lambda: time.monotonic() > end or bool(got and len(got[-1].markers) > 1))
         if got:
-            scene_file = node_scene_file(node, args.node, 5.0)
+            scene_file = node_scene_file(node, executor, args.node, 5.0)
             if scene_file:
                 path = Path(scene_file)
                 scene.add_scene(load_scene(path if path.is_file() else share_dir() / scene_file))
-            # the meshes of the marked objects may still be arriving (large latched messages): wait for them
-            runtime.spin(executor, stop, until=lambda: time.monotonic() > end
-                         or marked_objects(got[-1]) <= set(scene.posed()))
+            # the latched objects may still be arriving (large messages, REMOVEs after ADDs): wait until every
+            # marked object has a mesh and the objects have been quiet for a moment
+            runtime.spin(executor, stop, until=lambda: time.monotonic() > end or (
+                marked_objects(got[-1]) <= set(scene.posed()) and time.monotonic() - scene.last_message > QUIET_S))
     except GraError as exc:
         return runtime.fail("render_markers", f"scene_file: {exc}", 1)
     finally:
@@ -167,8 +177,8 @@ def main(argv: list[str] | None = None) -> int:
     missing = sorted(marked_objects(got[-1]) - set(scene.posed()))
     if missing:
         sys.stderr.write(f"render_markers: no mesh or pose for {missing}: drawn without them\n")
-    n = render(got[-1], scene.posed(), args.output)
-    print(f"wrote {args.output} ({n} subsurfaces)")
+    n, drawn = render(got[-1], scene.posed(), args.output)
+    print(f"wrote {args.output} ({n} subsurfaces on {drawn} objects)")
     return 0
 
 
