@@ -513,7 +513,8 @@ def malformation(g: Grasp, mode: GraspMode) -> str | None:
 
     # the hand must be where its contacts are: no contact farther from the hand frame than the mode can reach
     reach = max(float(np.linalg.norm(c.position)) for c in mode.contacts) + mode.aperture_range[1]
-    far = float(np.linalg.norm(g.contacts - g.pose.translation, axis=1).max())
+    with np.errstate(over="ignore", invalid="ignore"):  # 1e308-sized numbers: inf, refused below
+        far = float(np.linalg.norm(g.contacts - g.pose.translation, axis=1).max())
     if far > reach + 0.05:
         return f"a contact lies {far:.3g} m from the hand frame; mode '{mode.name}' reaches {reach:.3f} m"
     return None
