@@ -16,7 +16,6 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.event_handler import SubscriptionEventCallbacks
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from std_msgs.msg import String
@@ -221,30 +220,7 @@ def main(args: list[str] | None = None) -> int:
     # The analysis thread makes thousands of short shapely/numpy calls that release the GIL; when another thread
     # holds it, each re-acquisition can wait up to the switch interval (5 ms by default). A shorter one bounds it.
     sys.setswitchinterval(0.0005)
-    stop = runtime.init(args)
-    node = None
-    try:
-        node = GraNode()
-    except GraError as exc:  # a bad parameter or scene file: one line, no traceback
-        runtime.shutdown(node)
-        return runtime.fail("gra_node", f"not started: {exc}")
-    # one thread: the callbacks are short (the analysis has its own thread); rclpy's MultiThreadedExecutor
-    # spun hot under a 100 Hz pose stream and slowed the analysis thread 5-10x through the GIL
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
-    try:
-        runtime.spin(executor, stop)
-    finally:
-        finished = node.stop(0.5)
-        if not finished:
-            node.get_logger().info("stopping while an analysis runs: it is abandoned")
-        executor.shutdown(timeout_sec=1.0)
-        runtime.shutdown(node)
-    if not finished:
-        # the analysis thread is inside numpy / GEOS / FCL code: interpreter finalisation under it can crash, and
-        # nothing it holds needs saving (outputs are published, the scene is in the inputs): leave now, rc 0
-        runtime.exit_now(0)
-    return 0
+    return runtime.run_node("gra_node", GraNode, args)
 
 
 if __name__ == "__main__":

@@ -75,3 +75,35 @@ def exit_now(code: int) -> None:
         with contextlib.suppress(OSError, ValueError):
             stream.flush()
     os._exit(code)
+
+
+def run_node(program: str, factory: Callable, args: list[str] | None) -> int:
+    """A node's whole life: ROS up, the node built (a GraError there, e.g. a bad parameter or scene file, is one
+    line and exit 2), spun on one thread until a signal, stopped and destroyed; exit 0. A node whose ``stop()``
+    says a worker is still inside native code leaves without interpreter finalisation (which could crash under it;
+    nothing it holds needs saving)."""
+    from rclpy.executors import SingleThreadedExecutor
+
+    from .core.errors import GraError
+
+    stop = init(args)
+    try:
+        node = factory()
+    except GraError as exc:
+        shutdown()
+        return fail(program, f"not started: {exc}")
+    # one thread: the callbacks are short (work has threads of its own); rclpy's MultiThreadedExecutor spun hot
+    # under a 100 Hz pose stream and slowed the analysis thread 5-10x through the GIL
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    try:
+        spin(executor, stop)
+    finally:
+        finished = node.stop(0.5)
+        if not finished:
+            node.get_logger().info("stopping while an analysis runs: it is abandoned")
+        executor.shutdown(timeout_sec=1.0)
+        shutdown(node)
+    if not finished:
+        exit_now(0)
+    return 0
