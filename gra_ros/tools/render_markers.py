@@ -3,7 +3,8 @@
     ros2 run gra_ros render_markers --output surfaces.png [--topic /gra/graspable_surfaces] [--node /gra]
                                    [--timeout 60]
 
-The object meshes come from ``objects`` (latched) and, when the node loaded a ``scene_file`` itself, from that file.
+The object meshes come from ``objects`` (latched) and, when the node loaded a ``scene_file`` itself, from that file;
+the objects drawn are those of the node's latest analysis (``<node>/surfaces``'s object_ids).
 """
 
 from __future__ import annotations
@@ -17,9 +18,10 @@ from pathlib import Path
 import numpy as np
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.serialization import deserialize_message
 from visualization_msgs.msg import Marker, MarkerArray
 
-from gra_ros_interfaces.msg import ObjectMesh, ObjectPoses
+from gra_ros_interfaces.msg import GraspableSurfaceArray, ObjectMesh, ObjectPoses
 
 from .. import qos, runtime
 from ..conversions import pose_from_msg
@@ -76,9 +78,6 @@ def render(markers: MarkerArray, objects: dict[str, tuple[np.ndarray, bool]], ou
     return count, drawn
 
 
-QUIET_S = 0.5  # no ObjectMesh for this long: the latched history has arrived
-
-
 class SceneMeshes:
     """The object meshes to draw, in the scene frame: from ``objects`` (ADD with or without an initial pose,
     REMOVE), posed by ``object_poses``, and from the node's ``scene_file`` when it loaded one itself."""
@@ -86,10 +85,8 @@ class SceneMeshes:
     def __init__(self) -> None:
         self.meshes: dict[str, tuple[np.ndarray, np.ndarray, bool]] = {}  # id -> (vertices, faces, is_obstacle)
         self.poses: dict = {}
-        self.last_message = time.monotonic()
 
     def on_object(self, msg: ObjectMesh) -> None:
-        self.last_message = time.monotonic()
         if msg.operation == ObjectMesh.REMOVE:
             self.meshes.pop(msg.id, None)
             self.poses.pop(msg.id, None)
@@ -147,8 +144,17 @@ def main(argv: list[str] | None = None) -> int:
     stop = runtime.init(ros_args)
     node = rclpy.create_node("render_markers")
     got: list[MarkerArray] = []
+    surfaces: list[bytes] = []  # the node's latest GraspableSurfaceArray, serialized (only object_ids is read)
     scene = SceneMeshes()
     node.create_subscription(MarkerArray, args.topic, got.append, qos.OUTPUT_LATCHED)
+    node.create_subscription(GraspableSurfaceArray, f"{args.node}/surfaces", surfaces.append, qos.OUTPUT_LATCHED,
+                             raw=True)
+
+    def analysed() -> set[str]:
+        """The objects of the node's latest analysis: what is drawn (a latched ADD that a REMOVE followed, or a
+        REMOVE still in flight, is not)."""
+        return set(deserialize_message(surfaces[-1], GraspableSurfaceArray).object_ids) if surfaces else set()
+
     node.create_subscription(ObjectMesh, "objects", scene.on_object, qos.OBJECTS_LATCHED)
     node.create_subscription(ObjectPoses, "object_poses", scene.on_poses, qos.POSES)
     executor = SingleThreadedExecutor()
@@ -161,10 +167,10 @@ def main(argv: list[str] | None = None) -> int:
             if scene_file:
                 path = Path(scene_file)
                 scene.add_scene(load_scene(path if path.is_file() else share_dir() / scene_file))
-            # the latched objects may still be arriving (large messages, REMOVEs after ADDs): wait until every
-            # marked object has a mesh and the objects have been quiet for a moment
+            # the latched objects may still be arriving (large messages): wait until every object of the node's
+            # analysis has a mesh and a pose
             runtime.spin(executor, stop, until=lambda: time.monotonic() > end or (
-                marked_objects(got[-1]) <= set(scene.posed()) and time.monotonic() - scene.last_message > QUIET_S))
+                bool(surfaces) and analysed() | marked_objects(got[-1]) <= set(scene.posed())))
     except GraError as exc:
         return runtime.fail("render_markers", f"scene_file: {exc}", 1)
     finally:
@@ -174,10 +180,12 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if not got:
         return runtime.fail("render_markers", f"no MarkerArray on {args.topic} within {args.timeout:.0f} s", 1)
-    missing = sorted(marked_objects(got[-1]) - set(scene.posed()))
+    wanted = analysed() | marked_objects(got[-1])
+    missing = sorted(wanted - set(scene.posed()))
     if missing:
         sys.stderr.write(f"render_markers: no mesh or pose for {missing}: drawn without them\n")
-    n, drawn = render(got[-1], scene.posed(), args.output)
+    posed = scene.posed()
+    n, drawn = render(got[-1], {k: v for k, v in posed.items() if k in wanted or not surfaces}, args.output)
     print(f"wrote {args.output} ({n} subsurfaces on {drawn} objects)")
     return 0
 
