@@ -134,15 +134,17 @@ class OutputPublisher:
     def publish(self, result: AnalysisResult, simplify: float) -> None:
         header = Header(frame_id=result.frame_id)
         header.stamp = self._node.get_clock().now().to_msg()
-        for build, pub in ((self._builder.markers, self._markers), (self._builder.surfaces, self._surfaces)):
-            if build == self._builder.surfaces and self._superseded():
-                return
-            out = build(result, header, simplify)
-            if out.warning:
-                self._node.get_logger().warning(out.warning)
-            pub.publish(out.data)
+        self._send(self._markers, self._builder.markers(result, header, simplify))
+        if self._superseded():
+            return
+        self._send(self._surfaces, self._builder.surfaces(result, header, simplify))
         if gc.isenabled() and not gc.get_freeze_count():
             # what exists after the first full publish (modules, numba, the start-up scene's caches) lives as long
             # as the node: keep the garbage collector from traversing it again on every full collection
             gc.collect()
             gc.freeze()
+
+    def _send(self, publisher, out: Serialised) -> None:
+        if out.warning:
+            self._node.get_logger().warning(out.warning)
+        publisher.publish(out.data)

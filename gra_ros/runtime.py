@@ -21,7 +21,7 @@ from rclpy.signals import SignalHandlerOptions
 
 
 class StopRequest:
-    """Set by SIGINT / SIGTERM (and by ``set()``); ``wait(timeout)`` sleeps until then."""
+    """Set by SIGINT / SIGTERM (and by ``set()``)."""
 
     def __init__(self) -> None:
         self._event = threading.Event()
@@ -38,9 +38,6 @@ class StopRequest:
 
     def is_set(self) -> bool:
         return self._event.is_set()
-
-    def wait(self, timeout: float) -> bool:
-        return self._event.wait(timeout)
 
 
 def init(args: list[str] | None) -> StopRequest:

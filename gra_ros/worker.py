@@ -37,13 +37,11 @@ class AnalysisWorker:
     def start(self) -> None:
         self._thread.start()
 
-    def request(self, settle: bool = True, quiet: float = 0.0) -> None:
-        """``quiet``: for this burst, wait for at least this much quiet (a new publisher's latched history)."""
+    def request(self, settle: bool = True) -> None:
         with self._wake:
             self._dirty = True
             if settle:
                 self._settle, self._last = True, time.monotonic()
-                self._quiet = max(self._quiet, quiet)
             else:
                 self._urgent = True
             self._wake.notify()

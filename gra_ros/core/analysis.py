@@ -203,8 +203,7 @@ def analyze(
                 continue
             key = (effector.name, oid)
             if oid in failures:
-                results[key] = ObjectResult(object_id=oid, end_effector=effector.name, surface_count=0, pruned=(),
-                                            subsurfaces=())
+                results[key] = _skipped(oid, effector)
                 continue
             if previous is not None and oid not in dirty and key in previous.objects:
                 results[key] = previous.objects[key]
@@ -217,8 +216,7 @@ def analyze(
                                                key, resolved, timing)
             except Exception as exc:  # as above: this object is reported and skipped, the scene goes on
                 failures[oid] = f"analysis failed: {type(exc).__name__}: {exc}"
-                results[key] = ObjectResult(object_id=oid, end_effector=effector.name, surface_count=0, pruned=(),
-                                            subsurfaces=())
+                results[key] = _skipped(oid, effector)
     timings = {
         "clustering": t_cluster, "pruning": timing["pruning"], "constraints": timing["constraints"],
         "total": time.perf_counter() - t_start,
@@ -233,6 +231,11 @@ def analyze(
         effectors=tuple(end_effectors), params=params, resolved=frozenset(resolved),
         failures=MappingProxyType(failures),
     )
+
+
+def _skipped(oid: str, effector: EndEffector) -> ObjectResult:
+    """The result of an object whose analysis failed: no surfaces (it is reported in ``failures``)."""
+    return ObjectResult(object_id=oid, end_effector=effector.name, surface_count=0, pruned=(), subsurfaces=())
 
 
 def _analyse_object(obj: SceneObject, surface_set: SurfaceSet, all_objects: list[SceneObject],

@@ -145,6 +145,7 @@ def main(argv: list[str] | None = None) -> int:
     node = rclpy.create_node("render_markers")
     got: list[MarkerArray] = []
     surfaces: list[bytes] = []  # the node's latest GraspableSurfaceArray, serialized (only object_ids is read)
+    parsed: dict[int, set[str]] = {}  # object_ids of the latest of them, deserialised once, not every spin step
     scene = SceneMeshes()
     node.create_subscription(MarkerArray, args.topic, got.append, qos.OUTPUT_LATCHED)
     node.create_subscription(GraspableSurfaceArray, f"{args.node}/surfaces", surfaces.append, qos.OUTPUT_LATCHED,
@@ -153,7 +154,13 @@ def main(argv: list[str] | None = None) -> int:
     def analysed() -> set[str]:
         """The objects of the node's latest analysis: what is drawn (a latched ADD that a REMOVE followed, or a
         REMOVE still in flight, is not)."""
-        return set(deserialize_message(surfaces[-1], GraspableSurfaceArray).object_ids) if surfaces else set()
+        if not surfaces:
+            return set()
+        raw = surfaces[-1]
+        if id(raw) not in parsed:
+            parsed.clear()
+            parsed[id(raw)] = set(deserialize_message(raw, GraspableSurfaceArray).object_ids)
+        return parsed[id(raw)]
 
     node.create_subscription(ObjectMesh, "objects", scene.on_object, qos.OBJECTS_LATCHED)
     node.create_subscription(ObjectPoses, "object_poses", scene.on_poses, qos.POSES)
