@@ -10,6 +10,8 @@
   beside;
 - service: select_end_effector on a target with N = 500 (p50, p95), once the node is idle (every call is in
   ``service_s``);
+- stall: while a --stall-candidates request is answered, get_parameters latency (p50, max) and one
+  pose -> markers latency (the node must stay responsive during any call);
 - flood: poses at 100 Hz for 60 s (the object walks half a circle, ending 6 cm from its start); afterwards: is the
   final pose in the outputs, did a backlog build up (settling after the flood slower than two output cycles),
   node RSS at start and end.
@@ -58,6 +60,67 @@ class LazySurfaces:
         return getattr(self._msg, name)
 
 
+def call_blocking(client, request, timeout: float = 120.0):
+    fut = client.call_async(request)
+    end = time.monotonic() + timeout
+    while not fut.done() and time.monotonic() < end:
+        time.sleep(0.001)
+    return fut.result()
+
+
+def stall_series(node, client, scene, args, publish, n_markers, lock, wait) -> dict:
+    """While a select_end_effector with --stall-candidates candidates is answered: get_parameters latencies
+    (every 50 ms) and one pose -> markers latency of another object (issue 11's <= 0.1 s)."""
+    from rcl_interfaces.srv import GetParameters
+
+    from gra_ros.core.transforms import RigidTransform
+    from gra_ros_interfaces.srv import SelectEndEffector
+
+    # the target's own grasps in its object frame, repeated up to the size of the database
+    world_from_obj = scene.objects[args.target].pose
+    obj_from_world = world_from_obj.inverse()
+    seed = call_blocking(client, SelectEndEffector.Request(target_id=args.target, max_grasps=50)).grasps
+    for g in seed:
+        p, o = g.pose.position, g.pose.orientation
+        hand = obj_from_world.compose(RigidTransform.from_pose((p.x, p.y, p.z), (o.x, o.y, o.z, o.w)))
+        (p.x, p.y, p.z), q = hand.translation, hand.quaternion
+        o.x, o.y, o.z, o.w = (float(v) for v in q)
+        for c in g.contacts:
+            c.x, c.y, c.z = (float(v) for v in obj_from_world.apply(np.array([c.x, c.y, c.z])))
+    big = (seed * (args.stall_candidates // max(len(seed), 1) + 1))[: args.stall_candidates]
+    params = node.create_client(GetParameters, "/gra/get_parameters")
+    assert params.wait_for_service(timeout_sec=30)
+    t_req = time.monotonic()
+    fut = client.call_async(SelectEndEffector.Request(target_id=args.target, candidate_grasps=big))
+    time.sleep(0.5)  # the node is answering now
+    latencies = []
+    while not fut.done() and len(latencies) < 40:
+        t0 = time.monotonic()
+        call_blocking(params, GetParameters.Request(names=["theta_deg"]), 30)
+        latencies.append(time.monotonic() - t0)
+        time.sleep(0.05)
+    during = not fut.done()
+    o = scene.objects[args.object]
+    with lock:
+        n_before = n_markers()
+    t_pub = time.monotonic()
+    publish(args.object, o.pose.translation + np.array([0.01, 0.0, 0.0]), o.pose.quaternion)
+    moved = wait(lambda: n_markers() > n_before, 60)
+    pose_latency = time.monotonic() - t_pub
+    end = time.monotonic() + 300
+    while not fut.done() and time.monotonic() < end:
+        time.sleep(0.01)
+    res = fut.result()
+    publish(args.object, o.pose.translation, o.pose.quaternion)
+    return {
+        "candidates": len(big), "request_s": time.monotonic() - t_req, "request_success": bool(res and res.success),
+        "get_parameters_p50_s": float(np.percentile(latencies, 50)) if latencies else float("nan"),
+        "get_parameters_max_s": float(max(latencies)) if latencies else float("nan"),
+        "get_parameters_calls": len(latencies), "pose_to_markers_s": pose_latency if moved else float("nan"),
+        "pose_sent_during_request": during,
+    }
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--json")
@@ -65,6 +128,8 @@ def main() -> int:
     parser.add_argument("--calls", type=int, default=20)
     parser.add_argument("--flood-s", type=float, default=60.0)
     parser.add_argument("--flood-hz", type=float, default=100.0)
+    parser.add_argument("--stall-candidates", type=int, default=15000,
+                        help="size of the grasp database of the stall series")
     parser.add_argument("--object", default="gelatin_box")
     parser.add_argument("--target", default="cracker_box")
     parser.add_argument("--cut-object", default="spacer_block",
@@ -202,6 +267,7 @@ def main() -> int:
         out["service_p50_s"] = float(np.percentile(service, 50))
         out["service_p95_s"] = float(np.percentile(service, 95))
         out["service_s"] = service
+        out["stall"] = stall_series(node, client, scene, args, publish, lambda: len(marker_times), lock, wait)
 
         with lock:
             n_flood_start = len(surfaces)
@@ -263,6 +329,12 @@ def main() -> int:
           f"Python deserialisation {out['markers_python_deserialize_s']:.3f} s (not in the latencies)")
     print(f"{'service p50 s (N=500)':28} {out['service_p50_s']:>10.3f}")
     print(f"{'service p95 s (N=500)':28} {out['service_p95_s']:>10.3f}  <= 0.200")
+    st = out["stall"]
+    print(f"{'during a long request':28} {st['candidates']:>10}  candidates, answered in {st['request_s']:.1f} s")
+    print(f"{'  get_parameters p50 / max':28} {st['get_parameters_p50_s']:>10.3f}  {st['get_parameters_max_s']:.3f}"
+          f" ({st['get_parameters_calls']} calls; <= 0.100)")
+    print(f"{'  pose -> markers s':28} {st['pose_to_markers_s']:>10.3f}  (sent while answering: "
+          f"{st['pose_sent_during_request']})")
     f = out["flood"]
     print(f"{'flood rate Hz / s':28} {f['rate_hz']:>10.1f}  {f['duration_s']:.0f} s, {f['analyses_during_flood']} "
           "analyses")
