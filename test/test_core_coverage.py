@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import shapely
+import trimesh
 import trimesh.creation as tc
 from scenes import box_on_table, scene
 from test_core_grasps import assert_edges_hold, independent_collision, on_mesh_distance
@@ -111,3 +112,52 @@ def test_reasons_name_what_stopped_the_end_effector(end_effectors) -> None:
     gripper = next(x for x in sel.reports if x.name == GRIPPER)
     assert not gripper.feasible
     assert "wall0" in gripper.reason or "partners" in gripper.reason, gripper.reason
+
+
+def _pinch_rotation(closing: np.ndarray, approach: np.ndarray) -> np.ndarray:
+    """A gripper rotation whose pad 0 closes along ``closing`` and which approaches along ``approach``."""
+    y = -np.asarray(closing, float)  # pad 0 (left_pad, at +y) faces -y in the hand frame
+    z = np.asarray(approach, float)
+    return np.stack([np.cross(y, z), y, z], axis=1)
+
+
+def test_pads_stop_at_the_first_point_inside_their_faces(end_effectors) -> None:
+    """Independent geometry: a 30 mm wide box with a 6 mm bump on one side, away from the line the hand closes
+    along. Closing from an open hand, that pad stops on the bump, the other on the plain face."""
+    from gra_ros.core.touch import close_parallel, world_samples
+
+    gripper = end_effectors[0]
+    mode = gripper.mode("fingertip")
+    body = tc.box(extents=(0.03, 0.06, 0.04))
+    bump = tc.box(extents=(0.006, 0.006, 0.006))
+    bump.apply_translation((-0.018, 0.0, -0.012))  # its outer face at x = -21 mm, 6 mm out of the -15 mm face
+    both = trimesh.util.concatenate([body, bump])  # overlapping shells: the bump's outer faces stick out
+    mesh = mesh_from_arrays(both.vertices, both.faces)
+    obj = SceneObject("part", mesh, RigidTransform.identity())
+    rot = _pinch_rotation(closing=[1.0, 0.0, 0.0], approach=[0.0, 0.0, -1.0])  # from above, pad 0 at -x
+    half = np.full(1, 0.0425)
+    touched = close_parallel(gripper, mode, rot[None], np.zeros(3), *world_samples(obj.mesh, obj.pose),
+                             start=(-half, half))
+    assert touched.ok[0]
+    # pad 0's face spans z from 53 mm above to 4 mm below its contact height (0 here): the bump at z = -12 mm is
+    # outside it, so pad 0 meets the plain face; lower the line and it meets the bump
+    assert abs(touched.depths[0, 0] + 0.015) < 1e-3 and abs(touched.depths[0, 1] - 0.015) < 1e-3
+    lowered = close_parallel(gripper, mode, rot[None], np.array([0.0, 0.0, -0.03]),
+                             *world_samples(obj.mesh, obj.pose), start=(-half, half))
+    assert lowered.ok[0] and abs(lowered.depths[0, 0] + 0.021) < 1e-3, lowered.depths
+    assert abs(lowered.contacts[0, 0, 0] + 0.021) < 1e-3 and abs(lowered.normals[0, 0] @ [-1.0, 0.0, 0.0] - 1) < 1e-6
+
+
+def test_a_thin_walled_cup_is_pinched_at_its_rim(end_effectors) -> None:
+    """A 4 mm wall, 70 mm across, standing on the table: the first free space behind the wall lets a finger go
+    inside. The flat 27 mm pad inside touches the concave wall at its two edges, so the rim pinch opens to the wall
+    plus that sagitta."""
+    ring = tc.annulus(r_min=0.031, r_max=0.035, height=0.08, sections=64)
+    mesh = mesh_from_arrays(ring.vertices, ring.faces)
+    target = SceneObject("cup", mesh, RigidTransform(np.eye(3), [0.0, 0.0, 0.04]))
+    snap, _, report = graspable_by_gripper(target, end_effectors)
+    assert report.feasible, report.reason
+    assert_valid_grasps(snap, target, end_effectors[0], report.grasps)
+    half_pad = 0.027 / 2
+    rim = 0.004 + (0.031 - np.sqrt(0.031**2 - half_pad**2))
+    assert min(abs(g.aperture - rim) for g in report.grasps) < 1.5e-3, [g.aperture for g in report.grasps[:5]]

@@ -26,12 +26,19 @@ from gra_ros.core.transforms import RigidTransform
 GRIPPER, HAND = "parallel_gripper", "reflex_hand"
 
 
+def _parallel(mode) -> bool:
+    """Two fixed pads facing each other (a jaw): its fingers sit on one closing line."""
+    return (len(mode.contacts) == 2 and all(c.rotation is None for c in mode.contacts)
+            and float(mode.contacts[0].normal @ mode.contacts[1].normal) < -0.9999)
+
+
 def independent_collision(snapshot: SceneSnapshot, effector, grasp: Grasp) -> bool:
     """Re-derive the hand's boxes from the YAML model and check each against each object with plain fcl."""
     mode = effector.mode(grasp.grasp_mode)
     rot = grasp.pose.rotation
     approach = rot @ effector.approach_axis
     pads = [rot @ c.normal for c in mode.contacts]
+    parallel = _parallel(mode)
     meshes = []
     for o in snapshot.objects.values():
         bvh = fcl.BVHModel()
@@ -47,7 +54,11 @@ def independent_collision(snapshot: SceneSnapshot, effector, grasp: Grasp) -> bo
             z = approach - (approach @ y) * y
             z /= np.linalg.norm(z)
             r = np.stack([np.cross(y, z), y, z], axis=1)
-            centre = grasp.contacts[box.attached_to] + y * effector.finger_clearance + r @ box.center
+            contact = grasp.contacts[box.attached_to]
+            if parallel:  # a jaw finger sits on the hand's closing line, at its contact's depth
+                on_line = grasp.pose.apply(mode.contacts[box.attached_to].position)
+                contact = on_line + y * ((contact - on_line) @ y)
+            centre = contact + y * effector.finger_clearance + r @ box.center
         q = fcl.CollisionObject(fcl.Box(*box.size), fcl.Transform(r, centre))
         for m in meshes:
             if fcl.collide(q, m, fcl.CollisionRequest(), fcl.CollisionResult()):
@@ -57,8 +68,12 @@ def independent_collision(snapshot: SceneSnapshot, effector, grasp: Grasp) -> bo
 
 def assert_edges_hold(effector, grasp: Grasp) -> None:
     """Every distance edge of the grasp's MCG mode, between every pair it names (not only the first contact's)."""
-    for e in effector.mode(grasp.grasp_mode).edges:
+    mode = effector.mode(grasp.grasp_mode)
+    for e in mode.edges:
         d = float(np.linalg.norm(grasp.contacts[e.i] - grasp.contacts[e.j]))
+        if _parallel(mode):  # a jaw's edge bounds its opening: the pads' separation along the closing axis
+            d = float((grasp.contacts[1] - grasp.contacts[0]) @ (grasp.pose.rotation @ mode.contacts[0].normal))
+            assert abs(d - grasp.aperture) < 1e-9
         assert e.min_distance - 1e-9 <= d <= e.max_distance + 1e-9, (grasp.grasp_mode, e, d)
 
 

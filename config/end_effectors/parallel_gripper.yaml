@@ -5,11 +5,14 @@
 # measured from the collision meshes robotiq_description/meshes/collision/2f_85/{left_finger_tip,robotiq_base}.stl
 # of PickNikRobotics/ros2_robotiq_gripper (BSD-3-Clause, commit 3b6cf8ff9106384e72c23de7d3ba989fb6b41141).
 # The linkage between base and fingertips is not modelled (the base sits 6 cm behind the pads).
+# Both modes are parallel (two pads facing each other along the line between them): the fingers close along that
+# line until each first touches the object inside its finger box's face (27 x 57 mm), and the edge bounds the
+# opening, the pads' separation along the line (msg_docs/select_end_effector.md, "Closing to first touch").
 name: parallel_gripper
 description: Parallel-jaw gripper (Robotiq 2F-85-like), 0-85 mm opening, 27 mm wide fingertips.
 source_data: Robotiq 2F-85 collision meshes, PickNikRobotics/ros2_robotiq_gripper @ 3b6cf8ff (BSD-3-Clause)
 contact_radius: 0.008      # r: a pad contact is approximated by a disk of this radius
-line_contact_radius: 0.003 # a pad on a handle or a thin side touches a strip: a disk of this radius must fit
+line_contact_radius: 0.0015 # a pad on a handle or a thin side touches a strip (3 mm: a spoon's handle side)
 contact_width: 0.012       # upsilon: clearance a finger needs next to a contact (its thickness)
 normal_tolerance_deg: 15   # delta: how far a surface normal may be from the pad normal
 finger_clearance: 0.002    # m between pad and surface when a grasp pose is collision-checked

@@ -26,7 +26,9 @@ modes:
       - {between: [0, 2], min: 0.01, max: 0.13}
       - {between: [1, 2], min: 0.03, max: 0.09}
   - name: pinch
-    # fingers 1 and 2 swivelled 90 deg to face each other; the thumb stays back
+    # fingers 1 and 2 swivelled 90 deg to face each other; the thumb stays back. A parallel mode: the fingers
+    # close along the line between them until they first touch (msg_docs/select_end_effector.md). A parallel mode: the fingers
+    # close along the line between them until they first touch (msg_docs/select_end_effector.md)
     contacts:
       - {name: finger_1, position: [0.03, 0.03, 0.0], normal: [-1, 0, 0]}
       - {name: finger_2, position: [-0.03, 0.03, 0.0], normal: [1, 0, 0]}

@@ -79,13 +79,17 @@ def place_boxes_batch(
             out.append((b.name, b.size, rotations, translations + rotations @ b.center))
             continue
         y = -pad_normals[:, b.attached_to]
+        contact = contacts[:, b.attached_to]
+        if mode.parallel:  # the finger sits on the hand's closing line, at its contact's depth
+            on_line = translations + rotations @ mode.contacts[b.attached_to].position
+            contact = on_line + y * np.einsum("ri,ri->r", contact - on_line, y)[:, None]
         z = approach - np.einsum("ri,ri->r", approach, y)[:, None] * y
         nz = np.linalg.norm(z, axis=1)
         fallback = cross3(y, rotations[:, :, 0])
         z = np.where((nz > 1e-9)[:, None], z / np.maximum(nz, 1e-12)[:, None], fallback)
         x = cross3(y, z)
         rot = np.stack([x, y, z], axis=-1)
-        origin = contacts[:, b.attached_to] + y * effector.finger_clearance
+        origin = contact + y * effector.finger_clearance
         out.append((b.name, b.size, rot, origin + rot @ b.center))
     return out
 

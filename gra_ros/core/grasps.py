@@ -30,6 +30,7 @@ from .planar import PlaneFrame, triangle_areas
 from .proximity import RayTargets, TriangleSet, first_hits
 from .scene import SceneObject
 from .surfaces import GraspableSubsurface
+from .touch import close_parallel, line_translations, openings, world_samples
 from .transforms import RigidTransform, cross3, rotations_about_axis
 
 
@@ -84,7 +85,11 @@ def _score(mode: GraspMode, pads: np.ndarray, surface_normals: np.ndarray, apert
     return 0.6 * align + 0.4 * centring
 
 
-def _aperture(contacts: np.ndarray) -> float:
+def _aperture(mode: GraspMode, rotation: np.ndarray, contacts: np.ndarray) -> float:
+    """The hand's opening: a parallel hand's pad separation along its closing axis (its contacts may sit anywhere
+    on the pads' faces), else the largest distance between contacts."""
+    if mode.parallel:
+        return float(openings(mode, rotation[None], contacts[None])[0])
     if len(contacts) < 2:
         return 0.0
     d = np.linalg.norm(contacts[:, None] - contacts[None], axis=-1)
@@ -174,6 +179,28 @@ def _close_fingers(
     return [FingerPlacement(contacts[i], pads[i], normals[i]) if ok[i] else None for i in range(r)]
 
 
+def _close_parallel(
+    effector: EndEffector, mode: GraspMode, rots: np.ndarray, anchor_index: int | None, origin: np.ndarray,
+    delta: float, samples: tuple[np.ndarray, np.ndarray], start: tuple[np.ndarray, np.ndarray] | None = None,
+) -> list[FingerPlacement | None]:
+    """``_close_fingers`` for a parallel mode: both pads close along the line through ``origin`` until they touch
+    the target (``touch.close_parallel``); valid where both touch an opposing surface and every edge holds."""
+    touched = close_parallel(effector, mode, rots, origin, *samples, start=start, anchor=anchor_index)
+    pads = _pads(mode, rots)
+    opposing = -np.einsum("rki,rki->rk", pads, touched.normals)
+    lo, hi = mode.aperture_range
+    width = openings(mode, rots, touched.contacts)
+    ok = touched.ok & np.all(opposing >= np.cos(delta), axis=1) & (width >= lo - 1e-9) & (width <= hi + 1e-9)
+    return [FingerPlacement(touched.contacts[i], pads[i], touched.normals[i]) if ok[i] else None
+            for i in range(len(rots))]
+
+
+def _translations(mode: GraspMode, rots: np.ndarray, contacts: np.ndarray, origin: np.ndarray) -> np.ndarray:
+    """Hand translations (R, 3): a parallel hand's closing line through ``origin``, other hands by their contacts."""
+    return line_translations(mode, rots, origin, contacts) if mode.parallel else hand_translations(mode, rots,
+                                                                                                    contacts)
+
+
 def _edges_hold(mode: GraspMode, contacts: np.ndarray) -> np.ndarray:
     """Whether every MCG distance edge holds between the placed contacts, for each of R grasps (R, k, 3)."""
     ok = np.ones(len(contacts), dtype=bool)
@@ -221,6 +248,7 @@ def generate_grasps(
         for s in subs:
             pieces.setdefault((s.grasp_mode, s.contact_index), []).append(s.triangles)
     anywhere = {key: np.concatenate(tris) for key, tris in pieces.items()}
+    samples = world_samples(target.mesh, target.pose) if any(m.parallel for m in effector.modes) else None
     # area contacts first: a line-contact subsurface (a handle's strip) is sampled at a fraction of its area
     weights = np.array([s.area * (LINE_WEIGHT if _is_line(s, effector) else 1.0) for s in subs])
     tried = np.zeros(len(subs))
@@ -260,7 +288,8 @@ def generate_grasps(
                 break  # the other rotations of a point are tried only where the clearest gave a grasp
             rots = turns[batch[: n_samples - evaluated]]
             count = len(rots)
-            closed = _close_fingers(mode, rots, sub.contact_index, point, delta, targets)
+            closed = (_close_parallel(effector, mode, rots, sub.contact_index, point, delta, samples)
+                      if mode.parallel else _close_fingers(mode, rots, sub.contact_index, point, delta, targets))
             evaluated += count
             valid = [i for i, c in enumerate(closed) if c is not None]
             unclosed += count - len(valid)
@@ -269,7 +298,7 @@ def generate_grasps(
             contacts_v = np.array([closed[i].contacts for i in valid])
             pads_v = np.array([closed[i].pads for i in valid])
             rots_v = rots[valid]
-            translations = hand_translations(mode, rots_v, contacts_v)
+            translations = _translations(mode, rots_v, contacts_v, point)
             placed = place_boxes_batch(effector, mode, rots_v, translations, contacts_v, pads_v)
             for k, i in enumerate(valid):
                 if checker.placed_collide(placed, k):
@@ -279,8 +308,9 @@ def generate_grasps(
                             blocked[oid] = blocked.get(oid, 0) + 1
                     continue
                 contacts, pads, normals = closed[i]
-                normals[sub.contact_index] = normal
-                aperture = _aperture(contacts)
+                if not mode.parallel:
+                    normals[sub.contact_index] = normal
+                aperture = _aperture(mode, rots_v[k], contacts)
                 grasps.append(Grasp(effector.name, mode.name, RigidTransform(rots_v[k], translations[k]), aperture,
                                     contacts, _score(mode, pads, normals, aperture)))
                 found += 1
@@ -361,6 +391,7 @@ def random_grasps(
     normals_all = _tri_normals(tris)
     caster = RayTargets(tris)  # prepared once: RAND casts every finger at the whole target
     lo, hi = target.bounds
+    samples = world_samples(target.mesh, target.pose) if any(m.parallel for m in effector.modes) else None
     grasps: list[Grasp] = []
     evaluated = 0
     for _ in range(n_samples):
@@ -372,6 +403,21 @@ def random_grasps(
         rot = RigidTransform.from_pose([0, 0, 0], q).rotation
         centre = lo + rng.random(3) * (hi - lo)
         open_width = mode.aperture_range[1]
+        if mode.parallel:  # the open pads close from both sides of the centre until they touch
+            half = np.full(1, open_width / 2)
+            placed = _close_parallel(effector, mode, rot[None], None, centre, delta, samples, (-half, half))[0]
+            if placed is None:
+                continue
+            cp = placed.contacts
+            pose = RigidTransform(rot, line_translations(mode, rot[None], centre, cp[None])[0])
+            if checker.boxes_collide(place_boxes(effector, mode, pose, cp, placed.pads)):
+                continue
+            aperture = _aperture(mode, rot, cp)
+            grasps.append(Grasp(effector.name, mode.name, pose, aperture, cp,
+                                _score(mode, placed.pads, placed.normals, aperture)))
+            if first is None:
+                first = time.perf_counter() - t0
+            continue
         contacts, pads, surf_n = [], [], []
         ok = True
         for c, offset in zip(mode.contacts, _open_hand(mode), strict=True):
@@ -390,7 +436,7 @@ def random_grasps(
         cp = np.array(contacts)
         if not _edges_hold(mode, cp[None])[0]:
             continue
-        aperture = _aperture(cp)
+        aperture = _aperture(mode, rot, cp)
         pose = hand_pose(effector, mode, rot, cp)
         if checker.boxes_collide(place_boxes(effector, mode, pose, cp, np.array(pads))):
             continue

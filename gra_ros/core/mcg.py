@@ -10,6 +10,7 @@ the file and the field.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 from typing import Any, NamedTuple, Sequence
 
@@ -87,6 +88,17 @@ class GraspMode:
             return ContactPose(c.position, c.normal)
         rot = rotation_about_axis(c.rotation.axis, angle)
         return ContactPose(c.rotation.pivot + rot @ (c.position - c.rotation.pivot), rot @ c.normal)
+
+    @cached_property
+    def parallel(self) -> bool:
+        """Two fixed pads facing each other across the line between them (a parallel-jaw gripper, a pinch): its
+        fingers close along that line until they touch (``touch.close_parallel``)."""
+        if len(self.contacts) != 2 or any(c.rotation is not None for c in self.contacts):
+            return False
+        a, b = self.contacts
+        offset = b.position - a.position
+        length = float(np.linalg.norm(offset))
+        return bool(a.normal @ b.normal < -0.9999 and length > 1e-9 and offset @ a.normal > 0.9999 * length)
 
     @property
     def aperture_range(self) -> tuple[float, float]:

@@ -1,0 +1,307 @@
+"""Fingers that close until they first touch the object (two-pad parallel modes: a parallel-jaw gripper, a pinch).
+
+A pad is a rectangle (its finger box's face, from the end-effector YAML); a finger closing along its pad normal
+stops at the first point of the object inside that rectangle. The object is represented by surface samples
+(every vertex, and points on larger faces ``SPACING`` apart, each with the mean normal of its side of the surface
+within ``PATCH_RADIUS``), so the touch is found for flat faces of a box as well as for a scanned handle. Points
+within ``TOUCH_DEPTH`` of the first touch touch too (a rubber pad pressed that far); the contact is the touching
+point nearest the pad's centre line, its normal their mean (two edges of a concave wall give the wall's normal).
+Where the touch is not exact (between samples) the final pose's fcl check, with the pad clearance, is the arbiter.
+
+Why: a pad placed tangent to one sampled point of a curved or concave part (a spoon's handle, a bowl's rim, a
+tape core) digs into the object elsewhere under its 27 x 57 mm face; a real gripper's finger stops where it
+first meets the part.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+from .cache import BoundedCache
+from .mcg import EndEffector, GraspMode
+from .mesh import TriangleMesh
+from .transforms import cross3
+
+SPACING = 0.004  # m between face samples
+MAX_SAMPLES = 80_000  # per mesh: a larger surface gets a coarser spacing
+TOUCH_DEPTH = 0.001  # m: a rubber pad pressed this far touches every point this close to its first touch
+PATCH_RADIUS = 0.004  # m: a sample's normal is the mean normal of the surface on its side this close to it
+SAMPLE_BYTES = 48  # a point and its normal
+SAMPLES: BoundedCache[tuple[np.ndarray, np.ndarray]] = BoundedCache(256, 128 << 20, "touch_samples")
+
+
+def surface_samples(mesh: TriangleMesh) -> tuple[np.ndarray, np.ndarray]:
+    """Points (P, 3) on the mesh (object frame) and their unit normals (P, 3), once per mesh content: the
+    vertices with area-weighted normals, then points on each face (its normal), ~``SPACING`` apart."""
+
+    def build() -> tuple[np.ndarray, np.ndarray]:
+        areas, normals = mesh.face_areas, mesh.face_normals
+
+        # vertex normals: the area-weighted mean of the faces around each vertex
+        vn = np.zeros_like(mesh.vertices)
+        for k in range(3):
+            np.add.at(vn, mesh.faces[:, k], normals * areas[:, None])
+        length = np.linalg.norm(vn, axis=1)
+        used = length > 1e-15
+        vn = vn[used] / length[used, None]
+
+        # face samples: as many per face as its area holds squares of the spacing (small faces: their vertices)
+        spacing = max(SPACING, float(np.sqrt(mesh.area / MAX_SAMPLES)))
+        counts = np.floor(areas / spacing**2).astype(np.int64)
+        face = np.repeat(np.arange(len(areas)), counts)
+        first = np.repeat(np.cumsum(counts) - counts, counts)
+        rng = np.random.default_rng(0)
+        ab = rng.random((len(face), 2))
+        ab[first == np.arange(len(face))] = 1.0 / 3.0  # the first point on a face is its centroid
+        flip = ab.sum(axis=1) > 1.0
+        ab[flip] = 1.0 - ab[flip]
+        tris = mesh.triangles[face]
+        points = tris[:, 0] + ab[:, :1] * (tris[:, 1] - tris[:, 0]) + ab[:, 1:] * (tris[:, 2] - tris[:, 0])
+
+        out_p = np.concatenate([mesh.vertices[used], points])
+        out_n = smoothed_normals(out_p, np.concatenate([vn, normals[face]]), PATCH_RADIUS)
+        out_p.setflags(write=False)
+        out_n.setflags(write=False)
+        return out_p, out_n
+
+    estimate = SAMPLE_BYTES * (len(mesh.vertices) + max(mesh.face_count, int(mesh.area / SPACING**2)))
+    return SAMPLES.get(mesh.content_hash, build, min(estimate, SAMPLE_BYTES * (MAX_SAMPLES + 2 * mesh.face_count)))
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _first_touch(points: np.ndarray, nrm: np.ndarray, origin: np.ndarray, axis: np.ndarray, x: np.ndarray,
+                 z: np.ndarray, rect: np.ndarray, begin: np.ndarray, sign: float, anchored: bool
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per hand r: the smallest travel ``sign * depth`` (depth along ``axis[r]`` from ``origin``) of a point
+    (P, 3) inside the pad rectangle (x0, x1, z0, z1) and ahead of ``begin[r]`` (the anchor at depth 0 competes
+    when ``anchored``); the touching point nearest the pad's centre line (-1: none) and the sum of the touching
+    points' normals."""
+    r_count, p_count = axis.shape[0], points.shape[0]
+    reach = max(abs(rect[0]), abs(rect[1])) + max(abs(rect[2]), abs(rect[3]))  # off the line, at most
+    # only points near the closing lines and not behind every start can touch
+    near = np.zeros(p_count, dtype=np.bool_)
+    ox, oy, oz = origin[0], origin[1], origin[2]
+    span = 0.0
+    for r in range(r_count):  # a point farther out would close the hand wider than its opening
+        if np.isfinite(begin[r]):
+            span = max(span, abs(begin[r]) + reach)
+    for p in range(p_count):
+        dx, dy, dz = points[p, 0] - ox, points[p, 1] - oy, points[p, 2] - oz
+        near[p] = dx * dx + dy * dy + dz * dz <= span * span
+    rel = np.empty((p_count, 3))
+    idx = np.empty(p_count, dtype=np.int64)
+    n = 0
+    for p in range(p_count):
+        if near[p]:
+            rel[n, 0], rel[n, 1], rel[n, 2] = points[p, 0] - ox, points[p, 1] - oy, points[p, 2] - oz
+            idx[n] = p
+            n += 1
+    p_count = n
+    first = np.full(r_count, np.inf)
+    pick = np.full(r_count, -1, dtype=np.int64)
+    normal = np.zeros((r_count, 3))
+    for r in range(r_count):
+        ax, ay, az = axis[r, 0], axis[r, 1], axis[r, 2]
+        xx, xy, xz = x[r, 0], x[r, 1], x[r, 2]
+        zx, zy, zz = z[r, 0], z[r, 1], z[r, 2]
+        best = np.inf
+        if anchored and -sign * begin[r] >= 0.0:
+            best = 0.0
+        for p in range(p_count):  # the first point met
+            px, py, pz = rel[p, 0], rel[p, 1], rel[p, 2]
+            travel = sign * (px * ax + py * ay + pz * az)
+            if travel >= best or travel < sign * begin[r]:
+                continue
+            u = px * xx + py * xy + pz * xz
+            w = px * zx + py * zy + pz * zz
+            if rect[0] <= u <= rect[1] and rect[2] <= w <= rect[3]:
+                best = travel
+        first[r] = best
+        if not np.isfinite(best):
+            continue
+        off_best = np.inf
+        for p in range(p_count):  # the points touching with it
+            px, py, pz = rel[p, 0], rel[p, 1], rel[p, 2]
+            travel = sign * (px * ax + py * ay + pz * az)
+            if travel > best + TOUCH_DEPTH or travel < sign * begin[r]:
+                continue
+            u = px * xx + py * xy + pz * xz
+            w = px * zx + py * zy + pz * zz
+            if rect[0] <= u <= rect[1] and rect[2] <= w <= rect[3]:
+                normal[r, 0] += nrm[idx[p], 0]
+                normal[r, 1] += nrm[idx[p], 1]
+                normal[r, 2] += nrm[idx[p], 2]
+                if u * u + w * w < off_best:
+                    off_best = u * u + w * w
+                    pick[r] = idx[p]
+    return first, pick, normal
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _exit_depths(points: np.ndarray, nrm: np.ndarray, origin: np.ndarray, axis: np.ndarray, x: np.ndarray,
+                 z: np.ndarray, rect: np.ndarray, gap: float, limit: float) -> np.ndarray:
+    """Per hand r: the depth (along ``axis[r]`` from ``origin``, in (0, ``limit``]) of the first point inside the pad
+    rectangle where the object is left (its normal faces +axis) with ``gap`` of free space after it: where the far
+    pad of a tight pinch touches (a mug's rim from inside, a box's far face). inf where there is none."""
+    r_count, p_count = axis.shape[0], points.shape[0]
+    out = np.full(r_count, np.inf)
+    depth = np.empty(p_count)
+    facing = np.empty(p_count)
+    for r in range(r_count):
+        n = 0
+        for p in range(p_count):
+            dx, dy, dz = points[p, 0] - origin[0], points[p, 1] - origin[1], points[p, 2] - origin[2]
+            s = dx * axis[r, 0] + dy * axis[r, 1] + dz * axis[r, 2]
+            if s <= TOUCH_DEPTH or s > limit + gap:
+                continue
+            u = dx * x[r, 0] + dy * x[r, 1] + dz * x[r, 2]
+            w = dx * z[r, 0] + dy * z[r, 1] + dz * z[r, 2]
+            if rect[0] <= u <= rect[1] and rect[2] <= w <= rect[3]:
+                depth[n] = s
+                facing[n] = nrm[p, 0] * axis[r, 0] + nrm[p, 1] * axis[r, 1] + nrm[p, 2] * axis[r, 2]
+                n += 1
+        order = np.argsort(depth[:n])
+        for k in range(n):
+            s = depth[order[k]]
+            if s > limit:
+                break
+            if facing[order[k]] > 0.0 and (k == n - 1 or depth[order[k + 1]] - s >= gap):
+                out[r] = s
+                break
+    return out
+
+
+def smoothed_normals(points: np.ndarray, normals: np.ndarray, radius: float) -> np.ndarray:
+    """Each point's normal averaged with its neighbours' within ``radius`` on the same side of the surface (normals
+    less than 90 deg apart): a pad presses a patch, not a scan's noisy facet, and a thin part's back stays out."""
+    from scipy.spatial import cKDTree
+
+    pairs = cKDTree(points).query_pairs(radius, output_type="ndarray")
+    same = np.einsum("ij,ij->i", normals[pairs[:, 0]], normals[pairs[:, 1]]) > 0.0
+    i, j = pairs[same, 0], pairs[same, 1]
+    total = normals.copy()
+    np.add.at(total, i, normals[j])
+    np.add.at(total, j, normals[i])
+    return total / np.maximum(np.linalg.norm(total, axis=1, keepdims=True), 1e-15)
+
+
+class PadRect(NamedTuple):
+    """A pad's face in its contact frame (x along the hand's x, z along the approach): x and z ranges (m)."""
+
+    x: tuple[float, float]
+    z: tuple[float, float]
+
+
+def pad_rects(effector: EndEffector, mode: GraspMode) -> tuple[PadRect, PadRect]:
+    """The face of the finger box attached to each of the two contacts (a 2 mm square where none is)."""
+    rects = [PadRect((-0.001, 0.001), (-0.001, 0.001))] * 2
+    for b in effector.collision_for(mode):
+        if 0 <= b.attached_to < 2:
+            c, s = b.center, b.size
+            rects[b.attached_to] = PadRect((c[0] - s[0] / 2, c[0] + s[0] / 2), (c[2] - s[2] / 2, c[2] + s[2] / 2))
+    return rects[0], rects[1]
+
+
+def finger_gap(effector: EndEffector, mode: GraspMode) -> float:
+    """The free space a finger needs along the closing line to go in: its thickness and a clearance each side."""
+    thick = max((b.size[1] for b in effector.collision_for(mode) if 0 <= b.attached_to < 2), default=0.0)
+    return thick + 2.0 * effector.finger_clearance
+
+
+class Touches(NamedTuple):
+    """Where both pads of R parallel hands first touch (scene frame); ``ok`` False where a pad touches nothing."""
+
+    ok: np.ndarray  # (R,)
+    contacts: np.ndarray  # (R, 2, 3) points on the object
+    normals: np.ndarray  # (R, 2, 3) the object's unit normals there
+    depths: np.ndarray  # (R, 2) where each pad stops along the closing axis, from ``origin``
+
+
+def _pad_axes(pad: np.ndarray, approach: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The x (across the finger) and z (along the approach) axes (R, 3) of R pads with outward normals ``pad``."""
+    y = -pad  # behind the pad
+    z = approach - np.einsum("ri,ri->r", approach, y)[:, None] * y
+    z /= np.linalg.norm(z, axis=1, keepdims=True)
+    return cross3(y, z), z
+
+
+def close_parallel(
+    effector: EndEffector, mode: GraspMode, rotations: np.ndarray, origin: np.ndarray, points: np.ndarray,
+    normals: np.ndarray, start: tuple[np.ndarray, np.ndarray] | None = None, anchor: int | None = None,
+) -> Touches:
+    """Close both pads of R hands (rotations (R, 3, 3)) whose closing line runs through ``origin`` (3,) along
+    pad 0's normal; depths are measured along it from ``origin``. Each pad moves towards the other and stops at the
+    first object point (``points`` (P, 3), ``normals`` (P, 3), scene frame) inside its rectangle.
+
+    ``anchor`` k (a tight pinch at a point sampled on a surface, ``origin``): the other pad starts in the first
+    free space behind the object with room for a finger (``_exit_depths``) and closes first; then pad k closes from
+    just outside ``origin`` (which itself competes as a touch). ``anchor`` None: the pads start at the depths
+    ``start`` (R,) each (an open hand around a centre, as RAND places it)."""
+    r = len(rotations)
+    pads = np.einsum("rij,kj->rki", rotations, np.array([c.normal for c in mode.contacts]))  # (R, 2, 3)
+    approach = rotations @ effector.approach_axis
+    axis = pads[:, 0]  # pad 0 closes along +axis, pad 1 along -axis
+    rects = [np.array([*q.x, *q.z]) for q in pad_rects(effector, mode)]
+    gap = finger_gap(effector, mode)
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    normals = np.ascontiguousarray(normals, dtype=np.float64)
+    origin = np.asarray(origin, dtype=np.float64)
+
+    def close(j: int, begin: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Pad j from depth ``begin`` (R,): its stopping depth (nan: nothing met), contact and normal."""
+        sign = 1.0 if j == 0 else -1.0
+        x, z = _pad_axes(pads[:, j], approach)
+        first, pick, summed = _first_touch(points, normals, origin, axis, x, z, rects[j], begin, sign, j == anchor)
+        point = points[np.maximum(pick, 0)] if len(points) else np.tile(origin, (r, 1))
+        length = np.linalg.norm(summed, axis=1, keepdims=True)
+        normal = np.where(length > 1e-12, summed / np.maximum(length, 1e-12), -pads[:, j])
+        if j == anchor:  # the sampled point itself where the pad reaches it first
+            at_anchor = first >= -TOUCH_DEPTH
+            point = np.where(at_anchor[:, None], origin, point)
+            normal = np.where((at_anchor & (pick < 0))[:, None], -pads[:, j], normal)
+        return np.where(np.isfinite(first), sign * first, np.nan), point, normal
+
+    depths = np.full((r, 2), np.nan)
+    contacts = np.zeros((r, 2, 3))
+    out_normals = np.zeros((r, 2, 3))
+    if anchor is None:
+        for j in (0, 1):
+            depths[:, j], contacts[:, j], out_normals[:, j] = close(j, start[j])
+    else:
+        far = 1 - anchor
+        sign = 1.0 if far == 1 else -1.0
+        x, z = _pad_axes(pads[:, far], approach)
+        exits = _exit_depths(points, normals, origin, sign * axis, x, z, rects[far], gap, mode.aperture_range[1])
+        nothing = -sign * np.inf  # a start with nothing ahead: no free space behind the object
+        begin = np.where(np.isfinite(exits), sign * (exits + 2 * TOUCH_DEPTH), nothing)
+        depths[:, far], contacts[:, far], out_normals[:, far] = close(far, begin)
+        begin = np.where(np.isfinite(depths[:, far]), -sign * gap, np.inf if anchor == 0 else -np.inf)
+        depths[:, anchor], contacts[:, anchor], out_normals[:, anchor] = close(anchor, begin)
+    gap_between = depths[:, 1] - depths[:, 0]
+    ok = np.isfinite(gap_between) & (gap_between > 1e-4)
+    return Touches(ok, contacts, out_normals, depths)
+
+
+def line_translations(mode: GraspMode, rotations: np.ndarray, origin: np.ndarray, contacts: np.ndarray) -> np.ndarray:
+    """Hand translations (R, 3) of R parallel hands whose closing line runs through ``origin`` (3,): the pads sit
+    on that line at their contacts' (R, 2, 3) depths, whatever the contacts' offsets on the pads' faces."""
+    axis = rotations @ mode.contacts[0].normal  # (R, 3)
+    depth = np.einsum("rki,ri->rk", contacts - origin, axis)
+    on_line = origin + depth[:, :, None] * axis[:, None, :]
+    local_mean = np.mean([c.position for c in mode.contacts], axis=0)
+    return on_line.mean(axis=1) - rotations @ local_mean
+
+
+def openings(mode: GraspMode, rotations: np.ndarray, contacts: np.ndarray) -> np.ndarray:
+    """Pad separations (R,) of R parallel hands along their closing axes: the opening the MCG edge bounds."""
+    axis = rotations @ mode.contacts[0].normal
+    return np.einsum("ri,ri->r", contacts[:, 1] - contacts[:, 0], axis)
+
+
+def world_samples(mesh: TriangleMesh, pose) -> tuple[np.ndarray, np.ndarray]:
+    """``surface_samples`` of an object placed at ``pose`` (a RigidTransform): points and normals, scene frame."""
+    points, normals = surface_samples(mesh)
+    return pose.apply(points), pose.apply_vectors(normals)
