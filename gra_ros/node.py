@@ -22,10 +22,10 @@ from std_msgs.msg import String
 
 from . import qos, runtime
 from .conversions import fill_response, selection_request
+from .core import proximity, touch
 from .core.analysis import AnalysisResult
 from .core.errors import GraError
 from .core.planner import GraspPlanner, RequestError
-from .core.proximity import compile_kernels
 from .diagnostics import Health
 from .intake import ErrorThrottle, Intake, IntakeLimits, Outcome, message_key
 from .params import SPECS, Settings, coerce_changes, integers_as_doubles, load_scene_file, start_overrides
@@ -172,7 +172,8 @@ class GraNode(Node):
                               len(result.failures))
         self._outputs.publish(result, settings["marker_simplify_m"])
         self._planner.checker(snapshot)  # BVHs and the broad phase of this scene, built here, not in a call
-        compile_kernels()  # database pruning's kernel (once): here, not in the first service call
+        proximity.compile_kernels()  # pruning's and the fingers' kernels: here, not in the first service call
+        touch.compile_kernels()
         counts = {e: len(result.subsurfaces(e)) for e in result.end_effectors}
         self._run_log.record(f"scene_version {snapshot.version}: {len(snapshot.objects)} objects, surfaces {counts}, "
                              f"recomputed {sorted(result.recomputed)}, {result.timings['total'] * 1000:.0f} ms",

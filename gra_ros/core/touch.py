@@ -305,3 +305,11 @@ def world_samples(mesh: TriangleMesh, pose) -> tuple[np.ndarray, np.ndarray]:
     """``surface_samples`` of an object placed at ``pose`` (a RigidTransform): points and normals, scene frame."""
     points, normals = surface_samples(mesh)
     return pose.apply(points), pose.apply_vectors(normals)
+
+
+def compile_kernels() -> None:
+    """JIT-compile (or load from numba's cache) the touch kernels now, not in the first service call."""
+    one, unit = np.zeros((1, 3)), np.eye(3)[:1]
+    rect = np.array([-0.01, 0.01, -0.01, 0.01])
+    _first_touch(one, unit, np.zeros(3), unit, unit, unit, rect, np.zeros(1), 1.0, True)
+    _exit_depths(one, unit, np.zeros(3), unit, unit, unit, rect, 0.01, 0.1)
