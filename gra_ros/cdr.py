@@ -141,12 +141,40 @@ def marker_tail(m: Marker) -> bytes:
     return serialize_message(m)[4 + len(_encode_head(m, 0)):]
 
 
+def _cdr_string(s: str) -> bytes:
+    raw = s.encode("utf-8") + b"\0"
+    return struct.pack("<I", len(raw)) + raw
+
+
 def assemble_marker_array(markers: list[Marker], tails: list[bytes]) -> bytes:
-    """The CDR bytes of MarkerArray(markers), given each marker's ``marker_tail``."""
+    """The CDR bytes of MarkerArray(markers), given each marker's ``marker_tail``.
+
+    Each head is ``_encode_head``'s bytes, built from pieces encoded once per array: the header (stamp and
+    frame_id, shared by every marker of one publish), each namespace and each pose (shared by an object's
+    markers). From the head's 4-aligned start the pieces' padding is fixed, except before the 8-aligned pose."""
     parts = [serialize_message(MarkerArray())[:4], struct.pack("<I", len(markers))]
+    headers: dict[int, bytes] = {}
+    names: dict[tuple[int, str], bytes] = {}
+    poses: dict[int, bytes] = {}
     offset = 4
     for m, tail in zip(markers, tails, strict=True):
-        head = _encode_head(m, offset)
+        lead = _pad(offset, 4)
+        header = headers.get(id(m.header))
+        if header is None:
+            stamp = m.header.stamp
+            header = headers[id(m.header)] = struct.pack("<iI", stamp.sec, stamp.nanosec) + _cdr_string(
+                m.header.frame_id)
+        name = names.get((len(header) % 4, m.ns))
+        if name is None:  # the namespace, padded so that id, type and action start 4-aligned
+            text = _pad(len(header), 4) + _cdr_string(m.ns)
+            name = names[(len(header) % 4, m.ns)] = text + _pad(len(header) + len(text), 4)
+        pose = poses.get(id(m.pose))
+        if pose is None:
+            p, q = m.pose.position, m.pose.orientation
+            pose = poses[id(m.pose)] = struct.pack("<7d", p.x, p.y, p.z, q.x, q.y, q.z, q.w)
+        before_pose = offset + len(lead) + len(header) + len(name) + 12
+        head = b"".join((lead, header, name, struct.pack("<iii", m.id, m.type, m.action), _pad(before_pose, 8),
+                         pose))
         parts.append(head)
         parts.append(tail)
         offset += len(head) + len(tail)

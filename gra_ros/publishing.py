@@ -94,6 +94,10 @@ class OutputBuilder:
         for key in [k for k in self._cache if k not in keep]:
             del self._cache[key]
         data, warning = self._markers.serialize_array(markers, tails)
+        if self._markers.trusted:  # checked: a marker's points live on in its tail bytes only (no objects for gc)
+            for entry in entries.values():
+                if entry.marker.points:
+                    entry.marker.points = []
         return Serialised(data=data, warning=warning)
 
     def _element(self, s: GraspableSubsurface, ee_index: int, pose: RigidTransform, simplify: float) -> ElementBytes:

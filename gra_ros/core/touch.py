@@ -15,6 +15,7 @@ first meets the part.
 
 from __future__ import annotations
 
+from functools import lru_cache
 from typing import NamedTuple
 
 import numpy as np
@@ -72,34 +73,55 @@ def surface_samples(mesh: TriangleMesh) -> tuple[np.ndarray, np.ndarray]:
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _first_touch(points: np.ndarray, nrm: np.ndarray, origin: np.ndarray, axis: np.ndarray, x: np.ndarray,
-                 z: np.ndarray, rect: np.ndarray, begin: np.ndarray, sign: float, anchored: bool
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per hand r: the smallest travel ``sign * depth`` (depth along ``axis[r]`` from ``origin``) of a point
-    (P, 3) inside the pad rectangle (x0, x1, z0, z1) and ahead of ``begin[r]`` (the anchor at depth 0 competes
-    when ``anchored``); the touching point nearest the pad's centre line (-1: none) and the sum of the touching
-    points' normals."""
+def _candidates(points: np.ndarray, origin: np.ndarray, axis: np.ndarray, radius: float, lo: float, hi: float
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """The points (relative to ``origin``) and their indices that some pad of R hands can meet: within ``radius``
+    of the closing line and at a depth in [lo, hi] along it. Where all R lines are one (a point's Θ turns about
+    the normal), that cylinder; else the sphere around ``origin`` that holds every line's cylinder."""
     r_count, p_count = axis.shape[0], points.shape[0]
-    reach = max(abs(rect[0]), abs(rect[1])) + max(abs(rect[2]), abs(rect[3]))  # off the line, at most
-    # only points near the closing lines and not behind every start can touch
-    near = np.zeros(p_count, dtype=np.bool_)
-    ox, oy, oz = origin[0], origin[1], origin[2]
-    span = 0.0
-    for r in range(r_count):  # a point farther out would close the hand wider than its opening
-        if np.isfinite(begin[r]):
-            span = max(span, abs(begin[r]) + reach)
-    for p in range(p_count):
-        dx, dy, dz = points[p, 0] - ox, points[p, 1] - oy, points[p, 2] - oz
-        near[p] = dx * dx + dy * dy + dz * dz <= span * span
+    shared = True
+    for r in range(1, r_count):
+        d = abs(axis[r, 0] - axis[0, 0]) + abs(axis[r, 1] - axis[0, 1]) + abs(axis[r, 2] - axis[0, 2])
+        shared = shared and d < 1e-9
+    ball = radius * radius + max(lo * lo, hi * hi)
     rel = np.empty((p_count, 3))
     idx = np.empty(p_count, dtype=np.int64)
     n = 0
     for p in range(p_count):
-        if near[p]:
-            rel[n, 0], rel[n, 1], rel[n, 2] = points[p, 0] - ox, points[p, 1] - oy, points[p, 2] - oz
+        dx, dy, dz = points[p, 0] - origin[0], points[p, 1] - origin[1], points[p, 2] - origin[2]
+        d2 = dx * dx + dy * dy + dz * dz
+        if shared and r_count > 0:
+            s = dx * axis[0, 0] + dy * axis[0, 1] + dz * axis[0, 2]
+            keep = lo <= s <= hi and d2 - s * s <= radius * radius
+        else:
+            keep = d2 <= ball
+        if keep:
+            rel[n, 0], rel[n, 1], rel[n, 2] = dx, dy, dz
             idx[n] = p
             n += 1
-    p_count = n
+    return rel[:n], idx[:n]
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _first_touch(points: np.ndarray, nrm: np.ndarray, origin: np.ndarray, axis: np.ndarray, x: np.ndarray,
+                 z: np.ndarray, rect: np.ndarray, begin: np.ndarray, sign: float, anchored: bool, travel: float
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per hand r: the smallest travel ``sign * depth`` (depth along ``axis[r]`` from ``origin``) of a point
+    (P, 3) inside the pad rectangle (x0, x1, z0, z1) and ahead of ``begin[r]`` (the anchor at depth 0 competes
+    when ``anchored``, a pad travelling at most ``travel``); the touching point nearest the pad's centre line (-1:
+    none) and the sum of the touching points' normals."""
+    r_count = axis.shape[0]
+    radius = np.hypot(max(abs(rect[0]), abs(rect[1])), max(abs(rect[2]), abs(rect[3])))  # off the line, at most
+    lo, hi = np.inf, -np.inf  # the depths a pad can travel through, over all hands
+    for r in range(r_count):  # a point farther out would close the hand wider than its opening
+        if np.isfinite(begin[r]):
+            lo, hi = min(lo, begin[r]), max(hi, begin[r])
+    if sign > 0.0:
+        hi += travel
+    else:
+        lo -= travel
+    rel, idx = _candidates(points, origin, axis, radius, lo, hi)
+    p_count = rel.shape[0]
     first = np.full(r_count, np.inf)
     pick = np.full(r_count, -1, dtype=np.int64)
     normal = np.zeros((r_count, 3))
@@ -146,29 +168,36 @@ def _exit_depths(points: np.ndarray, nrm: np.ndarray, origin: np.ndarray, axis: 
     """Per hand r: the depth (along ``axis[r]`` from ``origin``, in (0, ``limit``]) of the first point inside the pad
     rectangle where the object is left (its normal faces +axis) with ``gap`` of free space after it: where the far
     pad of a tight pinch touches (a mug's rim from inside, a box's far face). inf where there is none."""
-    r_count, p_count = axis.shape[0], points.shape[0]
+    r_count = axis.shape[0]
     out = np.full(r_count, np.inf)
+    radius = np.hypot(max(abs(rect[0]), abs(rect[1])), max(abs(rect[2]), abs(rect[3])))
+    rel, idx = _candidates(points, origin, axis, radius, TOUCH_DEPTH, limit + gap)
+    p_count = rel.shape[0]
+    if p_count == 0:
+        return out
+
     depth = np.empty(p_count)
     facing = np.empty(p_count)
     for r in range(r_count):
         n = 0
         for p in range(p_count):
-            dx, dy, dz = points[p, 0] - origin[0], points[p, 1] - origin[1], points[p, 2] - origin[2]
+            dx, dy, dz = rel[p, 0], rel[p, 1], rel[p, 2]
             s = dx * axis[r, 0] + dy * axis[r, 1] + dz * axis[r, 2]
             if s <= TOUCH_DEPTH or s > limit + gap:
                 continue
             u = dx * x[r, 0] + dy * x[r, 1] + dz * x[r, 2]
             w = dx * z[r, 0] + dy * z[r, 1] + dz * z[r, 2]
             if rect[0] <= u <= rect[1] and rect[2] <= w <= rect[3]:
+                q = idx[p]
                 depth[n] = s
-                facing[n] = nrm[p, 0] * axis[r, 0] + nrm[p, 1] * axis[r, 1] + nrm[p, 2] * axis[r, 2]
+                facing[n] = nrm[q, 0] * axis[r, 0] + nrm[q, 1] * axis[r, 1] + nrm[q, 2] * axis[r, 2]
                 n += 1
-        order = np.argsort(depth[:n])
+        ranked = np.argsort(depth[:n])
         for k in range(n):
-            s = depth[order[k]]
+            s = depth[ranked[k]]
             if s > limit:
                 break
-            if facing[order[k]] > 0.0 and (k == n - 1 or depth[order[k + 1]] - s >= gap):
+            if facing[ranked[k]] > 0.0 and (k == n - 1 or depth[ranked[k + 1]] - s >= gap):
                 out[r] = s
                 break
     return out
@@ -228,40 +257,48 @@ def _pad_axes(pad: np.ndarray, approach: np.ndarray) -> tuple[np.ndarray, np.nda
     return cross3(y, z), z
 
 
+@lru_cache(maxsize=64)
+def _pads_of(effector: EndEffector, mode: GraspMode) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """Per end-effector and mode, once: the pads' normals (2, 3), rectangles (2, 4), the finger gap and travel."""
+    normals = np.array([c.normal for c in mode.contacts])
+    rects = np.array([[*q.x, *q.z] for q in pad_rects(effector, mode)])
+    gap = finger_gap(effector, mode)
+    return normals, rects, gap, mode.aperture_range[1] + gap  # no pad travels farther than the hand opens
+
+
 def close_parallel(
     effector: EndEffector, mode: GraspMode, rotations: np.ndarray, origin: np.ndarray, points: np.ndarray,
     normals: np.ndarray, start: tuple[np.ndarray, np.ndarray] | None = None, anchor: int | None = None,
 ) -> Touches:
     """Close both pads of R hands (rotations (R, 3, 3)) whose closing line runs through ``origin`` (3,) along
     pad 0's normal; depths are measured along it from ``origin``. Each pad moves towards the other and stops at the
-    first object point (``points`` (P, 3), ``normals`` (P, 3), scene frame) inside its rectangle.
+    first object point (``points`` (P, 3), ``normals`` (P, 3), scene frame, C-contiguous float64) inside its
+    rectangle.
 
     ``anchor`` k (a tight pinch at a point sampled on a surface, ``origin``): the other pad starts in the first
     free space behind the object with room for a finger (``_exit_depths``) and closes first; then pad k closes from
     just outside ``origin`` (which itself competes as a touch). ``anchor`` None: the pads start at the depths
     ``start`` (R,) each (an open hand around a centre, as RAND places it)."""
     r = len(rotations)
-    pads = np.einsum("rij,kj->rki", rotations, np.array([c.normal for c in mode.contacts]))  # (R, 2, 3)
-    approach = rotations @ effector.approach_axis
-    axis = pads[:, 0]  # pad 0 closes along +axis, pad 1 along -axis
-    rects = [np.array([*q.x, *q.z]) for q in pad_rects(effector, mode)]
-    gap = finger_gap(effector, mode)
-    points = np.ascontiguousarray(points, dtype=np.float64)
-    normals = np.ascontiguousarray(normals, dtype=np.float64)
+    pad_normals, rects, gap, travel = _pads_of(effector, mode)
+    axis = rotations @ pad_normals[0]  # pad 0 closes along +axis, pad 1 along -axis
+    x0, z = _pad_axes(axis, rotations @ effector.approach_axis)
+    frames = ((x0, z), (-x0, z))  # pad 1 faces the other way: its x is mirrored, its z the same
     origin = np.asarray(origin, dtype=np.float64)
 
     def close(j: int, begin: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Pad j from depth ``begin`` (R,): its stopping depth (nan: nothing met), contact and normal."""
         sign = 1.0 if j == 0 else -1.0
-        x, z = _pad_axes(pads[:, j], approach)
-        first, pick, summed = _first_touch(points, normals, origin, axis, x, z, rects[j], begin, sign, j == anchor)
+        first, pick, summed = _first_touch(points, normals, origin, axis, *frames[j], rects[j], begin, sign,
+                                           j == anchor, travel)
+        outward = -sign * axis  # the surface normal that opposes this pad
         point = points[np.maximum(pick, 0)] if len(points) else np.tile(origin, (r, 1))
         length = np.linalg.norm(summed, axis=1, keepdims=True)
-        normal = np.where(length > 1e-12, summed / np.maximum(length, 1e-12), -pads[:, j])
+        normal = np.where(length > 1e-12, summed / np.maximum(length, 1e-12), outward)
         if j == anchor:  # the sampled point itself where the pad reaches it first
             at_anchor = first >= -TOUCH_DEPTH
             point = np.where(at_anchor[:, None], origin, point)
-            normal = np.where((at_anchor & (pick < 0))[:, None], -pads[:, j], normal)
+            normal = np.where((at_anchor & (pick < 0))[:, None], outward, normal)
         return np.where(np.isfinite(first), sign * first, np.nan), point, normal
 
     depths = np.full((r, 2), np.nan)
@@ -273,8 +310,8 @@ def close_parallel(
     else:
         far = 1 - anchor
         sign = 1.0 if far == 1 else -1.0
-        x, z = _pad_axes(pads[:, far], approach)
-        exits = _exit_depths(points, normals, origin, sign * axis, x, z, rects[far], gap, mode.aperture_range[1])
+        exits = _exit_depths(points, normals, origin, sign * axis, *frames[far], rects[far], gap,
+                             mode.aperture_range[1])
         nothing = -sign * np.inf  # a start with nothing ahead: no free space behind the object
         begin = np.where(np.isfinite(exits), sign * (exits + 2 * TOUCH_DEPTH), nothing)
         depths[:, far], contacts[:, far], out_normals[:, far] = close(far, begin)
@@ -311,5 +348,5 @@ def compile_kernels() -> None:
     """JIT-compile (or load from numba's cache) the touch kernels now, not in the first service call."""
     one, unit = np.zeros((1, 3)), np.eye(3)[:1]
     rect = np.array([-0.01, 0.01, -0.01, 0.01])
-    _first_touch(one, unit, np.zeros(3), unit, unit, unit, rect, np.zeros(1), 1.0, True)
+    _first_touch(one, unit, np.zeros(3), unit, unit, unit, rect, np.zeros(1), 1.0, True, 0.1)
     _exit_depths(one, unit, np.zeros(3), unit, unit, unit, rect, 0.01, 0.1)
