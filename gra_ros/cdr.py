@@ -8,7 +8,9 @@ starts at 4 mod 8 and ends 8-aligned (its last field is its vertices), so every 
 Each subsurface's message is therefore serialised once in both alignments and the array is assembled by
 concatenation.
 
-This relies on the RMW's CDR layout, so ``SurfaceArrayAssembler`` checks itself on the node's first real output
+A moved object's elements are encoded straight from its numpy vertices (``SurfaceEncoder``), without building
+Point objects. This relies on the RMW's CDR layout, so ``SurfaceArrayAssembler`` and ``SurfaceEncoder`` check
+themselves on the node's first real output
 (the assembled bytes must decode to exactly what the ordinary serialisation decodes to; bytes are not compared:
 the serializer leaves padding uninitialised) and falls back to ordinary serialisation if they do not.
 """
@@ -18,6 +20,7 @@ from __future__ import annotations
 import struct
 from typing import Callable
 
+import numpy as np
 from rclpy.serialization import deserialize_message, serialize_message
 from visualization_msgs.msg import Marker, MarkerArray
 
@@ -37,6 +40,65 @@ class ElementBytes:
 
     def release(self) -> None:
         self.msg = None
+
+    @classmethod
+    def of_bytes(cls, aligned: bytes, unaligned: bytes) -> ElementBytes:
+        """An element encoded without a message (``SurfaceEncoder``)."""
+        element = cls.__new__(cls)
+        element.msg, element.aligned, element.unaligned = None, aligned, unaligned
+        return element
+
+
+def _surface_bytes(names: tuple[str, str, str], indices: tuple[int, int], normal: np.ndarray, area: float,
+                   faces: np.ndarray, vertices: np.ndarray, start: int) -> bytes:
+    """A GraspableSurface's little-endian CDR bytes from arrays, the element starting at ``start`` mod 8."""
+    out = bytearray()
+
+    def pad(alignment: int) -> None:
+        out.extend(_pad(start + len(out), alignment))
+
+    for name in names:  # object_id, end_effector, grasp_mode
+        pad(4)
+        out.extend(_cdr_string(name))
+    pad(4)
+    out.extend(struct.pack("<II", *indices))
+    pad(8)
+    out.extend(struct.pack("<4d", *normal, area))
+    pad(4)  # region: triangles (uint32[3] each), then vertices (float64 x, y, z each)
+    out.extend(struct.pack("<I", len(faces)))
+    out.extend(np.ascontiguousarray(faces, dtype="<u4").tobytes())
+    pad(4)
+    out.extend(struct.pack("<I", len(vertices)))
+    pad(8)
+    out.extend(np.ascontiguousarray(vertices, dtype="<f8").tobytes())
+    return bytes(out)
+
+
+class SurfaceEncoder:
+    """GraspableSurface bytes straight from numpy (no Point objects: a moved object's elements in a few ms instead
+    of ~0.1 s). Trusted after its first element decodes, alone and as an array's first element, to exactly the
+    message the ordinary conversion makes; otherwise ``element`` returns None and the caller converts."""
+
+    def __init__(self) -> None:
+        self.trusted: bool | None = None if serialize_message(GraspableSurfaceArray())[1] == 1 else False
+
+    def element(self, fields: tuple, faces: np.ndarray, vertices: np.ndarray,
+                reference: Callable[[], GraspableSurface]) -> ElementBytes | None:
+        """``fields``: (names, indices, normal, area) as ``_surface_bytes`` takes them; ``reference()``: the
+        ordinary message, built only for the check."""
+        if self.trusted is False:
+            return None
+        element = ElementBytes.of_bytes(_surface_bytes(*fields, faces, vertices, 0),
+                                        _surface_bytes(*fields, faces, vertices, 4))
+        if self.trusted is None:
+            msg = reference()
+            alone = _decoded(serialize_message(msg)[:4] + element.aligned, GraspableSurface)
+            shell = GraspableSurfaceArray()
+            first = _decoded(assemble_surface_array(shell, [element]), GraspableSurfaceArray)
+            self.trusted = alone == msg and first is not None and list(first.surfaces) == [msg]
+            if not self.trusted:
+                return None
+        return element
 
 
 _EMPTY_ARRAY_LENGTH = len(serialize_message(GraspableSurfaceArray()))  # prefix + count + empty object_ids

@@ -13,12 +13,13 @@ import gc
 from dataclasses import dataclass
 from typing import Callable
 
+import numpy as np
 from std_msgs.msg import Header
 from visualization_msgs.msg import Marker, MarkerArray
 
 from gra_ros_interfaces.msg import GraspableSurfaceArray
 
-from .cdr import ElementBytes, MarkerArrayAssembler, SurfaceArrayAssembler, marker_tail
+from .cdr import ElementBytes, MarkerArrayAssembler, SurfaceArrayAssembler, SurfaceEncoder, marker_tail
 from .conversions import ObjectFrameMesh, object_frame_mesh, subsurface_to_msg
 from .core.analysis import AnalysisResult
 from .core.surfaces import GraspableSubsurface
@@ -52,6 +53,7 @@ class OutputBuilder:
     def __init__(self) -> None:
         self._cache: dict[tuple[int, str, int, float], _Converted] = {}
         self._surfaces = SurfaceArrayAssembler()
+        self._encoder = SurfaceEncoder()
         self._markers = MarkerArrayAssembler()
 
     def __len__(self) -> int:
@@ -106,9 +108,18 @@ class OutputBuilder:
         if hit.mesh is None:
             hit.mesh = object_frame_mesh(s.triangles, pose)
         if hit.subsurface is not s or hit.element is None:
-            hit.subsurface, hit.element = s, ElementBytes(subsurface_to_msg(s, hit.mesh.in_scene(pose)))
-            if self._surfaces.trusted:
-                hit.element.release()
+            mesh = hit.mesh
+            element = None
+            if self._surfaces.trusted:  # the array assembler checked: elements straight from numpy
+                fields = ((s.object_id, s.end_effector, s.grasp_mode), (int(s.contact_index), int(s.assignment_id)),
+                          np.asarray(s.normal, dtype=np.float64), float(s.area))
+                element = self._encoder.element(fields, mesh.faces, pose.apply(mesh.vertices),
+                                                lambda: subsurface_to_msg(s, mesh.in_scene(pose)))
+            if element is None:
+                element = ElementBytes(subsurface_to_msg(s, mesh.in_scene(pose)))
+                if self._surfaces.trusted:
+                    element.release()
+            hit.subsurface, hit.element = s, element
         return hit.element
 
     def surfaces(self, result: AnalysisResult, header: Header, simplify: float) -> Serialised:

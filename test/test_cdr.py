@@ -78,3 +78,44 @@ def test_a_fast_path_that_decodes_differently_is_dropped_with_a_warning() -> Non
     assert deserialize_message(data, GraspableSurfaceArray).scene_version == 3
     data, warning = path.serialize(lambda: wrong, lambda: shell)  # from then on: the ordinary path, no warning
     assert warning is None and deserialize_message(data, GraspableSurfaceArray).scene_version == 3
+
+
+def _fields(msg: GraspableSurface) -> tuple:
+    n = msg.normal
+    return ((msg.object_id, msg.end_effector, msg.grasp_mode), (msg.contact_index, msg.assignment_id),
+            np.array([n.x, n.y, n.z]), msg.area)
+
+
+def _arrays(msg: GraspableSurface) -> tuple[np.ndarray, np.ndarray]:
+    faces = np.array([t.vertex_indices for t in msg.region.triangles], dtype=np.uint32).reshape(-1, 3)
+    vertices = np.array([[p.x, p.y, p.z] for p in msg.region.vertices]).reshape(-1, 3)
+    return faces, vertices
+
+
+@pytest.mark.parametrize("count", [1, 2, 5])
+def test_elements_encoded_from_arrays_decode_to_the_ordinary_message(count: int) -> None:
+    """The numpy encoder's elements, in an array with ordinary ones, decode to the ordinary array (odd string
+    lengths and empty names move every later field's alignment)."""
+    from gra_ros.cdr import SurfaceEncoder
+
+    rng = np.random.default_rng(10 + count)
+    surfaces = [_surface(i, rng) for i in range(count)]
+    encoder = SurfaceEncoder()
+    elements = [encoder.element(_fields(s), *_arrays(s), lambda s=s: s) for s in surfaces]
+    assert encoder.trusted and all(e is not None for e in elements)
+    shell = GraspableSurfaceArray(header=Header(frame_id="world"), scene_version=3, object_ids=["o"])
+    mixed = [ElementBytes(surfaces[0]), *elements[1:]] if count > 1 else elements
+    ordinary = GraspableSurfaceArray(header=shell.header, scene_version=3, object_ids=["o"], surfaces=surfaces)
+    assert deserialize_message(assemble_surface_array(shell, elements), GraspableSurfaceArray) == ordinary
+    assert deserialize_message(assemble_surface_array(shell, mixed), GraspableSurfaceArray) == ordinary
+
+
+def test_an_encoder_whose_bytes_decode_differently_is_not_used() -> None:
+    from gra_ros.cdr import SurfaceEncoder
+
+    surface = _surface(3, np.random.default_rng(0))
+    wrong = _fields(surface)
+    wrong = (wrong[0], (wrong[1][0] + 1, wrong[1][1]), wrong[2], wrong[3])  # not what the reference says
+    encoder = SurfaceEncoder()
+    assert encoder.element(wrong, *_arrays(surface), lambda: surface) is None and encoder.trusted is False
+    assert encoder.element(_fields(surface), *_arrays(surface), lambda: surface) is None
