@@ -243,6 +243,7 @@ def generate_grasps(
     for s in subs:
         by_assignment.setdefault((s.grasp_mode, s.assignment_id), {})[s.contact_index] = s
     # per mode and contact, every graspable triangle of it: where a finger closing from a curved strip may land
+    # (modes closing along their MCG edges; parallel modes close to first touch on ``samples``)
     pieces: dict[tuple[str, int], list[np.ndarray]] = {}
     if any(s.surface is not None and s.surface.curved for s in subs):  # only curved strips close onto them
         for s in subs:
@@ -380,7 +381,8 @@ def random_grasps(
 
     The hand is placed with its contact centre at a random point of the target's bounding box, a random
     orientation, fingers open as far as the MCG's distance edges allow; each finger closes along its pad normal to
-    the first surface of the target; valid when every pad meets an opposing surface, every edge holds and the
+    the first surface of the target (a parallel mode's pads: to their first touch inside their faces, as in
+    generation); valid when every pad meets an opposing surface, every edge holds and the
     hand is collision-free.
     """
     rng = rng or np.random.default_rng(0)
