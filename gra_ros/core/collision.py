@@ -66,6 +66,17 @@ def place_boxes(
     return [PlacedBox(name, size, rotations[0], centers[0]) for name, size, rotations, centers in placed]
 
 
+def finger_frames(pad_normals: np.ndarray, approach: np.ndarray, rotations: np.ndarray) -> np.ndarray:
+    """The frames (R, 3, 3) of R fingers, columns x (across the finger), y (behind the pad: the pad normal
+    reversed), z (the hand's approach made orthogonal to y; the hand's x turned when the approach is along y)."""
+    y = -pad_normals
+    z = approach - np.einsum("ri,ri->r", approach, y)[:, None] * y
+    nz = np.linalg.norm(z, axis=1)
+    fallback = cross3(y, rotations[:, :, 0])
+    z = np.where((nz > 1e-9)[:, None], z / np.maximum(nz, 1e-12)[:, None], fallback)
+    return np.stack([cross3(y, z), y, z], axis=-1)
+
+
 def place_boxes_batch(
     effector: EndEffector, mode: GraspMode, rotations: np.ndarray, translations: np.ndarray, contacts: np.ndarray,
     pad_normals: np.ndarray,
@@ -83,12 +94,7 @@ def place_boxes_batch(
         if mode.parallel:  # the finger sits on the hand's closing line, at its contact's depth
             on_line = translations + rotations @ mode.contacts[b.attached_to].position
             contact = on_line + y * np.einsum("ri,ri->r", contact - on_line, y)[:, None]
-        z = approach - np.einsum("ri,ri->r", approach, y)[:, None] * y
-        nz = np.linalg.norm(z, axis=1)
-        fallback = cross3(y, rotations[:, :, 0])
-        z = np.where((nz > 1e-9)[:, None], z / np.maximum(nz, 1e-12)[:, None], fallback)
-        x = cross3(y, z)
-        rot = np.stack([x, y, z], axis=-1)
+        rot = finger_frames(-y, approach, rotations)
         origin = contact + y * effector.finger_clearance
         out.append((b.name, b.size, rot, origin + rot @ b.center))
     return out

@@ -245,9 +245,11 @@ def generate_grasps(
     # per mode and contact, every graspable triangle of it: where a finger closing from a curved strip may land
     # (modes closing along their MCG edges; parallel modes close to first touch on ``samples``)
     pieces: dict[tuple[str, int], list[np.ndarray]] = {}
-    if any(s.surface is not None and s.surface.curved for s in subs):  # only curved strips close onto them
-        for s in subs:
-            pieces.setdefault((s.grasp_mode, s.contact_index), []).append(s.triangles)
+    closing_by_edges = {m.name for m in effector.modes if not m.parallel}
+    if any(s.surface is not None and s.surface.curved and s.grasp_mode in closing_by_edges for s in subs):
+        for s in subs:  # only fingers closing along the edges from a curved strip land on them
+            if s.grasp_mode in closing_by_edges:
+                pieces.setdefault((s.grasp_mode, s.contact_index), []).append(s.triangles)
     anywhere = {key: np.concatenate(tris) for key, tris in pieces.items()}
     samples = world_samples(target.mesh, target.pose) if any(m.parallel for m in effector.modes) else None
     # area contacts first: a line-contact subsurface (a handle's strip) is sampled at a fraction of its area
@@ -270,11 +272,7 @@ def generate_grasps(
         if point is None:
             misses += 1
             continue
-        group = by_assignment[(sub.grasp_mode, sub.assignment_id)]
-        targets = [group[j].triangles if j in group else np.empty((0, 3, 3)) for j in range(len(mode.contacts))]
-        if sub.surface is not None and sub.surface.curved:  # the antipode may lie in a neighbouring strip's region
-            targets = [anywhere[(sub.grasp_mode, j)] if j != sub.contact_index else targets[j]
-                       for j in range(len(mode.contacts))]
+        targets = None if mode.parallel else _edge_targets(sub, mode, by_assignment, anywhere)
         frame, normal = sub.frame, sub.normal
         if sub.surface is not None and sub.surface.curved:  # the pad meets the strip where its normal opposes it
             normal = _local_normal(sub, point, sub.surface.footprint)
@@ -321,6 +319,19 @@ def generate_grasps(
         good[pick] += found > 0
     return GraspRun(diverse_order(grasps), evaluated, time.perf_counter() - t0, first, unclosed,
                     tuple(sorted(blocked.items(), key=lambda kv: (-kv[1], kv[0]))))
+
+
+def _edge_targets(sub: GraspableSubsurface, mode: GraspMode, by_assignment: dict,
+                  anywhere: dict[tuple[str, int], np.ndarray]) -> list[np.ndarray]:
+    """Per contact of a mode closing along its MCG edges, the triangles its finger may land on: its subsurface of
+    the same assignment; from a curved strip, any graspable triangle of that contact (the antipode may lie in a
+    neighbouring strip's region)."""
+    group = by_assignment[(sub.grasp_mode, sub.assignment_id)]
+    targets = [group[j].triangles if j in group else np.empty((0, 3, 3)) for j in range(len(mode.contacts))]
+    if sub.surface is not None and sub.surface.curved:
+        targets = [anywhere[(sub.grasp_mode, j)] if j != sub.contact_index else targets[j]
+                   for j in range(len(mode.contacts))]
+    return targets
 
 
 BLOCKER_SAMPLE = 100  # colliding configurations examined for what they hit, while no valid grasp is found

@@ -22,9 +22,9 @@ import numpy as np
 from numba import njit
 
 from .cache import BoundedCache
+from .collision import finger_frames
 from .mcg import EndEffector, GraspMode
 from .mesh import TriangleMesh
-from .transforms import cross3
 
 SPACING = 0.004  # m between face samples
 MAX_SAMPLES = 80_000  # per mesh: a larger surface gets a coarser spacing
@@ -249,14 +249,6 @@ class Touches(NamedTuple):
     depths: np.ndarray  # (R, 2) where each pad stops along the closing axis, from ``origin``
 
 
-def _pad_axes(pad: np.ndarray, approach: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The x (across the finger) and z (along the approach) axes (R, 3) of R pads with outward normals ``pad``."""
-    y = -pad  # behind the pad
-    z = approach - np.einsum("ri,ri->r", approach, y)[:, None] * y
-    z /= np.linalg.norm(z, axis=1, keepdims=True)
-    return cross3(y, z), z
-
-
 @lru_cache(maxsize=64)
 def _pads_of(effector: EndEffector, mode: GraspMode) -> tuple[np.ndarray, np.ndarray, float, float]:
     """Per end-effector and mode, once: the pads' normals (2, 3), rectangles (2, 4), the finger gap and travel."""
@@ -282,7 +274,8 @@ def close_parallel(
     r = len(rotations)
     pad_normals, rects, gap, travel = _pads_of(effector, mode)
     axis = rotations @ pad_normals[0]  # pad 0 closes along +axis, pad 1 along -axis
-    x0, z = _pad_axes(axis, rotations @ effector.approach_axis)
+    frame = finger_frames(axis, rotations @ effector.approach_axis, rotations)
+    x0, z = np.ascontiguousarray(frame[:, :, 0]), np.ascontiguousarray(frame[:, :, 2])
     frames = ((x0, z), (-x0, z))  # pad 1 faces the other way: its x is mirrored, its z the same
     origin = np.asarray(origin, dtype=np.float64)
 
