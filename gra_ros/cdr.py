@@ -176,67 +176,54 @@ def _pad(offset: int, alignment: int) -> bytes:
     return b"\0" * ((-offset) % alignment)
 
 
-def _encode_head(m: Marker, offset: int) -> bytes:
-    """The CDR bytes (little-endian) of a Marker's fields up to and including ``pose``, starting at ``offset``
-    (relative to the end of the encapsulation header)."""
-    out = bytearray(_pad(offset, 4))
-
-    def string(s: str) -> None:
-        raw = s.encode("utf-8") + b"\0"
-        out.extend(_pad(offset + len(out), 4))
-        out.extend(struct.pack("<I", len(raw)))
-        out.extend(raw)
-
-    out.extend(struct.pack("<iI", m.header.stamp.sec, m.header.stamp.nanosec))
-    string(m.header.frame_id)
-    string(m.ns)
-    out.extend(_pad(offset + len(out), 4))
-    out.extend(struct.pack("<iii", m.id, m.type, m.action))
-    out.extend(_pad(offset + len(out), 8))
-    p, q = m.pose.position, m.pose.orientation
-    out.extend(struct.pack("<7d", p.x, p.y, p.z, q.x, q.y, q.z, q.w))
-    return bytes(out)
-
-
-def marker_tail(m: Marker) -> bytes:
-    """A Marker's bytes after its pose (they stay valid while only header, ns, id, type, action, pose change)."""
-    return serialize_message(m)[4 + len(_encode_head(m, 0)):]
-
-
 def _cdr_string(s: str) -> bytes:
     raw = s.encode("utf-8") + b"\0"
     return struct.pack("<I", len(raw)) + raw
 
 
-def assemble_marker_array(markers: list[Marker], tails: list[bytes]) -> bytes:
-    """The CDR bytes of MarkerArray(markers), given each marker's ``marker_tail``.
+class _MarkerHeads:
+    """Encodes Markers' fields up to and including ``pose`` (little-endian CDR) at a given offset (relative to the
+    end of the encapsulation header), from pieces kept for one array: the header (stamp and frame_id, shared by
+    every marker of one publish), each namespace and each pose (shared by an object's markers). From the head's
+    4-aligned start the pieces' padding is fixed, except before the 8-aligned pose."""
 
-    Each head is ``_encode_head``'s bytes, built from pieces encoded once per array: the header (stamp and
-    frame_id, shared by every marker of one publish), each namespace and each pose (shared by an object's
-    markers). From the head's 4-aligned start the pieces' padding is fixed, except before the 8-aligned pose."""
-    parts = [serialize_message(MarkerArray())[:4], struct.pack("<I", len(markers))]
-    headers: dict[int, bytes] = {}
-    names: dict[tuple[int, str], bytes] = {}
-    poses: dict[int, bytes] = {}
-    offset = 4
-    for m, tail in zip(markers, tails, strict=True):
+    def __init__(self) -> None:
+        self._headers: dict[int, bytes] = {}
+        self._names: dict[tuple[int, str], bytes] = {}
+        self._poses: dict[int, bytes] = {}
+
+    def encode(self, m: Marker, offset: int) -> bytes:
         lead = _pad(offset, 4)
-        header = headers.get(id(m.header))
+        header = self._headers.get(id(m.header))
         if header is None:
             stamp = m.header.stamp
-            header = headers[id(m.header)] = struct.pack("<iI", stamp.sec, stamp.nanosec) + _cdr_string(
-                m.header.frame_id)
-        name = names.get((len(header) % 4, m.ns))
+            header = struct.pack("<iI", stamp.sec, stamp.nanosec) + _cdr_string(m.header.frame_id)
+            self._headers[id(m.header)] = header
+        name = self._names.get((len(header) % 4, m.ns))
         if name is None:  # the namespace, padded so that id, type and action start 4-aligned
             text = _pad(len(header), 4) + _cdr_string(m.ns)
-            name = names[(len(header) % 4, m.ns)] = text + _pad(len(header) + len(text), 4)
-        pose = poses.get(id(m.pose))
+            name = self._names[(len(header) % 4, m.ns)] = text + _pad(len(header) + len(text), 4)
+        pose = self._poses.get(id(m.pose))
         if pose is None:
             p, q = m.pose.position, m.pose.orientation
-            pose = poses[id(m.pose)] = struct.pack("<7d", p.x, p.y, p.z, q.x, q.y, q.z, q.w)
+            pose = self._poses[id(m.pose)] = struct.pack("<7d", p.x, p.y, p.z, q.x, q.y, q.z, q.w)
         before_pose = offset + len(lead) + len(header) + len(name) + 12
-        head = b"".join((lead, header, name, struct.pack("<iii", m.id, m.type, m.action), _pad(before_pose, 8),
+        return b"".join((lead, header, name, struct.pack("<iii", m.id, m.type, m.action), _pad(before_pose, 8),
                          pose))
+
+
+def marker_tail(m: Marker) -> bytes:
+    """A Marker's bytes after its pose (they stay valid while only header, ns, id, type, action, pose change)."""
+    return serialize_message(m)[4 + len(_MarkerHeads().encode(m, 0)):]
+
+
+def assemble_marker_array(markers: list[Marker], tails: list[bytes]) -> bytes:
+    """The CDR bytes of MarkerArray(markers), given each marker's ``marker_tail``."""
+    parts = [serialize_message(MarkerArray())[:4], struct.pack("<I", len(markers))]
+    heads = _MarkerHeads()  # ids of headers and poses are only stable within one array
+    offset = 4
+    for m, tail in zip(markers, tails, strict=True):
+        head = heads.encode(m, offset)
         parts.append(head)
         parts.append(tail)
         offset += len(head) + len(tail)
