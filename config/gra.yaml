@@ -16,6 +16,8 @@
     workspace_bound_m: 100.0        # mesh coordinates and positions beyond this are rejected (wrong units, garbage)
     max_candidate_grasps: 20000     # select_end_effector requests with more candidate grasps are refused (send a database in parts)
     cache_mb: 1536.0                # per-mesh result caches, MiB (LRU)
+    disk_cache_dir: ""              # persistent result cache ("" = $ROS_HOME/gra_ros/cache or ~/.ros/...)
+    disk_cache_mb: 2048.0           # persistent cache bound, MiB (LRU); 0 = off
     pending_pose_timeout_s: 10.0    # how long a pose for an unknown id waits for its mesh, s
     initial_epsilon_deg: 0.0        # clustering (paper IV-A)
     epsilon_step_deg: 5.0           # clustering: threshold increment, degrees

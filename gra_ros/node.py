@@ -67,6 +67,7 @@ class GraNode(Node):
         self._throttle = ErrorThrottle()
         self._planner = GraspPlanner()
         self._planner.limit_memory(s["cache_mb"])
+        self._use_disk(s)
         self._latest: AnalysisResult | None = None  # immutable; replaced whole by the worker
         self._previous: AnalysisResult | None = None  # worker thread only
         self._failed: set[tuple] = set()  # (object id, state) whose failure was reported (worker thread only)
@@ -122,10 +123,15 @@ class GraNode(Node):
         self._scene.rotation_tolerance = math.radians(new["pose_tolerance_deg"])
         self._scene.pending_timeout = new["pending_pose_timeout_s"]
         self._planner.limit_memory(new["cache_mb"])
+        self._use_disk(new)
         if new.needs_analysis(old):
             self._scene.touch()  # the output changes: a new scene_version
             self._structural = True
             self._worker.request()
+
+    def _use_disk(self, settings: Settings) -> None:
+        self._planner.use_disk(settings.disk_cache_path, int(settings["disk_cache_mb"] * (1 << 20)),
+                               lambda message: self.get_logger().warning(message))
 
     # ---------------------------------------------------------------- inputs
     def _report(self, outcome: Outcome) -> None:
@@ -163,7 +169,9 @@ class GraNode(Node):
     def _analyse_once(self) -> None:
         structural, self._structural = self._structural, False
         snapshot, settings = self._scene.snapshot(), self._settings
+        read, written = self._planner.disk_counts()
         result = self._planner.analyse(snapshot, settings.effectors, settings.gra, self._previous)
+        read, written = (now - then for now, then in zip(self._planner.disk_counts(), (read, written), strict=True))
         self._previous = self._latest = result
         if self._worker.stopping:
             return
@@ -176,7 +184,8 @@ class GraNode(Node):
         touch.compile_kernels()
         counts = {e: len(result.subsurfaces(e)) for e in result.end_effectors}
         self._run_log.record(f"scene_version {snapshot.version}: {len(snapshot.objects)} objects, surfaces {counts}, "
-                             f"recomputed {sorted(result.recomputed)}, {result.timings['total'] * 1000:.0f} ms",
+                             f"recomputed {sorted(result.recomputed)}, {result.timings['total'] * 1000:.0f} ms"
+                             + (f"; persistent cache: {read} read, {written} written" if read or written else ""),
                              structural)
 
     def _report_failures(self, result: AnalysisResult) -> None:

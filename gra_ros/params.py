@@ -11,6 +11,7 @@ from __future__ import annotations
 import glob
 import hashlib
 import math
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
@@ -25,6 +26,7 @@ from .core.errors import GraError
 from .core.mcg import EndEffector, load_end_effectors
 from .core.scene import SceneSnapshot
 from .core.scene_files import load_scene
+from .core.store import default_directory
 
 
 class ParameterError(GraError):
@@ -109,6 +111,12 @@ SPECS: tuple[ParamSpec, ...] = (
        "refused (send a database in parts)"),
     _d("cache_mb", 1536.0, 16.0, 1.0e6, "memory for cached per-mesh results (clustering, memos, BVHs), MiB; the live "
        "scene's are always kept, others are released oldest first", "per-mesh result caches, MiB (LRU)"),
+    ParamSpec(name="disk_cache_dir", kind="string", default="",
+              description="directory of the persistent result cache shared by nodes and runs on this machine ('' = "
+              "$ROS_HOME/gra_ros/cache, else ~/.ros/gra_ros/cache); a restart on a known scene reads its analysis "
+              "from there", yaml_comment='persistent result cache ("" = $ROS_HOME/gra_ros/cache or ~/.ros/...)'),
+    _d("disk_cache_mb", 2048.0, 0.0, 1.0e7, "size bound of the persistent result cache, MiB (least recently used "
+       "entries go first); 0 = do not use it", "persistent cache bound, MiB (LRU); 0 = off"),
     _d("pending_pose_timeout_s", 10.0, 0.0, 3600.0, "how long a pose for an unknown id waits for its mesh, s"),
     _d("initial_epsilon_deg", 0.0, 0.0, 90.0, "clustering: initial normal threshold, degrees",
        "clustering (paper IV-A)"),
@@ -201,6 +209,9 @@ class Settings:
         their files changed."""
         values = dict(self.values)
         values.update(changes)
+        if values["disk_cache_mb"] > 0.0 and values["disk_cache_dir"] != self.values["disk_cache_dir"]:
+            check_directory(Path(values["disk_cache_dir"]).expanduser() if values["disk_cache_dir"]
+                            else default_directory())
         same = values["end_effector_files"] == self.values["end_effector_files"] or \
             effector_digest(values["end_effector_files"]) == self.effector_digest
         return Settings._checked(values, (self.effectors, self.effector_digest) if same else None)
@@ -215,6 +226,13 @@ class Settings:
         if effectors is None:
             effectors = load_effectors(values["end_effector_files"]), effector_digest(values["end_effector_files"])
         return Settings(values=dict(values), effectors=effectors[0], effector_digest=effectors[1])
+
+    @property
+    def disk_cache_path(self) -> Path | None:
+        """Where the persistent cache lives, or None when it is off."""
+        if self["disk_cache_mb"] <= 0.0:
+            return None
+        return Path(self["disk_cache_dir"]).expanduser() if self["disk_cache_dir"] else default_directory()
 
     def needs_analysis(self, other: Settings) -> bool:
         """Whether going from ``other`` to these settings changes the analysis output."""
@@ -233,6 +251,17 @@ class Settings:
         constraints = ConstraintParameters(normal_tolerance=math.radians(self["normal_tolerance_deg"]),
                                            spin_step=math.radians(self["spin_step_deg"]))
         return GraParameters(clustering, constraints, self["pruning_tolerance_m"])
+
+
+def check_directory(path: Path) -> None:
+    """ParameterError unless ``path`` is (or can be made) a directory this process can write in."""
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = path / f".gra_ros_write_check_{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        raise ParameterError(f"disk_cache_dir '{path}' cannot be used: {exc.strerror or exc}") from exc
 
 
 def coerce_changes(changes: Mapping[str, Any]) -> dict[str, Any]:

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import atexit
 import itertools
 import os
+import shutil
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -13,6 +16,9 @@ os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 _DOMAIN_BASE = 1 + (os.getpid() % 10) * 10
 os.environ["ROS_DOMAIN_ID"] = str(_DOMAIN_BASE)
 _domains = itertools.count()
+# Nodes started by the tests keep their persistent result cache in this run's own ROS_HOME, not the user's.
+os.environ["ROS_HOME"] = tempfile.mkdtemp(prefix="gra_ros_test_ros_home_")
+atexit.register(shutil.rmtree, os.environ["ROS_HOME"], ignore_errors=True)
 
 REPO = Path(__file__).resolve().parents[1]
 INSTALL = REPO / "install"

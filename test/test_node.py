@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 import signal
 import time
 
@@ -282,6 +283,32 @@ def test_scene_file_parameter_loads_and_analyses_at_start(tmp_path, ros_domain) 
         assert "loaded scene file" in h.log()
     finally:
         assert h.close() == 0
+
+
+def test_a_restart_reads_its_analysis_from_the_persistent_cache(tmp_path, ros_domain) -> None:
+    """Two runs of the node on one scene file with one cache directory: the first computes and writes, the second
+    reads everything and writes nothing, and both publish the same surfaces."""
+    scene = tmp_path / "scene.yaml"
+    scene.write_text(
+        "frame_id: world\nobjects:\n"
+        "  - {id: table, primitive: {box: [1.0, 1.0, 0.05]}, obstacle: true, pose: {position: [0, 0, -0.025]}}\n"
+        "  - {id: box, primitive: {box: [0.06, 0.06, 0.1]}, pose: {position: [0.1, 0, 0.05]}}\n"
+        "  - {id: can, primitive: {cylinder: {radius: 0.033, height: 0.1}}, pose: {position: [-0.1, 0, 0.05]}}\n")
+    params = {"scene_file": str(scene), "disk_cache_dir": str(tmp_path / "cache")}
+    published, logs = [], []
+    for run in ("cold", "warm"):
+        (tmp_path / run).mkdir()
+        h = GraHarness(tmp_path / run, params)
+        try:
+            published.append(h.wait_version_covering({"table", "box", "can"}))
+            h.wait_for(lambda h=h: "persistent cache:" in h.log(), 10.0, "the analysis log line")
+            logs.append(h.log())
+        finally:
+            assert h.close() == 0
+    assert re.search(r"persistent cache: 0 read, [1-9]\d* written", logs[0]), logs[0]
+    assert re.search(r"persistent cache: [1-9]\d* read, 0 written", logs[1]), logs[1]
+    assert published[0].surfaces and published[0].surfaces == published[1].surfaces
+    assert (tmp_path / "cache" / "results.sqlite").is_file()
 
 
 def test_sigint_exits_cleanly(tmp_path, ros_domain) -> None:

@@ -87,6 +87,20 @@ def test_any_broken_end_effector_file_is_a_refusal(tmp_path, content, words) -> 
         Settings.create().changed({"end_effector_files": [str(tmp_path / "missing.yaml")]})
 
 
+def test_the_persistent_cache_directory_is_checked_on_change_and_can_be_turned_off(tmp_path, monkeypatch) -> None:
+    monkeypatch.setenv("ROS_HOME", str(tmp_path / "ros_home"))
+    s = Settings.create()
+    assert s.disk_cache_path == tmp_path / "ros_home" / "gra_ros" / "cache"
+    assert s.changed({"disk_cache_mb": 0.0}).disk_cache_path is None
+    moved = s.changed({"disk_cache_dir": str(tmp_path / "elsewhere")})
+    assert moved.disk_cache_path == tmp_path / "elsewhere" and moved.disk_cache_path.is_dir()
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    with pytest.raises(ParameterError, match=r"disk_cache_dir .* cannot be used"):
+        s.changed({"disk_cache_dir": str(blocker / "cache")})
+    assert not moved.needs_analysis(s)  # where results are kept does not change them
+
+
 def test_frame_id_and_scene_file_are_read_only() -> None:
     assert BY_NAME["frame_id"].descriptor().read_only and BY_NAME["scene_file"].descriptor().read_only
     assert not BY_NAME["theta_deg"].descriptor().read_only

@@ -19,12 +19,14 @@ from typing import Iterable, Mapping, Sequence
 import numpy as np
 import shapely
 
+from . import records
 from .clustering import ClusteringCache, ClusteringParameters
-from .constraints import ConstraintParameters, SolveMemo, satisfy_constraints
+from .constraints import ConstraintParameters, SolveMemo, export_memo, import_memo, satisfy_constraints
 from .errors import UnknownObjectError
 from .mcg import EndEffector
-from .pruning import PrunedSurface, prune_object
+from .pruning import PrunedSurface, prune_object, self_pruned_state
 from .scene import SceneObject, SceneSnapshot, boxes_overlap
+from .store import DiskStore
 from .surfaces import GraspableSubsurface, SurfaceSet
 from .transforms import RigidTransform
 
@@ -162,8 +164,11 @@ def analyze(
     targets: Iterable[str] | None = None,
     previous: AnalysisResult | None = None,
     cache: ClusteringCache = DEFAULT_CACHE,
+    disk: DiskStore | None = None,
 ) -> AnalysisResult:
-    """GRA of ``targets`` (default: every non-obstacle object) for every end-effector."""
+    """GRA of ``targets`` (default: every non-obstacle object) for every end-effector. ``disk``: the persistent
+    cache; what it holds (clustering, self-pruned regions, Alg. 2 solutions of exactly these pruned surfaces) is
+    read instead of computed, what it lacks is computed and stored."""
     t_start = time.perf_counter()
     if targets is None:
         target_ids = scene.targets
@@ -193,7 +198,7 @@ def analyze(
                 continue
             try:
                 surface_sets[o.id] = cache.get(o.mesh, effector.contact_radius, params.clustering,
-                                               effector.line_contact_radius)
+                                               effector.line_contact_radius, disk)
             except Exception as exc:  # a numeric failure stays with its object; the others are analysed
                 failures[o.id] = f"clustering failed: {type(exc).__name__}: {exc}"
         t_cluster += time.perf_counter() - t0
@@ -212,8 +217,10 @@ def analyze(
                 continue
             recomputed.add(oid)
             try:
+                stored = None if disk is None else _Stored(disk, records.surfaces_key(
+                    obj.mesh.content_hash, effector.contact_radius, params.clustering, effector.line_contact_radius))
                 results[key] = _analyse_object(obj, surface_sets[oid], all_objects, effector, params, previous,
-                                               key, resolved, timing)
+                                               key, resolved, timing, stored)
             except Exception as exc:  # as above: this object is reported and skipped, the scene goes on
                 failures[oid] = f"analysis failed: {type(exc).__name__}: {exc}"
                 results[key] = _skipped(oid, effector)
@@ -238,14 +245,63 @@ def _skipped(oid: str, effector: EndEffector) -> ObjectResult:
     return ObjectResult(object_id=oid, end_effector=effector.name, surface_count=0, pruned=(), subsurfaces=())
 
 
+@dataclass(frozen=True)
+class _Stored:
+    """The persistent cache and the key of one object's surface set in it."""
+
+    disk: DiskStore
+    surfaces_key: str
+
+    def load_self_pruned(self, surface_set: SurfaceSet, contact_width: float, tolerance: float) -> bool:
+        """Restore the set's self-pruned regions unless they are in memory already; False when missing."""
+        if not surface_set.surfaces or self_pruned_state(surface_set.surfaces[-1], contact_width, tolerance)[0]:
+            return True
+        key = records.self_pruned_key(self.surfaces_key, contact_width, tolerance)
+        arrays = self.disk.get(key)
+        if arrays is None:
+            return False
+        try:
+            records.decode_self_pruned(arrays, surface_set, contact_width, tolerance)
+            return True
+        except Exception as exc:  # damaged or foreign: recomputed
+            self.disk.drop(key, f"{type(exc).__name__}: {exc}")
+            return False
+
+    def save_self_pruned(self, surface_set: SurfaceSet, contact_width: float, tolerance: float) -> None:
+        arrays = records.encode_self_pruned(surface_set, contact_width, tolerance)
+        if arrays is not None:
+            self.disk.put(records.self_pruned_key(self.surfaces_key, contact_width, tolerance), "self_pruned", arrays)
+
+    def load_solve(self, key: str, obj: SceneObject, pruned: Sequence[PrunedSurface], effector: EndEffector,
+                   params: ConstraintParameters) -> SolveMemo | None:
+        arrays = self.disk.get(key)
+        if arrays is None:
+            return None
+        try:
+            return import_memo(records.decode_solve(arrays), pruned, obj.pose, effector, params)
+        except Exception as exc:  # damaged or foreign: solved again
+            self.disk.drop(key, f"{type(exc).__name__}: {exc}")
+            return None
+
+    def save_solve(self, key: str, memo: SolveMemo, pruned: Sequence[PrunedSurface], effector: EndEffector) -> None:
+        portable = export_memo(memo, pruned, effector)
+        if portable is not None:
+            self.disk.put(key, "solve", records.encode_solve(portable))
+
+
 def _analyse_object(obj: SceneObject, surface_set: SurfaceSet, all_objects: list[SceneObject],
                     effector: EndEffector, params: GraParameters, previous: AnalysisResult | None,
-                    key: tuple[str, str], resolved: set[str], timing: dict[str, float]) -> ObjectResult:
+                    key: tuple[str, str], resolved: set[str], timing: dict[str, float],
+                    stored: _Stored | None = None) -> ObjectResult:
     """Pruning (Alg. 1) and constraint satisfaction (Alg. 2) of one object for one end-effector, reusing what
-    ``previous`` solved where the pruned surfaces did not change."""
+    ``previous`` solved where the pruned surfaces did not change, else what ``stored`` holds for them."""
     oid = obj.id
     t0 = time.perf_counter()
+    had_self = stored is None or stored.load_self_pruned(surface_set, effector.contact_width,
+                                                         params.pruning_tolerance)
     pruned = prune_object(obj, surface_set, all_objects, effector.contact_width, params.pruning_tolerance)
+    if not had_self:
+        stored.save_self_pruned(surface_set, effector.contact_width, params.pruning_tolerance)
     t1 = time.perf_counter()
     before = previous.objects.get(key) if previous is not None else None
     same_place = previous is not None and previous.object_states.get(oid) == obj.state_key
@@ -265,7 +321,13 @@ def _analyse_object(obj: SceneObject, surface_set: SurfaceSet, all_objects: list
             solved_with = tuple(replace(now, region=then.region)
                                 for now, then in zip(pruned, before.solved_pruned, strict=True))
     else:
+        solve_key = restored = None
+        if stored is not None and memo is None:  # nothing in memory: the persistent cache may hold this solution
+            solve_key = records.solve_key(stored.surfaces_key, pruned, effector, params.constraints)
+            memo = restored = stored.load_solve(solve_key, obj, pruned, effector, params.constraints)
         subs, memo = satisfy_constraints(oid, obj.pose, pruned, effector, params.constraints, memo)
+        if solve_key is not None and restored is None:
+            stored.save_solve(solve_key, memo, pruned, effector)
         resolved.add(oid)
     timing["pruning"] += t1 - t0
     timing["constraints"] += time.perf_counter() - t1

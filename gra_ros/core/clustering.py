@@ -21,9 +21,11 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from . import records
 from .cache import BoundedCache
 from .mesh import TriangleMesh
 from .planar import PlaneFrame, coverage_union, polygons_from_coords
+from .store import DiskStore
 from .surfaces import Surface, SurfaceSet
 
 COS_TOLERANCE = 1e-9  # so that epsilon = 0 still groups triangles that are coplanar up to rounding
@@ -250,11 +252,27 @@ class ClusteringCache:
                                                             content_of=lambda key: key[0])
 
     def get(self, mesh: TriangleMesh, contact_radius: float, params: ClusteringParameters,
-            line_radius: float | None = None) -> SurfaceSet:
+            line_radius: float | None = None, disk: DiskStore | None = None) -> SurfaceSet:
+        """The mesh's surfaces: from memory, else from ``disk`` (the persistent cache), else clustered (and stored
+        there)."""
         key = (mesh.content_hash, round(contact_radius, 9), params,
                None if line_radius is None else round(line_radius, 9))
-        return self.store.get(key, lambda: cluster_mesh(mesh, contact_radius, params, line_radius),
-                              CLUSTERING_BYTES_PER_FACE * mesh.face_count)
+
+        def build() -> SurfaceSet:
+            if disk is None:
+                return cluster_mesh(mesh, contact_radius, params, line_radius)
+            disk_key = records.surfaces_key(mesh.content_hash, contact_radius, params, line_radius)
+            stored = disk.get(disk_key)
+            if stored is not None:
+                try:
+                    return records.decode_surfaces(stored, mesh)
+                except Exception as exc:  # a damaged or foreign entry: recomputed
+                    disk.drop(disk_key, f"{type(exc).__name__}: {exc}")
+            surface_set = cluster_mesh(mesh, contact_radius, params, line_radius)
+            disk.put(disk_key, "surfaces", records.encode_surfaces(surface_set))
+            return surface_set
+
+        return self.store.get(key, build, CLUSTERING_BYTES_PER_FACE * mesh.face_count)
 
     @property
     def hits(self) -> int:

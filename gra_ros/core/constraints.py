@@ -446,3 +446,82 @@ def satisfy_constraints(
                     surface=p.surface, frame_triangles=parent,
                 ))
     return tuple(out), new
+
+
+@dataclass(frozen=True, kw_only=True)
+class PortableSolve:
+    """A ``SolveMemo`` without object identities or a pose: what another process or a later run needs to skip
+    Alg. 2 on the same pruned surfaces (``core.records`` stores it on disk). Signatures are indexed in the order
+    of ``signatures(effector)``; hand rotations are in the object frame; regions are 2-D in the surfaces' frames."""
+
+    candidates: tuple[tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray], ...]
+    # per signature: (index, mapping (C, k) int, rotation (C, 3, 3), angles (C, k), error (C,), order (C, 4) int)
+    mappings: tuple[tuple[int, tuple[int, ...], tuple[BaseGeometry, ...] | None], ...]  # (signature, mapping, regions)
+    clipped: tuple[tuple[int, int, np.ndarray, float, BaseGeometry], ...]
+    # (index into ``mappings``, contact, triangles (K, 3, 3) object frame, area, contact region)
+
+
+def signatures(effector: EndEffector) -> list[tuple]:
+    """The distinct MCG signatures of the end-effector's modes, in mode order (modes that share one are solved
+    once)."""
+    out: list[tuple] = []
+    for mode in effector.modes:
+        sig = _mcg_signature(mode)
+        if sig not in out:
+            out.append(sig)
+    return out
+
+
+def export_memo(memo: SolveMemo, pruned: Sequence[PrunedSurface], effector: EndEffector) -> PortableSolve | None:
+    """``memo`` (of a run on exactly ``pruned``) as a PortableSolve; None when it does not describe them."""
+    if memo.pose is None or memo.context[0] != tuple(p.surface for p in pruned):
+        return None
+    sigs = signatures(effector)
+    back = memo.pose.rotation.T
+    candidates = []
+    for index, sig in enumerate(sigs):
+        cands = memo.match.get(sig)
+        if cands is None:
+            return None
+        k = len(sig[0])
+        candidates.append((
+            index, np.array([c.mapping for c in cands], dtype=np.int64).reshape(-1, k),
+            np.array([back @ c.rotation for c in cands]).reshape(-1, 3, 3),
+            np.array([c.angles for c in cands], dtype=np.float64).reshape(-1, k),
+            np.array([c.error for c in cands], dtype=np.float64),
+            np.array([c.order for c in cands], dtype=np.int64).reshape(-1, 4)))
+    mappings, clipped = [], []
+    for (sig, mapping, ids), regions in memo.mappings.items():
+        if ids != tuple(id(pruned[i].region) for i in mapping):
+            return None
+        mappings.append((sigs.index(sig), mapping, None if regions is None else tuple(regions)))
+        for ci, region in enumerate(regions or ()):
+            found = memo.clipped.get((id(pruned[mapping[ci]].surface), id(region)))
+            if found is not None:
+                clipped.append((len(mappings) - 1, ci, found.local, found.area, found.contact_region))
+    return PortableSolve(candidates=tuple(candidates), mappings=tuple(mappings), clipped=tuple(clipped))
+
+
+def import_memo(portable: PortableSolve, pruned: Sequence[PrunedSurface], pose: RigidTransform,
+                effector: EndEffector, params: ConstraintParameters) -> SolveMemo:
+    """The SolveMemo a run on ``pruned`` at ``pose`` would have left: ``satisfy_constraints`` with it solves
+    nothing again and returns what that run returned."""
+    delta = effector.tolerance(params.normal_tolerance)
+    sigs = signatures(effector)
+    memo = SolveMemo(_context(pruned, delta, effector.contact_radius, params), pose,
+                     keep=[p.region for p in pruned])
+    for index, mapping, rotation, angles, error, order in portable.candidates:
+        turned = pose.rotation @ rotation
+        memo.match[sigs[index]] = [
+            _Candidate(tuple(int(s) for s in mapping[c]), turned[c], tuple(float(a) for a in angles[c]),
+                       float(error[c]), tuple(int(o) for o in order[c]))
+            for c in range(len(error))]
+    for index, mapping, regions in portable.mappings:
+        ids = tuple(id(pruned[i].region) for i in mapping)
+        memo.mappings[(sigs[index], mapping, ids)] = None if regions is None else list(regions)
+        memo.keep.extend(regions or ())
+    for at, ci, local, area, contact_region in portable.clipped:
+        _, mapping, regions = portable.mappings[at]
+        memo.clipped[(id(pruned[mapping[ci]].surface), id(regions[ci]))] = _Clipped(
+            read_only(local), area, contact_region)
+    return memo

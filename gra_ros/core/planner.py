@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import threading
 from dataclasses import dataclass
-from typing import Sequence
+from pathlib import Path
+from typing import Callable, Sequence
 
 from .analysis import AnalysisResult, GraParameters, analyze
 from .clustering import ClusteringCache
@@ -21,6 +22,7 @@ from .grasps import Grasp, candidate_problem
 from .mcg import EndEffector
 from .scene import SceneSnapshot
 from .selection import Selection, select_end_effector
+from .store import DiskStore
 
 
 class RequestError(GraError):
@@ -43,8 +45,19 @@ class SelectionRequest:
 class GraspPlanner:
     def __init__(self, cache: ClusteringCache | None = None) -> None:
         self.cache = cache or ClusteringCache()
+        self.disk: DiskStore | None = None  # the persistent cache (``use_disk``)
         self._checker: tuple[int, SceneCollisionChecker] | None = None
         self._lock = threading.Lock()
+
+    def use_disk(self, directory: Path | None, max_bytes: int, warn: Callable[[str], None]) -> None:
+        """Read and fill the persistent cache in ``directory`` (None: none); reopened only when it moves."""
+        old = self.disk
+        if old is not None and directory is not None and old.directory == directory:
+            old.resize(max_bytes)
+            return
+        self.disk = None if directory is None else DiskStore(directory, max_bytes, warn)
+        if old is not None:
+            old.close()
 
     def analyse(self, snapshot: SceneSnapshot, effectors: Sequence[EndEffector], params: GraParameters,
                 previous: AnalysisResult | None = None) -> AnalysisResult:
@@ -53,7 +66,12 @@ class GraspPlanner:
         live = frozenset(o.mesh.content_hash for o in snapshot.objects.values())
         self.cache.store.keep(live)
         BVH_CACHE.keep(live)
-        return analyze(snapshot, effectors, params, previous=previous, cache=self.cache)
+        return analyze(snapshot, effectors, params, previous=previous, cache=self.cache, disk=self.disk)
+
+    def disk_counts(self) -> tuple[int, int]:
+        """(entries read, entries written) by the persistent cache so far; (0, 0) without one."""
+        disk = self.disk
+        return (0, 0) if disk is None else (disk.hits, disk.writes)
 
     def cache_bytes(self) -> int:
         """What the caches hold now (estimated), bytes."""
@@ -84,7 +102,7 @@ class GraspPlanner:
         previous = latest if latest is not None and latest.end_effectors == names else None
         try:
             result = analyze(snapshot, chosen, params, targets=[request.target_id], previous=previous,
-                             cache=self.cache)
+                             cache=self.cache, disk=self.disk)
             failed = result.failures.get(request.target_id)
             if failed:
                 raise RequestError(f"'{request.target_id}' could not be analysed ({failed}); it is skipped until "

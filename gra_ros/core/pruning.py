@@ -53,8 +53,31 @@ def _depth(s: Surface) -> float:
 def self_pruned_region(s: Surface, mesh_triangles: np.ndarray, contact_width: float, tolerance: float
                        ) -> BaseGeometry:
     """s's region minus what the rest of its own mesh covers within the contact width (object frame, cached)."""
-    key = ("self_pruned", round(contact_width, 9), round(tolerance, 9))
+    key = _self_keys(s, contact_width, tolerance)[0]
     return _memo(s, key, lambda: _self_pruned(s, mesh_triangles, contact_width, tolerance))
+
+
+def _self_keys(s: Surface, contact_width: float, tolerance: float) -> tuple[tuple, tuple]:
+    """The memo keys of s's self-pruned region and of its opening by s's footprint."""
+    cw, tol = round(contact_width, 9), round(tolerance, 9)
+    return ("self_pruned", cw, tol), ("self_opened", cw, tol, round(s.footprint, 9))
+
+
+def self_pruned_state(s: Surface, contact_width: float, tolerance: float
+                      ) -> tuple[BaseGeometry | None, BaseGeometry | None]:
+    """(self-pruned region, its opening) as far as computed so far (None: not yet), for the persistent cache."""
+    keys = _self_keys(s, contact_width, tolerance)
+    with s.memo_lock:
+        return s.memo.get(keys[0]), s.memo.get(keys[1])
+
+
+def restore_self_pruned(s: Surface, contact_width: float, tolerance: float, region: BaseGeometry | None,
+                        opened: BaseGeometry | None) -> None:
+    """Put results of ``self_pruned_state`` (from another process or run) back into s's memo."""
+    for key, value in zip(_self_keys(s, contact_width, tolerance), (region, opened), strict=True):
+        if value is not None:
+            with s.memo_lock:
+                s.memo.setdefault(key, value)
 
 
 def _memo(s: Surface, key: tuple, compute):
@@ -128,8 +151,7 @@ def prune_object(
         shadow = slab_shadow(frame.to_local(tris[sel]), -(tolerance + depth), contact_width, within=s.reach) \
             if sel.any() else EMPTY
         if shadow.is_empty or shadow.area <= 0.0:  # the neighbours do not reach it: the cached self-pruned result
-            opened = _memo(s, ("self_opened", round(contact_width, 9), round(tolerance, 9), round(radius, 9)),
-                           lambda r=region, d=radius: open_region(r, d))
+            opened = _memo(s, _self_keys(s, contact_width, tolerance)[1], lambda r=region, d=radius: open_region(r, d))
         else:
             region = difference(region, shadow)
             opened = open_region(region, radius)

@@ -1,0 +1,196 @@
+"""What the persistent cache holds, as named arrays: clustering results, self-pruned regions, Alg. 2 solutions.
+
+Each record is pose-independent and keyed by everything it depends on (``store.digest``):
+- ``surfaces``: a mesh's SurfaceSet (clustering, Sec. IV-A) for one contact radius, line radius and parameters.
+  Triangles are not stored: they are the mesh's own (``mesh.triangles[face_indices]``), bit for bit.
+- ``self_pruned``: per surface, its region minus what its own mesh covers within the contact width (Alg. 1 on
+  the object alone), and that region opened by the surface's footprint.
+- ``solve``: an object's Alg. 2 solution (``constraints.PortableSolve``) for one end-effector, keyed by the
+  pruned regions it was computed from (their WKB), so it applies to any scene where the object's surfaces are
+  cut exactly the same way, such as the same scene after a restart.
+Geometries are stored as WKB (exact doubles), so a restored region is the region that was computed.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Sequence
+
+import numpy as np
+import shapely
+from shapely.geometry.base import BaseGeometry
+
+from .constraints import ConstraintParameters, PortableSolve, signatures
+from .mcg import EndEffector
+from .mesh import TriangleMesh
+from .planar import PlaneFrame
+from .pruning import PrunedSurface, restore_self_pruned, self_pruned_state
+from .store import digest
+from .surfaces import Surface, SurfaceSet
+
+if TYPE_CHECKING:  # clustering stores its results through this module
+    from .clustering import ClusteringParameters
+
+
+def _geometries(geoms: Sequence[BaseGeometry | None]) -> dict[str, np.ndarray]:
+    """Geometries (None allowed) as arrays: their WKB in one byte buffer with (N + 1,) offsets, whether each is
+    present, and each one's precision grid (``planar.snap`` gives results a 1 um grid that GEOS then uses for
+    every operation on them; WKB does not carry it)."""
+    blobs = [b"" if g is None else shapely.to_wkb(g) for g in geoms]
+    sizes = np.array([len(b) for b in blobs], dtype=np.int64)
+    return {"wkb": np.frombuffer(b"".join(blobs), dtype=np.uint8), "offsets": np.concatenate([[0], np.cumsum(sizes)]),
+            "present": np.array([g is not None for g in geoms], dtype=bool),
+            "grid": np.array([0.0 if g is None else float(shapely.get_precision(g)) for g in geoms])}
+
+
+def _restore_geometries(arrays: dict[str, np.ndarray], prefix: str) -> list[BaseGeometry | None]:
+    """The geometries of ``_geometries``: the same coordinates (exact doubles) on the same precision grid."""
+    buf = arrays[f"{prefix}wkb"].tobytes()
+    offsets, present, grid = arrays[f"{prefix}offsets"], arrays[f"{prefix}present"], arrays[f"{prefix}grid"]
+    out: list[BaseGeometry | None] = []
+    for i in range(len(present)):
+        g = shapely.from_wkb(buf[offsets[i]:offsets[i + 1]]) if present[i] else None
+        if g is not None and grid[i] > 0.0:
+            g = _on_grid(g, float(grid[i]))
+        out.append(g)
+    return out
+
+
+def _on_grid(g: BaseGeometry, grid: float) -> BaseGeometry:
+    """``g`` with the precision grid ``grid``; its coordinates are on it already, so pointwise keeps them. GEOS
+    turns an empty polygon into an empty ring there, so an empty polygon is made as GEOS makes one on a grid."""
+    if g.is_empty and g.geom_type == "Polygon":
+        return shapely.set_precision(shapely.box(0.0, 0.0, 1.0, 1.0), grid).buffer(-1.0)
+    return shapely.set_precision(g, grid, mode="pointwise")
+
+
+def _prefixed(prefix: str, arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    return {prefix + k: v for k, v in arrays.items()}
+
+
+# -- clustering ------------------------------------------------------------------------------------------------
+
+def surfaces_key(mesh_hash: str, contact_radius: float, params: ClusteringParameters,
+                 line_radius: float | None) -> str:
+    return digest("surfaces", mesh_hash, round(contact_radius, 9), params,
+                  None if line_radius is None else round(line_radius, 9))
+
+
+def encode_surfaces(surface_set: SurfaceSet) -> dict[str, np.ndarray]:
+    s = surface_set.surfaces
+    return {
+        "mesh_hash": np.array(surface_set.mesh_hash), "contact_radius": np.array(surface_set.contact_radius),
+        "labels": surface_set.labels, "candidate_count": np.array(surface_set.candidate_count),
+        "final_epsilon": np.array(surface_set.final_epsilon), "rounds": np.array(surface_set.rounds),
+        "time_s": np.array(surface_set.time_s),
+        "face_offsets": np.concatenate([[0], np.cumsum([len(x.face_indices) for x in s])]).astype(np.int64),
+        "faces": np.concatenate([x.face_indices for x in s]) if s else np.empty(0, dtype=np.int64),
+        "normal": np.array([x.normal for x in s]).reshape(-1, 3),
+        "origin": np.array([x.frame.origin for x in s]).reshape(-1, 3),
+        "axes": np.array([x.frame.axes for x in s]).reshape(-1, 3, 3),
+        "area": np.array([x.area for x in s]), "epsilon": np.array([x.epsilon for x in s]),
+        "footprint": np.array([x.footprint for x in s]), "spread": np.array([x.spread for x in s]),
+        **_prefixed("region_", _geometries([x.region for x in s])),
+    }
+
+
+def decode_surfaces(arrays: dict[str, np.ndarray], mesh: TriangleMesh) -> SurfaceSet:
+    """The SurfaceSet of ``encode_surfaces``, on ``mesh`` (whose content it was computed for)."""
+    if str(arrays["mesh_hash"]) != mesh.content_hash:
+        raise ValueError("surfaces of another mesh")
+    regions = _restore_geometries(arrays, "region_")
+    offsets = arrays["face_offsets"]
+    surfaces = []
+    for i, region in enumerate(regions):
+        face_idx = arrays["faces"][offsets[i]:offsets[i + 1]]
+        frame = PlaneFrame(arrays["origin"][i], arrays["axes"][i])
+        tris = mesh.triangles[face_idx]
+        tris.setflags(write=False)
+        surfaces.append(Surface(i, face_idx, arrays["normal"][i], frame, region, float(arrays["area"][i]),
+                                float(arrays["epsilon"][i]), tris, frame.to_local(tris)[:, :, :2],
+                                float(arrays["footprint"][i]), float(arrays["spread"][i])))
+    labels = arrays["labels"]
+    labels.setflags(write=False)
+    return SurfaceSet(mesh.content_hash, float(arrays["contact_radius"]), tuple(surfaces), labels,
+                      int(arrays["candidate_count"]), float(arrays["final_epsilon"]), int(arrays["rounds"]),
+                      float(arrays["time_s"]))
+
+
+# -- self-pruning ----------------------------------------------------------------------------------------------
+
+def self_pruned_key(surfaces_key_: str, contact_width: float, tolerance: float) -> str:
+    return digest("self_pruned", surfaces_key_, round(contact_width, 9), round(tolerance, 9))
+
+
+def encode_self_pruned(surface_set: SurfaceSet, contact_width: float, tolerance: float) -> dict[str, np.ndarray] | None:
+    """The surfaces' self-pruned regions (and their openings, where computed); None until all are computed."""
+    states = [self_pruned_state(s, contact_width, tolerance) for s in surface_set.surfaces]
+    if any(region is None for region, _ in states):
+        return None
+    return {"count": np.array(len(states)), **_prefixed("region_", _geometries([r for r, _ in states])),
+            **_prefixed("opened_", _geometries([o for _, o in states]))}
+
+
+def decode_self_pruned(arrays: dict[str, np.ndarray], surface_set: SurfaceSet, contact_width: float,
+                       tolerance: float) -> None:
+    """Put the stored self-pruned regions into the surfaces' memos (``pruning`` then finds them computed)."""
+    if int(arrays["count"]) != len(surface_set.surfaces):
+        raise ValueError("self-pruned regions of another surface set")
+    regions, opened = _restore_geometries(arrays, "region_"), _restore_geometries(arrays, "opened_")
+    for s, region, open_ in zip(surface_set.surfaces, regions, opened, strict=True):
+        restore_self_pruned(s, contact_width, tolerance, region, open_)
+
+
+# -- constraint satisfaction -----------------------------------------------------------------------------------
+
+def effector_signature(effector: EndEffector) -> tuple:
+    """What Alg. 2 and pruning use of an end-effector (not its name, collision model or source file)."""
+    return (effector.contact_radius, effector.contact_width, effector.normal_tolerance, effector.line_contact_radius,
+            tuple(signatures(effector)))
+
+
+def solve_key(surfaces_key_: str, pruned: Sequence[PrunedSurface], effector: EndEffector,
+              params: ConstraintParameters) -> str:
+    """Key of an object's Alg. 2 solution: its surfaces, exactly how pruning cut them, the MCGs, the parameters."""
+    cuts = tuple((p.surface.index, shapely.to_wkb(p.region)) for p in pruned)
+    return digest("solve", surfaces_key_, effector_signature(effector), params, repr(cuts).encode())
+
+
+def encode_solve(portable: PortableSolve) -> dict[str, np.ndarray]:
+    out: dict[str, np.ndarray] = {"signatures": np.array([c[0] for c in portable.candidates], dtype=np.int64)}
+    for n, (_, mapping, rotation, angles, error, order) in enumerate(portable.candidates):
+        out |= {f"c{n}_mapping": mapping, f"c{n}_rotation": rotation, f"c{n}_angles": angles,
+                f"c{n}_error": error, f"c{n}_order": order}
+    maps = portable.mappings
+    out["map_signature"] = np.array([m[0] for m in maps], dtype=np.int64)
+    out["map_offsets"] = np.concatenate([[0], np.cumsum([len(m[1]) for m in maps])]).astype(np.int64)
+    out["map_surfaces"] = np.array([s for m in maps for s in m[1]], dtype=np.int64)
+    out["map_solved"] = np.array([m[2] is not None for m in maps], dtype=bool)
+    out |= _prefixed("regions_", _geometries([g for m in maps for g in (m[2] or ())]))
+    clipped = portable.clipped
+    out["clip_at"] = np.array([c[0] for c in clipped], dtype=np.int64).reshape(-1)
+    out["clip_contact"] = np.array([c[1] for c in clipped], dtype=np.int64).reshape(-1)
+    out["clip_area"] = np.array([c[3] for c in clipped], dtype=np.float64).reshape(-1)
+    out["clip_offsets"] = np.concatenate([[0], np.cumsum([len(c[2]) for c in clipped])]).astype(np.int64)
+    out["clip_triangles"] = np.concatenate([c[2] for c in clipped]) if clipped else np.empty((0, 3, 3))
+    out |= _prefixed("contact_", _geometries([c[4] for c in clipped]))
+    return out
+
+
+def decode_solve(arrays: dict[str, np.ndarray]) -> PortableSolve:
+    candidates = tuple(
+        (int(index), arrays[f"c{n}_mapping"], arrays[f"c{n}_rotation"], arrays[f"c{n}_angles"],
+         arrays[f"c{n}_error"], arrays[f"c{n}_order"]) for n, index in enumerate(arrays["signatures"]))
+    regions = iter(_restore_geometries(arrays, "regions_"))
+    offsets = arrays["map_offsets"]
+    mappings = []
+    for i, sig in enumerate(arrays["map_signature"]):
+        mapping = tuple(int(s) for s in arrays["map_surfaces"][offsets[i]:offsets[i + 1]])
+        solved = tuple(next(regions) for _ in mapping) if arrays["map_solved"][i] else None
+        mappings.append((int(sig), mapping, solved))
+    contact_regions = _restore_geometries(arrays, "contact_")
+    tri_offsets = arrays["clip_offsets"]
+    clipped = tuple(
+        (int(arrays["clip_at"][i]), int(arrays["clip_contact"][i]),
+         arrays["clip_triangles"][tri_offsets[i]:tri_offsets[i + 1]], float(arrays["clip_area"][i]), contact)
+        for i, contact in enumerate(contact_regions))
+    return PortableSolve(candidates=candidates, mappings=tuple(mappings), clipped=clipped)

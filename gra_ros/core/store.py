@@ -1,0 +1,205 @@
+"""The persistent cache: pose-independent results on disk, shared by every node and run on this machine.
+
+One SQLite file (``results.sqlite``) in a cache directory (the node's default: ``$ROS_HOME/gra_ros/cache``,
+``~/.ros/gra_ros/cache`` without ROS_HOME). SQLite makes it safe for several nodes (and ``precompute``
+processes) writing at once: WAL journaling, a busy timeout, one transaction per entry. Every entry is keyed by a
+digest of what it depends on, always including ``FINGERPRINT`` (the format version and the source of the core's
+algorithms: a changed algorithm never reads an older result). A value is a set of named numpy arrays (``pack``:
+``.npz`` without pickles, so a cache file cannot run code) with its own checksum; an entry that fails either
+check is deleted, reported through ``warn`` and recomputed by the caller. The file is bounded by ``max_bytes``:
+the least recently used entries go first. Any SQLite error disables the store for the process (with one
+warning): the cache is an accelerator, never a reason for an analysis to fail.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import os
+import sqlite3
+import threading
+import time
+from pathlib import Path
+from typing import Callable, Mapping
+
+import numpy as np
+
+FORMAT_VERSION = 1
+FILE_NAME = "results.sqlite"
+
+
+def _source_fingerprint() -> str:
+    """Digest of the format version and every core module's source: the algorithms the results come from."""
+    h = hashlib.blake2b(f"gra_ros store v{FORMAT_VERSION}".encode(), digest_size=16)
+    for path in sorted(Path(__file__).resolve().parent.glob("*.py")):
+        h.update(path.name.encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()
+
+
+FINGERPRINT = _source_fingerprint()
+
+
+def digest(*parts: object) -> str:
+    """A key: the fingerprint and ``parts`` (reprs of frozen dataclasses, tuples, floats and bytes)."""
+    h = hashlib.blake2b(FINGERPRINT.encode(), digest_size=20)
+    for part in parts:
+        h.update(part if isinstance(part, bytes) else repr(part).encode())
+        h.update(b"\x00")
+    return h.hexdigest()
+
+
+def default_directory() -> Path:
+    """$ROS_HOME/gra_ros/cache, else ~/.ros/gra_ros/cache (where ROS 2 keeps a user's logs and data)."""
+    ros_home = os.environ.get("ROS_HOME")
+    return (Path(ros_home) if ros_home else Path.home() / ".ros") / "gra_ros" / "cache"
+
+
+def pack(arrays: Mapping[str, np.ndarray]) -> bytes:
+    """Named arrays as ``.npz`` bytes (no object arrays, no pickles)."""
+    buffer = io.BytesIO()
+    np.savez(buffer, **{k: np.asarray(v) for k, v in arrays.items()})
+    return buffer.getvalue()
+
+
+def unpack(blob: bytes) -> dict[str, np.ndarray]:
+    """The arrays of ``pack`` (raises on anything else)."""
+    with np.load(io.BytesIO(blob), allow_pickle=False) as data:
+        return {k: data[k] for k in data.files}
+
+
+class DiskStore:
+    """Bounded, shared, crash-safe key -> arrays store (see the module docstring)."""
+
+    def __init__(self, directory: str | os.PathLike, max_bytes: int,
+                 warn: Callable[[str], None] = lambda message: None) -> None:
+        self.directory = Path(directory)
+        self.max_bytes = int(max_bytes)
+        self._warn = warn
+        self._lock = threading.Lock()
+        self._db: sqlite3.Connection | None = None
+        self.hits = self.misses = self.writes = self.corrupt = 0
+        try:
+            self.directory.mkdir(parents=True, exist_ok=True)
+            db = sqlite3.connect(self.directory / FILE_NAME, timeout=30.0, check_same_thread=False,
+                                 isolation_level=None)
+            db.execute("PRAGMA journal_mode=WAL")
+            db.execute("PRAGMA synchronous=NORMAL")
+            db.execute("CREATE TABLE IF NOT EXISTS entries (key TEXT PRIMARY KEY, kind TEXT NOT NULL, "
+                       "size INTEGER NOT NULL, used REAL NOT NULL, checksum BLOB NOT NULL, value BLOB NOT NULL)")
+            db.execute("CREATE INDEX IF NOT EXISTS entries_used ON entries (used)")
+            self._db = db
+        except (OSError, sqlite3.Error) as exc:
+            self._disable(f"cannot open the result cache in {self.directory}: {exc}")
+
+    @property
+    def enabled(self) -> bool:
+        return self._db is not None
+
+    def _disable(self, why: str) -> None:
+        self._db = None
+        self._warn(f"{why}; continuing without the persistent cache")
+
+    def get(self, key: str) -> dict[str, np.ndarray] | None:
+        """The arrays stored under ``key``, or None (missing, corrupt: deleted and reported, or store disabled)."""
+        with self._lock:
+            if self._db is None:
+                return None
+            try:
+                row = self._db.execute("SELECT kind, checksum, value FROM entries WHERE key = ?", (key,)).fetchone()
+                if row is None:
+                    self.misses += 1
+                    return None
+                kind, checksum, value = row
+                try:
+                    if hashlib.blake2b(value, digest_size=16).digest() != checksum:
+                        raise ValueError("checksum mismatch")
+                    arrays = unpack(value)
+                except Exception as exc:  # damaged on disk: drop it, the caller recomputes
+                    self._db.execute("DELETE FROM entries WHERE key = ?", (key,))
+                    self.corrupt += 1
+                    self.misses += 1
+                    self._warn(f"result cache entry {key[:12]} ({kind}) is corrupt ({exc}); recomputing it")
+                    return None
+                self._db.execute("UPDATE entries SET used = ? WHERE key = ?", (time.time(), key))
+                self.hits += 1
+                return arrays
+            except sqlite3.Error as exc:
+                self._disable(f"result cache read failed: {exc}")
+                return None
+
+    def drop(self, key: str, why: str) -> None:
+        """Delete an entry that decoded but does not fit what it was looked up for (reported: it is recomputed)."""
+        with self._lock:
+            if self._db is None:
+                return
+            try:
+                self._db.execute("DELETE FROM entries WHERE key = ?", (key,))
+            except sqlite3.Error as exc:
+                self._disable(f"result cache delete failed: {exc}")
+                return
+            self.corrupt += 1
+        self._warn(f"result cache entry {key[:12]} is unusable ({why}); recomputing it")
+
+    def put(self, key: str, kind: str, arrays: Mapping[str, np.ndarray]) -> None:
+        """Store ``arrays`` under ``key`` (replacing), then evict least recently used entries beyond the bound."""
+        value = pack(arrays)
+        if len(value) > self.max_bytes:
+            return
+        checksum = hashlib.blake2b(value, digest_size=16).digest()
+        with self._lock:
+            if self._db is None:
+                return
+            try:
+                self._db.execute("INSERT OR REPLACE INTO entries VALUES (?, ?, ?, ?, ?, ?)",
+                                 (key, kind, len(value), time.time(), checksum, value))
+                self.writes += 1
+                self._evict()
+            except sqlite3.Error as exc:
+                self._disable(f"result cache write failed: {exc}")
+
+    def _evict(self) -> None:
+        """(lock held) Delete the least recently used entries until the values fit in ``max_bytes``."""
+        total = self._db.execute("SELECT COALESCE(SUM(size), 0) FROM entries").fetchone()[0]
+        if total <= self.max_bytes:
+            return
+        rows = self._db.execute("SELECT key, size FROM entries ORDER BY used").fetchall()
+        doomed = []
+        for key, size in rows:
+            if total <= self.max_bytes:
+                break
+            doomed.append((key,))
+            total -= size
+        self._db.executemany("DELETE FROM entries WHERE key = ?", doomed)
+
+    def resize(self, max_bytes: int) -> None:
+        with self._lock:
+            self.max_bytes = int(max_bytes)
+            if self._db is not None:
+                try:
+                    self._evict()
+                except sqlite3.Error as exc:
+                    self._disable(f"result cache eviction failed: {exc}")
+
+    @property
+    def bytes(self) -> int:
+        """Sum of the stored values' sizes."""
+        with self._lock:
+            if self._db is None:
+                return 0
+            try:
+                return int(self._db.execute("SELECT COALESCE(SUM(size), 0) FROM entries").fetchone()[0])
+            except sqlite3.Error:
+                return 0
+
+    def __len__(self) -> int:
+        with self._lock:
+            if self._db is None:
+                return 0
+            return int(self._db.execute("SELECT COUNT(*) FROM entries").fetchone()[0])
+
+    def close(self) -> None:
+        with self._lock:
+            if self._db is not None:
+                self._db.close()
+                self._db = None

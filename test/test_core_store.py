@@ -1,0 +1,166 @@
+"""The persistent cache: bounded, shared between processes, damage detected, and results restored exactly.
+
+The reference of every restore test is a fresh analysis with no cache at all: a restored result must be the same
+bytes (triangles, 2-D regions as WKB, their precision grids), and what follows from it (an incremental run after a
+move, the grasps of a selection) must be the same as what follows from the fresh one.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import sqlite3
+from pathlib import Path
+
+import numpy as np
+import pytest
+import shapely
+from conftest import shared_mesh
+from scenes import box_on_table, scene
+
+from gra_ros.core.analysis import analyze
+from gra_ros.core.clustering import ClusteringCache
+from gra_ros.core.mesh import load_mesh
+from gra_ros.core.scene import SceneObject, SceneSnapshot
+from gra_ros.core.selection import select_end_effector
+from gra_ros.core.store import FILE_NAME, DiskStore, digest
+from gra_ros.core.transforms import RigidTransform, rpy_to_matrix
+
+
+def _arrays(n: int, size: int = 1000) -> dict[str, np.ndarray]:
+    return {"x": np.full(size, n, dtype=np.uint8), "n": np.array(n)}
+
+
+def test_entries_round_trip_and_the_least_recently_used_go_first(tmp_path: Path) -> None:
+    store = DiskStore(tmp_path, max_bytes=10_000)
+    for n in range(5):
+        store.put(f"k{n}", "test", _arrays(n))
+    assert int(store.get("k0")["n"]) == 0  # k0 is now the most recently used
+    for n in range(5, 12):
+        store.put(f"k{n}", "test", _arrays(n))
+    assert store.bytes <= 10_000
+    order = ["k1", "k2", "k3", "k4", "k0", *(f"k{n}" for n in range(5, 12))]  # least recently used first
+    kept = [k for k in order if store.get(k) is not None]
+    assert 3 <= len(kept) < 12 and kept == order[-len(kept):]
+    store.resize(0)
+    assert len(store) == 0
+
+
+def test_a_damaged_entry_is_reported_dropped_and_recomputed(tmp_path: Path) -> None:
+    warnings: list[str] = []
+    store = DiskStore(tmp_path, max_bytes=1 << 20, warn=warnings.append)
+    store.put("good", "test", _arrays(1))
+    store.put("bad", "test", _arrays(2))
+    with sqlite3.connect(tmp_path / FILE_NAME) as db:  # flip bytes in the middle of the stored value
+        value = bytearray(db.execute("SELECT value FROM entries WHERE key = 'bad'").fetchone()[0])
+        value[len(value) // 2] ^= 0xFF
+        db.execute("UPDATE entries SET value = ? WHERE key = 'bad'", (bytes(value),))
+    assert store.get("bad") is None and store.corrupt == 1
+    assert any("corrupt" in w for w in warnings)
+    assert store.get("bad") is None and store.corrupt == 1  # deleted: a plain miss now
+    assert int(store.get("good")["n"]) == 1
+
+
+def test_an_unusable_directory_disables_the_store_with_a_warning(tmp_path: Path) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("not a directory")
+    warnings: list[str] = []
+    store = DiskStore(blocker / "cache", max_bytes=1 << 20, warn=warnings.append)
+    assert not store.enabled and warnings
+    store.put("k", "test", _arrays(1))  # no error: the cache is an accelerator
+    assert store.get("k") is None
+
+
+def _writer(directory: str, first: int) -> None:
+    store = DiskStore(directory, max_bytes=1 << 30)
+    for n in range(first, first + 40):
+        store.put(f"k{n}", "test", _arrays(n, 20_000))
+
+
+def test_two_processes_write_at_once(tmp_path: Path) -> None:
+    ctx = multiprocessing.get_context("spawn")
+    procs = [ctx.Process(target=_writer, args=(str(tmp_path), first)) for first in (0, 40)]
+    for p in procs:
+        p.start()
+    for p in procs:
+        p.join(120)
+        assert p.exitcode == 0
+    store = DiskStore(tmp_path, max_bytes=1 << 30)
+    assert len(store) == 80
+    assert all(int(store.get(f"k{n}")["n"]) == n for n in range(80))
+
+
+def test_keys_depend_on_every_part() -> None:
+    assert digest("a", 1.0) != digest("a", 1.0 + 1e-12) and digest("a", 1.0) == digest("a", 1.0)
+
+
+def _same(a, b) -> bool:
+    """Same subsurfaces, byte for byte (triangles, regions and contact regions with their precision grids)."""
+    if len(a) != len(b):
+        return False
+    for x, y in zip(a, b, strict=True):
+        if (x.grasp_mode, x.assignment_id, x.contact_index, x.surface_index) != \
+                (y.grasp_mode, y.assignment_id, y.contact_index, y.surface_index):
+            return False
+        if x.triangles.tobytes() != y.triangles.tobytes():
+            return False
+        for g, h in ((x.region, y.region), (x.contact_region, y.contact_region)):
+            if shapely.to_wkb(g) != shapely.to_wkb(h) or shapely.get_precision(g) != shapely.get_precision(h):
+                return False
+    return True
+
+
+@pytest.fixture(scope="module")
+def mug_scene() -> SceneSnapshot:
+    mug = load_mesh(shared_mesh("ycb_025_mug.obj"))
+    z = -float(mug.bounds[0, 2])
+    return scene(SceneObject("mug", mug, RigidTransform(rpy_to_matrix(0, 0, 0.5), [0.0, 0.0, z])),
+                 box_on_table("box", (0.05, 0.07, 0.12), x=0.11))
+
+
+def test_a_restored_analysis_is_the_fresh_one_and_so_is_everything_after_it(tmp_path, end_effectors,
+                                                                          mug_scene) -> None:
+    disk = DiskStore(tmp_path, max_bytes=1 << 30)
+    fresh_cache, restored_cache = ClusteringCache(), ClusteringCache()
+    fresh = analyze(mug_scene, end_effectors, cache=fresh_cache, disk=disk)  # computed (the store only receives)
+    writes = disk.writes
+    assert disk.hits == 0 and writes >= 3 * len(end_effectors) * len(mug_scene.targets)  # surfaces, self, solve
+    restored = analyze(mug_scene, end_effectors, cache=restored_cache, disk=disk)  # a restart: nothing in memory
+    assert disk.writes == writes and disk.hits >= writes
+    for ee in (e.name for e in end_effectors):
+        for oid in mug_scene.targets:
+            assert _same(fresh.subsurfaces(ee, oid), restored.subsurfaces(ee, oid)), (ee, oid)
+
+    # the box pushed against the mug and turned: the incremental runs from both agree
+    box = mug_scene.objects["box"]
+    pushed = SceneObject("box", box.mesh, RigidTransform(rpy_to_matrix(0, 0, 0.3), [0.075, 0.01, 0.06]))
+    moved = SceneSnapshot({**mug_scene.objects, "box": pushed}, version=1)
+    after_fresh = analyze(moved, end_effectors, previous=fresh, cache=fresh_cache)
+    after_restored = analyze(moved, end_effectors, previous=restored, cache=restored_cache, disk=disk)
+    assert "mug" in after_fresh.resolved and "mug" in after_restored.resolved
+    for ee in (e.name for e in end_effectors):
+        for oid in moved.targets:
+            assert _same(after_fresh.subsurfaces(ee, oid), after_restored.subsurfaces(ee, oid)), (ee, oid)
+
+    # and the grasps selected on them
+    picks = [select_end_effector(mug_scene, r, "mug", end_effectors, n_samples=100) for r in (fresh, restored)]
+    assert picks[0].selected == picks[1].selected
+    for a, b in zip(picks[0].reports, picks[1].reports, strict=True):
+        assert [g.pose.matrix.tobytes() for g in a.grasps] == [g.pose.matrix.tobytes() for g in b.grasps]
+
+
+def test_a_foreign_entry_under_a_key_is_dropped_and_recomputed(tmp_path, end_effectors) -> None:
+    """Entries that decode but do not fit (another mesh's surfaces under this key, a damaged solution) are
+    reported and recomputed; the analysis is the fresh one."""
+    s = scene(box_on_table("a", (0.06, 0.06, 0.1)))
+    fresh = analyze(s, end_effectors, cache=ClusteringCache())
+    warnings: list[str] = []
+    disk = DiskStore(tmp_path, max_bytes=1 << 30, warn=warnings.append)
+    analyze(s, end_effectors, cache=ClusteringCache(), disk=disk)
+    with sqlite3.connect(tmp_path / FILE_NAME) as db:  # every entry gets another entry's (valid) value
+        rows = db.execute("SELECT key, checksum, value FROM entries ORDER BY key").fetchall()
+        for (key, _, _), (_, checksum, value) in zip(rows, rows[1:] + rows[:1], strict=True):
+            db.execute("UPDATE entries SET checksum = ?, value = ? WHERE key = ?", (checksum, value, key))
+    again = analyze(s, end_effectors, cache=ClusteringCache(), disk=disk)
+    assert warnings and disk.corrupt >= 1
+    for ee in (e.name for e in end_effectors):
+        assert _same(fresh.subsurfaces(ee, "a"), again.subsurfaces(ee, "a")), ee
