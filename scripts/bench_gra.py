@@ -1,13 +1,15 @@
 #!/usr/bin/env python3
 """GRA benchmark (a benchmark, not a test): the paper's Table I scenes, a YCB dense scene, a scaling series.
 
-    scripts/bench_gra [--json PATH] [--quick]
+    scripts/bench_gra [--json PATH] [--quick] [--cold-only]
 
 Table I: the timed work is what the paper timed, the goal object's graspable surfaces for its end-effector with
 every object of the scene clustered, cold (empty clustering cache). Our CT is printed beside the paper's (their
 machine: Xeon E5-1650 3.5 GHz; ours: this one), with the ratio. YCB dense: all objects, both end-effectors, cold
 and after one object moves 1 cm (incremental). Scaling: two subdivided boxes on a table at growing resolution, one
-fresh process each (peak RSS), time per triangle relative to the smallest.
+fresh process each (peak RSS), time per triangle relative to the smallest. Cold: the paths a robot waits for (start,
+new objects, re-cuts, large scenes), each in a fresh process, printed beside their goals, and in the JSON's
+``"cold"`` object.
 """
 
 from __future__ import annotations
@@ -192,14 +194,183 @@ def scaling(levels: list[int]) -> list[dict]:
     return rows
 
 
+# -- cold and structural-change paths (issue 12): each point in a fresh process (cold caches, its own peak RSS)
+
+COLD_GOALS = {  # key in the JSON "cold" object -> goal (s or MiB) on this 2-core machine
+    "default_scene_s": 3.0, "default_scene_warm_s": 1.0, "ycb_dense_s": 1.0, "coverage_400k_s": 4.0,
+    "dense_boxes_50_s": None, "dense_boxes_100_s": None, "dense_boxes_170_s": 2.8,
+    "new_object_unseen_s": 0.2, "new_object_known_s": 0.05, "recut_s": 0.2, "peak_rss_400k_mib": 800.0,
+}
+
+
+def _default_scene():
+    return load_scene(ROOT / "config" / "scenes" / "default_tabletop.yaml")
+
+
+def coverage_scene():
+    """Every YCB mesh of ../shared/meshes in its most probable resting pose, and the largest six in their second
+    too (25 objects), each alone on one large table: 0.45 m apart, no neighbour within any contact width."""
+    sys.path.insert(0, str(ROOT / "scripts"))
+    from bench_coverage import resting_poses, ycb_meshes
+
+    from gra_ros.core.scene import SceneSnapshot
+
+    meshes = ycb_meshes([])
+    if not meshes:
+        return None
+    placed = [(name, mesh, resting_poses(mesh, 1)[0][0]) for name, mesh in meshes.items()]
+    largest = sorted(meshes, key=lambda n: -meshes[n].face_count)[:6]
+    placed += [(f"{name}_2", meshes[name], poses[1][0]) for name in largest
+               if len(poses := resting_poses(meshes[name], 2)) > 1]
+    side = int(np.ceil(np.sqrt(len(placed))))
+    objects = [SceneObject("table", primitive_mesh({"box": [side * 0.45 + 0.4] * 2 + [0.04]}),
+                           RigidTransform(np.eye(3), [0.0, 0.0, -0.02]), True)]
+    for k, (oid, mesh, pose) in enumerate(placed):
+        xy = (np.array([k % side, k // side]) - (side - 1) / 2) * 0.45
+        objects.append(SceneObject(oid, mesh, RigidTransform(np.eye(3), [xy[0], xy[1], 0.0]).compose(pose)))
+    return SceneSnapshot.of(objects)
+
+
+def dense_boxes_scene(count: int):
+    """A DVD-sized box (0.136 x 0.016 x 0.192 m, standing) with ``count`` small boxes (2-6 cm, seeded) around it in
+    rings of 7 cm cells, gaps of 0-4 mm: the first ring touches the DVD or lies within the contact width."""
+    from gra_ros.core.scene import SceneSnapshot
+
+    rng = np.random.default_rng(7)
+    objects = [SceneObject("table", primitive_mesh({"box": [3.0, 3.0, 0.04]}),
+                           RigidTransform(np.eye(3), [0.0, 0.0, -0.02]), True),
+               SceneObject("dvd", primitive_mesh({"box": [0.136, 0.016, 0.192]}),
+                           RigidTransform(np.eye(3), [0.0, 0.0, 0.096]))]
+    cells = [(i, j) for ring in range(1, 40) for i in range(-ring, ring + 1) for j in range(-ring, ring + 1)
+             if max(abs(i), abs(j)) == ring]
+    for k, (i, j) in enumerate(cells[:count]):
+        size = rng.uniform(0.02, 0.06, 3)
+        gap = rng.uniform(0.0, 0.004)
+        x = np.sign(i) * (0.068 + gap + size[0] / 2 + (abs(i) - 1) * 0.07) if i else 0.0
+        y = np.sign(j) * (0.008 + gap + size[1] / 2 + (abs(j) - 1) * 0.07) if j else 0.0
+        if i == 0:
+            x = rng.uniform(-0.03, 0.03)
+        objects.append(SceneObject(f"box{k}", primitive_mesh({"box": size.tolist()}),
+                                   RigidTransform(np.eye(3), [x, y, size[2] / 2])))
+    return SceneSnapshot.of(objects)
+
+
+def _added(scene, oid: str, mesh, xy):
+    """The scene, one version on, with ``mesh`` standing on the table at ``xy`` as object ``oid``."""
+    pose = RigidTransform(np.eye(3), [xy[0], xy[1], float(scene.objects["table"].bounds[1, 2] - mesh.bounds[0, 2])])
+    return type(scene)({**scene.objects, oid: SceneObject(oid, mesh, pose)}, scene.frame_id, scene.version + 1)
+
+
+def cold_point(name: str, disk_dir: str | None) -> dict:
+    """One cold measurement (run in its own process), both end-effectors, every movable object."""
+    from gra_ros.core.mesh import mesh_from_arrays
+    from gra_ros.core.store import DiskStore
+
+    warm_up()
+    ees = load_end_effectors(list(EE_FILES.values()))
+    disk = DiskStore(disk_dir, 4 << 30) if disk_dir else None
+    scenes = {"default_scene": _default_scene, "ycb_dense": lambda: _scene_or_skip("ycb_dense"),
+              "coverage_400k": coverage_scene}
+    scenes |= {f"dense_boxes_{n}": (lambda n=n: dense_boxes_scene(n)) for n in (50, 100, 170)}
+    if name in scenes:
+        scene = scenes[name]()
+        if scene is None:
+            return {"skipped": "meshes not available"}
+        t0 = time.perf_counter()
+        result = analyze(scene, ees, cache=ClusteringCache(), disk=disk)
+        return {"time_s": time.perf_counter() - t0, "triangles": int(sum(o.mesh.face_count
+                                                                         for o in scene.objects.values())),
+                "objects": len(scene.objects), "subsurfaces": len(result.subsurfaces()),
+                "stages_s": dict(result.timings), "disk_hits": disk.hits if disk else 0,
+                "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}
+    # structural changes of the analysed default scene: a new object (unseen / known mesh), a neighbour's re-cut
+    scene, cache = _default_scene(), ClusteringCache()
+    first = analyze(scene, ees, cache=cache, disk=disk)
+    mug = scene.objects["mug"].mesh
+    if name == "new_object_unseen":  # the mug's mesh 0.1 % larger: new content, same complexity
+        changed = _added(scene, "mug_2", mesh_from_arrays(mug.vertices * 1.001, mug.faces), (0.5, 0.3))
+    elif name == "new_object_known":  # a second instance of the mug
+        changed = _added(scene, "mug_2", mug, (0.5, 0.3))
+    elif name == "recut":  # the cracker box slides 5 mm along the spacer block that cuts its +x face
+        changed = _shifted(scene, "cracker_box", [0.0, 0.005, 0.0])
+    else:
+        raise SystemExit(f"unknown cold point {name}")
+    t0 = time.perf_counter()
+    result = analyze(changed, ees, previous=first, cache=cache, disk=disk)
+    return {"time_s": time.perf_counter() - t0, "stages_s": dict(result.timings),
+            "recomputed": sorted(result.recomputed), "resolved": sorted(result.resolved)}
+
+
+def _run_point(name: str, disk_dir: str | None = None) -> dict | None:
+    cmd = [sys.executable, __file__, "--cold-point", name] + (["--disk", disk_dir] if disk_dir else [])
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=3600)
+    if out.returncode != 0:
+        print(f"cold point {name} failed:\n{out.stderr[-2000:]}", file=sys.stderr)
+        return None
+    row = json.loads(out.stdout.strip().splitlines()[-1])
+    return None if "skipped" in row else row
+
+
+def cold_series() -> tuple[dict, dict]:
+    """The "cold" object of the JSON (key -> seconds or MiB) and the rows behind it."""
+    import tempfile
+
+    rows: dict[str, dict] = {}
+    for name in ("default_scene", "ycb_dense", "coverage_400k", "dense_boxes_50", "dense_boxes_100",
+                 "dense_boxes_170", "new_object_unseen", "new_object_known", "recut"):
+        row = _run_point(name)
+        if row is not None:
+            rows[name] = row
+    with tempfile.TemporaryDirectory(prefix="gra_bench_disk_") as disk_dir:  # a restart on a known scene
+        if _run_point("default_scene", disk_dir) is not None:
+            row = _run_point("default_scene", disk_dir)
+            if row is not None:
+                rows["default_scene_warm"] = row
+    cold = {f"{k}_s": r["time_s"] for k, r in rows.items()}
+    if "coverage_400k" in rows:
+        cold["peak_rss_400k_mib"] = rows["coverage_400k"]["peak_rss_mib"]
+    return cold, rows
+
+
+def print_cold(cold: dict, rows: dict) -> None:
+    print("\nCold and structural-change paths (both end-effectors, own process each; goal on this machine)")
+    print(f"  {'key':24} {'ours':>9} {'goal':>7}  what")
+    for key, goal in COLD_GOALS.items():
+        if key not in cold:
+            print(f"  {key:24} {'skipped':>9}")
+            continue
+        row = rows.get(key.removesuffix("_s").removesuffix("_mib").replace("peak_rss_400k", "coverage_400k"), {})
+        what = (f"{row.get('objects', '')} objects, {row.get('triangles', '')} triangles" if "objects" in row
+                else f"solved again: {', '.join(row.get('resolved', []))}")
+        if key.startswith("peak_rss"):
+            what = "peak RSS of the coverage_400k process"
+        goal_text = "-" if goal is None else f"{goal:g}"
+        unit = "MiB" if key.endswith("_mib") else "s"
+        print(f"  {key:24} {cold[key]:>8.2f}{unit[0] if unit == 's' else ''} {goal_text:>7}  {what}")
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--json", help="write the results here")
     parser.add_argument("--quick", action="store_true", help="one repeat, scaling up to ~100k triangles")
+    parser.add_argument("--cold-only", action="store_true", help="only the cold and structural-change series")
     parser.add_argument("--scaling-point", type=int, help=argparse.SUPPRESS)
+    parser.add_argument("--cold-point", help=argparse.SUPPRESS)
+    parser.add_argument("--disk", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.scaling_point is not None:
         print(json.dumps(scaling_point(args.scaling_point)))
+        return 0
+    if args.cold_point is not None:
+        print(json.dumps(cold_point(args.cold_point, args.disk)))
+        return 0
+    if args.cold_only:
+        cold, rows = cold_series()
+        print_cold(cold, rows)
+        if args.json:
+            Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+            Path(args.json).write_text(json.dumps({"cold": cold, "cold_rows": rows}, indent=2))
+            print(f"\nwrote {args.json}")
         return 0
     warm_up()
     scenes = table_one(1 if args.quick else 3)
@@ -231,9 +402,12 @@ def main() -> int:
     for r in series:
         print(f"  {r['triangles']:>10} {r['time_s']:>9.3f} {r['time_per_triangle_us']:>8.2f} "
               f"{r['per_triangle_vs_smallest']:>10.2f}x {r['peak_mib']:>9.0f}")
+    cold, cold_rows = cold_series()
+    print_cold(cold, cold_rows)
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps({"scenes": scenes, "scaling": series}, indent=2))
+        Path(args.json).write_text(json.dumps({"scenes": scenes, "scaling": series, "cold": cold,
+                                               "cold_rows": cold_rows}, indent=2))
         print(f"\nwrote {args.json}")
     return 0
 

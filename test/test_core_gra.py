@@ -237,6 +237,27 @@ def test_moved_turned_and_cut_object_reuses_its_uncut_assignments_and_equals_a_c
         assert removed[1] > removed[0] + 1e-4, ee  # a really cuts b (not only the table)
 
 
+def test_a_new_instance_of_a_known_mesh_starts_from_its_sibling_and_equals_a_cold_run(end_effectors) -> None:
+    """A second box with the first one's mesh joins (turned, elsewhere, and once against a neighbour that cuts
+    it): its Alg. 2 starts from the first box's result, and what comes out is what a cold run gives."""
+    from gra_ros.core.transforms import rpy_to_matrix
+
+    a = box_on_table("a", (0.06, 0.08, 0.1))
+    first = analyze(scene(a), end_effectors)
+    z = a.pose.translation[2]
+    for name, pose, cut in (("free", RigidTransform(rpy_to_matrix(0, 0, 0.7), [0.3, 0.1, z]), False),
+                            ("cut", RigidTransform(np.eye(3), [0.064, 0.0, z]), True)):
+        twin = SceneObject("twin", a.mesh, pose)
+        second = analyze(scene(a, twin), end_effectors, previous=first)
+        cold = analyze(scene(a, twin), end_effectors)
+        assert ("twin" in second.resolved) == cut, name  # uncut: the sibling's result, moved rigidly
+        for ee in (e.name for e in end_effectors):
+            subs = second.subsurfaces(ee, "twin")
+            assert subs and {s.object_id for s in subs} == {"twin"}, (name, ee)
+            assert _same_subsurfaces(subs, cold.subsurfaces(ee, "twin")), (name, ee)
+            assert _same_subsurfaces(second.subsurfaces(ee, "a"), cold.subsurfaces(ee, "a")), (name, ee)
+
+
 def test_reuse_is_judged_against_what_was_solved_not_the_last_small_step(end_effectors) -> None:
     a = box_on_table("a", (0.06, 0.06, 0.1))
     runs = []

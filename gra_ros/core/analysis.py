@@ -14,7 +14,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field, replace
 from types import MappingProxyType
-from typing import Iterable, Mapping, Sequence
+from typing import Iterable, Mapping, NamedTuple, Sequence
 
 import numpy as np
 import shapely
@@ -189,6 +189,7 @@ def analyze(
     resolved: set[str] = set()
     all_objects: list[SceneObject] = list(scene.objects.values())
     movable = [o for o in all_objects if not o.is_obstacle]
+    siblings = _siblings(previous)
     for effector in end_effectors:
         # every movable object is clustered (the paper's timing includes this), results are cached by mesh
         t0 = time.perf_counter()
@@ -219,8 +220,11 @@ def analyze(
             try:
                 stored = None if disk is None else _Stored(disk, records.surfaces_key(
                     obj.mesh.content_hash, effector.contact_radius, params.clustering, effector.line_contact_radius))
+                sibling = (effector.name, obj.mesh.content_hash)
                 results[key] = _analyse_object(obj, surface_sets[oid], all_objects, effector, params, previous,
-                                               key, resolved, timing, stored)
+                                               key, resolved, timing, stored, siblings.get(sibling))
+                if results[key].memo is not None:
+                    siblings[sibling] = Sibling(results[key], obj.pose)
             except Exception as exc:  # as above: this object is reported and skipped, the scene goes on
                 failures[oid] = f"analysis failed: {type(exc).__name__}: {exc}"
                 results[key] = _skipped(oid, effector)
@@ -238,6 +242,25 @@ def analyze(
         effectors=tuple(end_effectors), params=params, resolved=frozenset(resolved),
         failures=MappingProxyType(failures),
     )
+
+
+class Sibling(NamedTuple):
+    """An analysed object with the same mesh as a new one: the new one starts from its result as if it had moved
+    there (every reuse of a moved object's result is covariant with the pose, and checked against its regions)."""
+
+    result: ObjectResult
+    pose: RigidTransform
+
+
+def _siblings(previous: AnalysisResult | None) -> dict[tuple[str, str], Sibling]:
+    """(end-effector, mesh content) -> an analysed object with that mesh."""
+    out: dict[tuple[str, str], Sibling] = {}
+    if previous is not None:
+        for (ee, oid), r in previous.objects.items():
+            state, pose = previous.object_states.get(oid), previous.object_poses.get(oid)
+            if r.memo is not None and state is not None and pose is not None:
+                out[(ee, state[0])] = Sibling(r, pose)
+    return out
 
 
 def _skipped(oid: str, effector: EndEffector) -> ObjectResult:
@@ -292,9 +315,10 @@ class _Stored:
 def _analyse_object(obj: SceneObject, surface_set: SurfaceSet, all_objects: list[SceneObject],
                     effector: EndEffector, params: GraParameters, previous: AnalysisResult | None,
                     key: tuple[str, str], resolved: set[str], timing: dict[str, float],
-                    stored: _Stored | None = None) -> ObjectResult:
+                    stored: _Stored | None = None, sibling: Sibling | None = None) -> ObjectResult:
     """Pruning (Alg. 1) and constraint satisfaction (Alg. 2) of one object for one end-effector, reusing what
-    ``previous`` solved where the pruned surfaces did not change, else what ``stored`` holds for them."""
+    ``previous`` solved where the pruned surfaces did not change, else what ``stored`` holds for them, else what
+    ``sibling`` (another object with the same mesh) solved on its equal regions."""
     oid = obj.id
     t0 = time.perf_counter()
     had_self = stored is None or stored.load_self_pruned(surface_set, effector.contact_width,
@@ -304,20 +328,25 @@ def _analyse_object(obj: SceneObject, surface_set: SurfaceSet, all_objects: list
         stored.save_self_pruned(surface_set, effector.contact_width, params.pruning_tolerance)
     t1 = time.perf_counter()
     before = previous.objects.get(key) if previous is not None else None
+    before_pose = previous.object_poses.get(oid) if before is not None else None
     same_place = previous is not None and previous.object_states.get(oid) == obj.state_key
+    if before is None and sibling is not None:  # a new instance of a known mesh: as if the sibling moved here
+        before, before_pose, same_place = sibling.result, sibling.pose, False
     memo = None
     solved_with = None
     if before is not None:
         pruned = _keep_unchanged(before.solved_pruned, pruned, params.same_region_width, same_place)
         memo = before.memo
-    if before is not None and oid in previous.object_poses and \
+    if before is not None and before_pose is not None and \
             _same_pruned(before.solved_pruned, pruned, params.same_region_width):
         if same_place:
             subs, solved_with = before.subsurfaces, before.solved_pruned
         else:  # moved: the solved regions, in this pose's frames (the memo turns with them when used)
-            motion = obj.pose.compose(previous.object_poses[oid].inverse())
+            motion = obj.pose.compose(before_pose.inverse())
             moved: dict[int, np.ndarray] = {}  # shared arrays are moved once
             subs = tuple(s.moved(motion, moved) for s in before.subsurfaces)
+            if before.object_id != oid:
+                subs = tuple(replace(s, object_id=oid) for s in subs)
             solved_with = tuple(replace(now, region=then.region)
                                 for now, then in zip(pruned, before.solved_pruned, strict=True))
     else:

@@ -6,8 +6,8 @@ processes) writing at once: WAL journaling, a busy timeout, one transaction per 
 digest of what it depends on, always including ``FINGERPRINT`` (the format version and the source of the core's
 algorithms: a changed algorithm never reads an older result). A value is a set of named numpy arrays (``pack``:
 ``.npz`` without pickles, so a cache file cannot run code) with its own checksum; an entry that fails either
-check is deleted, reported through ``warn`` and recomputed by the caller. The file is bounded by ``max_bytes``:
-the least recently used entries go first. Any SQLite error disables the store for the process (with one
+check (or that names another key: each value holds its own) is deleted, reported through ``warn`` and recomputed
+by the caller. The file is bounded by ``max_bytes``: the least recently used entries go first. Any SQLite error disables the store for the process (with one
 warning): the cache is an accelerator, never a reason for an analysis to fail.
 """
 
@@ -115,6 +115,8 @@ class DiskStore:
                     if hashlib.blake2b(value, digest_size=16).digest() != checksum:
                         raise ValueError("checksum mismatch")
                     arrays = unpack(value)
+                    if str(arrays.pop("_key", "")) != key:  # an entry written for another key (moved, swapped)
+                        raise ValueError("stored under another key")
                 except Exception as exc:  # damaged on disk: drop it, the caller recomputes
                     self._db.execute("DELETE FROM entries WHERE key = ?", (key,))
                     self.corrupt += 1
@@ -143,7 +145,7 @@ class DiskStore:
 
     def put(self, key: str, kind: str, arrays: Mapping[str, np.ndarray]) -> None:
         """Store ``arrays`` under ``key`` (replacing), then evict least recently used entries beyond the bound."""
-        value = pack(arrays)
+        value = pack({**arrays, "_key": np.array(key)})
         if len(value) > self.max_bytes:
             return
         checksum = hashlib.blake2b(value, digest_size=16).digest()
