@@ -40,6 +40,7 @@ setup(
             "gra_node = gra_ros.node:main",
             "scene_publisher = gra_ros.tools.scene_publisher:main",
             "render_markers = gra_ros.tools.render_markers:main",
+            "precompute = gra_ros.tools.precompute:entry",
         ],
     },
 )

@@ -18,6 +18,7 @@
     cache_mb: 1536.0                # per-mesh result caches, MiB (LRU)
     disk_cache_dir: ""              # persistent result cache ("" = $ROS_HOME/gra_ros/cache or ~/.ros/...)
     disk_cache_mb: 2048.0           # persistent cache bound, MiB (LRU); 0 = off
+    analysis_processes: 2           # processes for cold analysis work; 0/1 = none
     pending_pose_timeout_s: 10.0    # how long a pose for an unknown id waits for its mesh, s
     initial_epsilon_deg: 0.0        # clustering (paper IV-A)
     epsilon_step_deg: 5.0           # clustering: threshold increment, degrees

@@ -68,6 +68,7 @@ class GraNode(Node):
         self._planner = GraspPlanner()
         self._planner.limit_memory(s["cache_mb"])
         self._use_disk(s)
+        self._planner.use_processes(s["analysis_processes"])
         self._latest: AnalysisResult | None = None  # immutable; replaced whole by the worker
         self._previous: AnalysisResult | None = None  # worker thread only
         self._failed: set[tuple] = set()  # (object id, state) whose failure was reported (worker thread only)
@@ -99,6 +100,7 @@ class GraNode(Node):
             count = self._scene.load(load_scene_file(s["scene_file"], s["frame_id"], s["max_faces"]))
             self.get_logger().info(f"loaded scene file {s['scene_file']}: {count} objects")
             self._worker.request()
+        self._planner.start_processes()  # in the background: the workers import the core while the scene arrives
         self._worker.start()
         self._requests.start()
         self.get_logger().info(f"ready: frame '{s['frame_id']}', end-effectors {[e.name for e in s.effectors]}, "
@@ -124,6 +126,7 @@ class GraNode(Node):
         self._scene.pending_timeout = new["pending_pose_timeout_s"]
         self._planner.limit_memory(new["cache_mb"])
         self._use_disk(new)
+        self._planner.use_processes(new["analysis_processes"])
         if new.needs_analysis(old):
             self._scene.touch()  # the output changes: a new scene_version
             self._structural = True
@@ -222,6 +225,7 @@ class GraNode(Node):
 
     def stop(self, timeout: float = 1.0) -> bool:
         """Stop the analysis and request threads; False if one is still busy (it publishes nothing more)."""
+        self._planner.close()  # first: an analysis waiting for its workers returns at once
         worker = self._worker.stop(timeout)
         return self._requests.stop(timeout / 2) and worker
 

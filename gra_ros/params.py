@@ -117,6 +117,9 @@ SPECS: tuple[ParamSpec, ...] = (
               "from there", yaml_comment='persistent result cache ("" = $ROS_HOME/gra_ros/cache or ~/.ros/...)'),
     _d("disk_cache_mb", 2048.0, 0.0, 1.0e7, "size bound of the persistent result cache, MiB (least recently used "
        "entries go first); 0 = do not use it", "persistent cache bound, MiB (LRU); 0 = off"),
+    _i("analysis_processes", 2, 0, 64, "worker processes for cold work (new meshes, objects with nothing to start "
+       "from: a start, a new object); 0 or 1 = all in the node's process",
+       "processes for cold analysis work; 0/1 = none"),
     _d("pending_pose_timeout_s", 10.0, 0.0, 3600.0, "how long a pose for an unknown id waits for its mesh, s"),
     _d("initial_epsilon_deg", 0.0, 0.0, 90.0, "clustering: initial normal threshold, degrees",
        "clustering (paper IV-A)"),

@@ -49,9 +49,12 @@ class Serialised:
     warning: str | None = None
 
 
+CHECK_SAMPLE = 16  # the CDR fast paths are checked on this many elements of the first output (all when fewer)
+
+
 class OutputBuilder:
     def __init__(self) -> None:
-        self._cache: dict[tuple[int, str, int, float], _Converted] = {}
+        self._cache: dict[tuple[str, int, str, int, float], _Converted] = {}
         self._surfaces = SurfaceArrayAssembler()
         self._encoder = SurfaceEncoder()
         self._markers = MarkerArrayAssembler()
@@ -60,9 +63,10 @@ class OutputBuilder:
         return len(self._cache)
 
     @staticmethod
-    def _key(s: GraspableSubsurface, simplify: float) -> tuple[int, str, int, float]:
-        """What a cached marker depends on: the region, the mode and assignment (its text), the simplification."""
-        return id(s.region), s.grasp_mode, s.assignment_id, simplify
+    def _key(s: GraspableSubsurface, simplify: float) -> tuple[str, int, str, int, float]:
+        """What a cached marker depends on: the object (instances of one mesh share regions), the region, the mode
+        and assignment (its text), the simplification."""
+        return s.object_id, id(s.region), s.grasp_mode, s.assignment_id, simplify
 
     def _entry(self, s: GraspableSubsurface, ee_index: int, simplify: float) -> _Converted:
         key = self._key(s, simplify)
@@ -95,7 +99,11 @@ class OutputBuilder:
         keep = {self._key(s, simplify) for s in result.subsurfaces()}
         for key in [k for k in self._cache if k not in keep]:
             del self._cache[key]
-        data, warning = self._markers.serialize_array(markers, tails)
+        warning = None
+        if self._markers.trusted is None and len(markers) > CHECK_SAMPLE + 1:  # check on the first few only
+            _, warning = self._markers.serialize_array(markers[:CHECK_SAMPLE + 1], tails[:CHECK_SAMPLE + 1])
+        data, late = self._markers.serialize_array(markers, tails)
+        warning = warning or late
         if self._markers.trusted:  # checked: a marker's points live on in its tail bytes only (no objects for gc)
             for entry in entries.values():
                 if entry.marker.points:
@@ -127,9 +135,18 @@ class OutputBuilder:
         shell = GraspableSurfaceArray(header=header, scene_version=result.scene_version,
                                       computation_time=float(result.timings["total"]),
                                       object_ids=sorted(result.object_states))
+        subsurfaces = result.subsurfaces()
+        warning = None
+        if self._surfaces.trusted is None and len(subsurfaces) > CHECK_SAMPLE:
+            # the fast path is checked on the first few elements (made the ordinary way); once trusted, the rest
+            # come straight from numpy: a first output of thousands of regions is not built twice
+            sample = [self._element(s, index[s.end_effector], result.object_poses[s.object_id], simplify)
+                      for s in subsurfaces[:CHECK_SAMPLE]]
+            _, warning = self._surfaces.serialize_array(shell, sample)
         elements = [self._element(s, index[s.end_effector], result.object_poses[s.object_id], simplify)
-                    for s in result.subsurfaces()]
-        data, warning = self._surfaces.serialize_array(shell, elements)
+                    for s in subsurfaces]
+        data, late = self._surfaces.serialize_array(shell, elements)
+        warning = warning or late
         if self._surfaces.trusted:  # checked: the message objects are not needed any more, only their bytes
             for e in elements:
                 e.release()

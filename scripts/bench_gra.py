@@ -261,12 +261,16 @@ def _added(scene, oid: str, mesh, xy):
     return type(scene)({**scene.objects, oid: SceneObject(oid, mesh, pose)}, scene.frame_id, scene.version + 1)
 
 
-def cold_point(name: str, disk_dir: str | None) -> dict:
-    """One cold measurement (run in its own process), both end-effectors, every movable object."""
+def cold_point(name: str, disk_dir: str | None, processes: int) -> dict:
+    """One cold measurement (run in its own process), both end-effectors, every movable object; ``processes``
+    workers (as the node's ``analysis_processes``), started before the clock starts (the node starts them once)."""
     from gra_ros.core.mesh import mesh_from_arrays
+    from gra_ros.core.parallel import AnalysisPool, warm_up_pool
     from gra_ros.core.store import DiskStore
 
     warm_up()
+    pool = AnalysisPool(processes)
+    warm_up_pool(pool)
     ees = load_end_effectors(list(EE_FILES.values()))
     disk = DiskStore(disk_dir, 4 << 30) if disk_dir else None
     scenes = {"default_scene": _default_scene, "ycb_dense": lambda: _scene_or_skip("ycb_dense"),
@@ -277,15 +281,15 @@ def cold_point(name: str, disk_dir: str | None) -> dict:
         if scene is None:
             return {"skipped": "meshes not available"}
         t0 = time.perf_counter()
-        result = analyze(scene, ees, cache=ClusteringCache(), disk=disk)
+        result = analyze(scene, ees, cache=ClusteringCache(), disk=disk, pool=pool)
         return {"time_s": time.perf_counter() - t0, "triangles": int(sum(o.mesh.face_count
                                                                          for o in scene.objects.values())),
                 "objects": len(scene.objects), "subsurfaces": len(result.subsurfaces()),
-                "stages_s": dict(result.timings), "disk_hits": disk.hits if disk else 0,
+                "stages_s": dict(result.timings), "disk_hits": disk.hits if disk else 0, "processes": processes,
                 "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}
     # structural changes of the analysed default scene: a new object (unseen / known mesh), a neighbour's re-cut
     scene, cache = _default_scene(), ClusteringCache()
-    first = analyze(scene, ees, cache=cache, disk=disk)
+    first = analyze(scene, ees, cache=cache, disk=disk, pool=pool)
     mug = scene.objects["mug"].mesh
     if name == "new_object_unseen":  # the mug's mesh 0.1 % larger: new content, same complexity
         changed = _added(scene, "mug_2", mesh_from_arrays(mug.vertices * 1.001, mug.faces), (0.5, 0.3))
@@ -296,13 +300,14 @@ def cold_point(name: str, disk_dir: str | None) -> dict:
     else:
         raise SystemExit(f"unknown cold point {name}")
     t0 = time.perf_counter()
-    result = analyze(changed, ees, previous=first, cache=cache, disk=disk)
+    result = analyze(changed, ees, previous=first, cache=cache, disk=disk, pool=pool)
     return {"time_s": time.perf_counter() - t0, "stages_s": dict(result.timings),
             "recomputed": sorted(result.recomputed), "resolved": sorted(result.resolved)}
 
 
-def _run_point(name: str, disk_dir: str | None = None) -> dict | None:
-    cmd = [sys.executable, __file__, "--cold-point", name] + (["--disk", disk_dir] if disk_dir else [])
+def _run_point(name: str, processes: int, disk_dir: str | None = None) -> dict | None:
+    cmd = [sys.executable, __file__, "--cold-point", name, "--processes", str(processes)]
+    cmd += ["--disk", disk_dir] if disk_dir else []
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=3600)
     if out.returncode != 0:
         print(f"cold point {name} failed:\n{out.stderr[-2000:]}", file=sys.stderr)
@@ -311,19 +316,19 @@ def _run_point(name: str, disk_dir: str | None = None) -> dict | None:
     return None if "skipped" in row else row
 
 
-def cold_series() -> tuple[dict, dict]:
+def cold_series(processes: int) -> tuple[dict, dict]:
     """The "cold" object of the JSON (key -> seconds or MiB) and the rows behind it."""
     import tempfile
 
     rows: dict[str, dict] = {}
     for name in ("default_scene", "ycb_dense", "coverage_400k", "dense_boxes_50", "dense_boxes_100",
                  "dense_boxes_170", "new_object_unseen", "new_object_known", "recut"):
-        row = _run_point(name)
+        row = _run_point(name, processes)
         if row is not None:
             rows[name] = row
     with tempfile.TemporaryDirectory(prefix="gra_bench_disk_") as disk_dir:  # a restart on a known scene
-        if _run_point("default_scene", disk_dir) is not None:
-            row = _run_point("default_scene", disk_dir)
+        if _run_point("default_scene", processes, disk_dir) is not None:
+            row = _run_point("default_scene", processes, disk_dir)
             if row is not None:
                 rows["default_scene_warm"] = row
     cold = {f"{k}_s": r["time_s"] for k, r in rows.items()}
@@ -333,7 +338,8 @@ def cold_series() -> tuple[dict, dict]:
 
 
 def print_cold(cold: dict, rows: dict) -> None:
-    print("\nCold and structural-change paths (both end-effectors, own process each; goal on this machine)")
+    print("\nCold and structural-change paths (both end-effectors, own process each; goal on this machine; "
+          f"{rows.get('default_scene', {}).get('processes', 0)} worker processes)")
     print(f"  {'key':24} {'ours':>9} {'goal':>7}  what")
     for key, goal in COLD_GOALS.items():
         if key not in cold:
@@ -355,6 +361,8 @@ def main() -> int:
     parser.add_argument("--quick", action="store_true", help="one repeat, scaling up to ~100k triangles")
     parser.add_argument("--cold-only", action="store_true", help="only the cold and structural-change series")
     parser.add_argument("--scaling-point", type=int, help=argparse.SUPPRESS)
+    parser.add_argument("--processes", type=int, default=2,
+                        help="worker processes of the cold series (the node's analysis_processes; 0 = none)")
     parser.add_argument("--cold-point", help=argparse.SUPPRESS)
     parser.add_argument("--disk", help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -362,10 +370,10 @@ def main() -> int:
         print(json.dumps(scaling_point(args.scaling_point)))
         return 0
     if args.cold_point is not None:
-        print(json.dumps(cold_point(args.cold_point, args.disk)))
+        print(json.dumps(cold_point(args.cold_point, args.disk, args.processes)))
         return 0
     if args.cold_only:
-        cold, rows = cold_series()
+        cold, rows = cold_series(args.processes)
         print_cold(cold, rows)
         if args.json:
             Path(args.json).parent.mkdir(parents=True, exist_ok=True)
@@ -402,7 +410,7 @@ def main() -> int:
     for r in series:
         print(f"  {r['triangles']:>10} {r['time_s']:>9.3f} {r['time_per_triangle_us']:>8.2f} "
               f"{r['per_triangle_vs_smallest']:>10.2f}x {r['peak_mib']:>9.0f}")
-    cold, cold_rows = cold_series()
+    cold, cold_rows = cold_series(args.processes)
     print_cold(cold, cold_rows)
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)

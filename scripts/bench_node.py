@@ -24,9 +24,11 @@ import argparse
 import json
 import math
 import os
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -138,13 +140,14 @@ def main() -> int:
 
     import rclpy
     from ament_index_python.packages import get_package_prefix, get_package_share_directory
-    from geometry_msgs.msg import Pose
+    from geometry_msgs.msg import Point, Pose
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from shape_msgs.msg import Mesh, MeshTriangle
     from visualization_msgs.msg import MarkerArray
 
     from gra_ros.core.scene_files import load_scene
-    from gra_ros_interfaces.msg import GraspableSurfaceArray, ObjectPoses
+    from gra_ros_interfaces.msg import GraspableSurfaceArray, ObjectMesh, ObjectPoses
     from gra_ros_interfaces.srv import SelectEndEffector
 
     share = Path(get_package_share_directory("gra_ros"))
@@ -152,8 +155,10 @@ def main() -> int:
     scene = load_scene(scene_file)
     node_exe = Path(get_package_prefix("gra_ros")) / "lib" / "gra_ros" / "gra_node"
     log = open(ROOT / "out" / "bench_node_gra.log", "w")  # noqa: SIM115
-    proc = subprocess.Popen([str(node_exe), "--ros-args", "-p", f"scene_file:={scene_file}"], stdout=log,
-                            stderr=subprocess.STDOUT)
+    disk_dir = tempfile.mkdtemp(prefix="gra_bench_node_cache_")  # an empty persistent cache: a cold start
+    node_args = [str(node_exe), "--ros-args", "-p", f"scene_file:={scene_file}", "-p", f"disk_cache_dir:={disk_dir}"]
+    t_launch = time.monotonic()
+    proc = subprocess.Popen(node_args, stdout=log, stderr=subprocess.STDOUT)
     rclpy.init()
     node = rclpy.create_node("bench_node_client")
     latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -174,6 +179,17 @@ def main() -> int:
     node.create_subscription(MarkerArray, "/gra/graspable_surfaces", on_markers, latched, raw=True)
     node.create_subscription(GraspableSurfaceArray, "/gra/surfaces", on_surfaces, latched, raw=True)
     poses_pub = node.create_publisher(ObjectPoses, "/object_poses", 10)
+    objects_pub = node.create_publisher(ObjectMesh, "/objects", 10)
+
+    def object_mesh(oid: str, vertices, faces, xyz) -> ObjectMesh:
+        """An ADD of ``vertices``/``faces`` as object ``oid`` at ``xyz`` (upright)."""
+        mesh = Mesh(vertices=[Point(x=float(x), y=float(y), z=float(z)) for x, y, z in vertices],
+                    triangles=[MeshTriangle(vertex_indices=[int(a), int(b), int(c)]) for a, b, c in faces])
+        msg = ObjectMesh(id=oid, operation=ObjectMesh.ADD, mesh=mesh, has_initial_pose=True)
+        msg.header.frame_id = "world"
+        msg.initial_pose.position.x, msg.initial_pose.position.y, msg.initial_pose.position.z = xyz
+        msg.initial_pose.orientation.w = 1.0
+        return msg
     client = node.create_client(SelectEndEffector, "/gra/select_end_effector")
     executor = SingleThreadedExecutor()
     executor.add_node(node)
@@ -202,12 +218,13 @@ def main() -> int:
 
     out: dict = {}
     try:
-        t0 = time.monotonic()
         if not wait(lambda: surfaces and set(scene.objects) <= set(surfaces[-1][1].object_ids), 600):
             raise SystemExit("the node did not analyse the default scene")
+        out["start_to_first_output_cold_s"] = surfaces[-1][0] - t_launch
         reference = surfaces[-1][1]
         cold = reference.computation_time
-        print(f"cold analysis of the default scene: {cold:.2f} s (first output after {time.monotonic() - t0:.1f} s)")
+        print(f"cold analysis of the default scene: {cold:.2f} s (first output {time.monotonic() - t_launch:.1f} s "
+              "after the node's launch)")
         rss_start = rss_mib(proc.pid)
         obj = scene.objects[args.object]
         base, q = obj.pose.translation.copy(), obj.pose.quaternion
@@ -234,6 +251,7 @@ def main() -> int:
         cut = move_series(args.cut_object, 0.01)
         out["pose_to_markers_cut_p50_s"] = float(np.percentile(cut, 50))
         out["pose_to_markers_cut_p95_s"] = float(np.percentile(cut, 95))
+        out["recut_p50_s"], out["recut_p95_s"] = out["pose_to_markers_cut_p50_s"], out["pose_to_markers_cut_p95_s"]
         from rclpy.serialization import deserialize_message
 
         with lock:
@@ -309,6 +327,36 @@ def main() -> int:
         }
         out["baseline_cold_analysis_s"] = cold
         out["pose_to_markers_p50_vs_cold"] = out["pose_to_markers_p50_s"] / cold
+
+        # new objects: a second mug (a known mesh), then a mug 0.1 % larger (a mesh the node has not seen)
+        mug = scene.objects["mug"].mesh
+        for key, oid, vertices in (("new_object_known_s", "mug_2", mug.vertices),
+                                   ("new_object_unseen_s", "mug_3", mug.vertices * 1.001)):
+            msg = object_mesh(oid, vertices, mug.faces, (0.5, 0.3, 0.625 - float(vertices[:, 2].min())))
+            with lock:
+                n_before = len(marker_times)
+            t_pub = time.monotonic()
+            objects_pub.publish(msg)
+            if not wait(lambda n=n_before: len(marker_times) > n, 120):
+                raise SystemExit(f"no MarkerArray after {oid} was added")
+            out[key] = marker_times[-1] - t_pub
+            objects_pub.publish(ObjectMesh(id=oid, operation=ObjectMesh.REMOVE))
+            with lock:
+                n_before = len(marker_times)
+            wait(lambda n=n_before: len(marker_times) > n, 60)
+            time.sleep(0.5)
+
+        # a restart on the same scene with the persistent cache the first run filled
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=20)
+        with lock:
+            n_before = len(surfaces)
+        t_launch = time.monotonic()
+        proc = subprocess.Popen(node_args, stdout=log, stderr=subprocess.STDOUT)
+        if not wait(lambda: len(surfaces) > n_before and set(scene.objects) <= set(surfaces[-1][1].object_ids), 300):
+            raise SystemExit("the restarted node did not publish the default scene")
+        out["start_to_first_output_warm_s"] = surfaces[-1][0] - t_launch
+        out["warm_analysis_s"] = surfaces[-1][1].computation_time
     finally:
         executor.shutdown()
         node.destroy_node()
@@ -319,6 +367,7 @@ def main() -> int:
         except subprocess.TimeoutExpired:
             proc.kill()
         log.close()
+        shutil.rmtree(disk_dir, ignore_errors=True)
 
     print(f"{'metric':28} {'value':>10}  target")
     print(f"{'pose -> markers p50 s':28} {out['pose_to_markers_p50_s']:>10.3f}")
@@ -343,6 +392,13 @@ def main() -> int:
     print(f"{'node RSS MiB start / end':28} {f['rss_start_mib']:>5.0f} / {f['rss_end_mib']:.0f}")
     print(f"{'baseline: cold analysis s':28} {out['baseline_cold_analysis_s']:>10.2f}  "
           f"(pose->markers p50 = {out['pose_to_markers_p50_vs_cold']:.3f} of it)")
+    print(f"{'start -> first output cold s':28} {out['start_to_first_output_cold_s']:>10.2f}  <= 3 "
+          "(launch to the first ~/surfaces, empty persistent cache)")
+    print(f"{'start -> first output warm s':28} {out['start_to_first_output_warm_s']:>10.2f}  <= 1 "
+          f"(a restart on the same scene; its analysis {out['warm_analysis_s']:.2f} s)")
+    print(f"{'new object, known mesh s':28} {out['new_object_known_s']:>10.3f}  <= 0.05 (ADD -> markers)")
+    print(f"{'new object, unseen mesh s':28} {out['new_object_unseen_s']:>10.3f}  <= 0.2")
+    print(f"{'re-cut p50 / p95 s':28} {out['recut_p50_s']:>10.3f}  {out['recut_p95_s']:.3f} (<= 0.2 p95)")
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(out, indent=2))

@@ -20,6 +20,7 @@ from scenes import box_on_table, scene
 from gra_ros.core.analysis import analyze
 from gra_ros.core.clustering import ClusteringCache
 from gra_ros.core.mesh import load_mesh
+from gra_ros.core.parallel import AnalysisPool
 from gra_ros.core.scene import SceneObject, SceneSnapshot
 from gra_ros.core.selection import select_end_effector
 from gra_ros.core.store import FILE_NAME, DiskStore, digest
@@ -117,32 +118,41 @@ def mug_scene() -> SceneSnapshot:
                  box_on_table("box", (0.05, 0.07, 0.12), x=0.11))
 
 
-def test_a_restored_analysis_is_the_fresh_one_and_so_is_everything_after_it(tmp_path, end_effectors,
-                                                                          mug_scene) -> None:
+def test_worker_processes_and_a_restart_give_the_in_process_result_and_so_does_what_follows(tmp_path, end_effectors,
+                                                                                          mug_scene) -> None:
+    """The reference is an in-process run with no store. A run whose cold work goes to worker processes (and
+    fills the persistent cache), and a restart that reads everything from that cache, give the same bytes; an
+    incremental run after a neighbour is pushed against the mug, and the selected grasps, are the same too."""
+    reference_cache, restored_cache = ClusteringCache(), ClusteringCache()
+    reference = analyze(mug_scene, end_effectors, cache=reference_cache)
     disk = DiskStore(tmp_path, max_bytes=1 << 30)
-    fresh_cache, restored_cache = ClusteringCache(), ClusteringCache()
-    fresh = analyze(mug_scene, end_effectors, cache=fresh_cache, disk=disk)  # computed (the store only receives)
+    pool = AnalysisPool(2)
+    try:
+        pooled = analyze(mug_scene, end_effectors, cache=ClusteringCache(), disk=disk, pool=pool)
+    finally:
+        pool.shutdown()
     writes = disk.writes
-    assert disk.hits == 0 and writes >= 3 * len(end_effectors) * len(mug_scene.targets)  # surfaces, self, solve
+    assert pooled.timings["workers"] > 0 and writes >= 3 * len(end_effectors) * len(mug_scene.targets)
     restored = analyze(mug_scene, end_effectors, cache=restored_cache, disk=disk)  # a restart: nothing in memory
     assert disk.writes == writes and disk.hits >= writes
     for ee in (e.name for e in end_effectors):
         for oid in mug_scene.targets:
-            assert _same(fresh.subsurfaces(ee, oid), restored.subsurfaces(ee, oid)), (ee, oid)
+            assert _same(reference.subsurfaces(ee, oid), pooled.subsurfaces(ee, oid)), (ee, oid)
+            assert _same(reference.subsurfaces(ee, oid), restored.subsurfaces(ee, oid)), (ee, oid)
 
     # the box pushed against the mug and turned: the incremental runs from both agree
     box = mug_scene.objects["box"]
     pushed = SceneObject("box", box.mesh, RigidTransform(rpy_to_matrix(0, 0, 0.3), [0.075, 0.01, 0.06]))
     moved = SceneSnapshot({**mug_scene.objects, "box": pushed}, version=1)
-    after_fresh = analyze(moved, end_effectors, previous=fresh, cache=fresh_cache)
+    after_reference = analyze(moved, end_effectors, previous=reference, cache=reference_cache)
     after_restored = analyze(moved, end_effectors, previous=restored, cache=restored_cache, disk=disk)
-    assert "mug" in after_fresh.resolved and "mug" in after_restored.resolved
+    assert "mug" in after_reference.resolved and "mug" in after_restored.resolved
     for ee in (e.name for e in end_effectors):
         for oid in moved.targets:
-            assert _same(after_fresh.subsurfaces(ee, oid), after_restored.subsurfaces(ee, oid)), (ee, oid)
+            assert _same(after_reference.subsurfaces(ee, oid), after_restored.subsurfaces(ee, oid)), (ee, oid)
 
     # and the grasps selected on them
-    picks = [select_end_effector(mug_scene, r, "mug", end_effectors, n_samples=100) for r in (fresh, restored)]
+    picks = [select_end_effector(mug_scene, r, "mug", end_effectors, n_samples=100) for r in (reference, restored)]
     assert picks[0].selected == picks[1].selected
     for a, b in zip(picks[0].reports, picks[1].reports, strict=True):
         assert [g.pose.matrix.tobytes() for g in a.grasps] == [g.pose.matrix.tobytes() for g in b.grasps]

@@ -24,6 +24,7 @@ from .clustering import ClusteringCache, ClusteringParameters
 from .constraints import ConstraintParameters, SolveMemo, export_memo, import_memo, satisfy_constraints
 from .errors import UnknownObjectError
 from .mcg import EndEffector
+from .parallel import AnalysisPool, ChainedStore, prefetch
 from .pruning import PrunedSurface, prune_object, self_pruned_state
 from .scene import SceneObject, SceneSnapshot, boxes_overlap
 from .store import DiskStore
@@ -165,10 +166,12 @@ def analyze(
     previous: AnalysisResult | None = None,
     cache: ClusteringCache = DEFAULT_CACHE,
     disk: DiskStore | None = None,
+    pool: AnalysisPool | None = None,
 ) -> AnalysisResult:
     """GRA of ``targets`` (default: every non-obstacle object) for every end-effector. ``disk``: the persistent
     cache; what it holds (clustering, self-pruned regions, Alg. 2 solutions of exactly these pruned surfaces) is
-    read instead of computed, what it lacks is computed and stored."""
+    read instead of computed, what it lacks is computed and stored. ``pool``: worker processes that compute what
+    this run would compute from scratch (new meshes, objects with nothing to start from) on every core first."""
     t_start = time.perf_counter()
     if targets is None:
         target_ids = scene.targets
@@ -181,6 +184,14 @@ def analyze(
     if not _reusable(previous, end_effectors, params):
         previous = None
     dirty = _dirty_objects(scene, previous, margin)
+    t_prefetch = 0.0
+    if pool is not None and pool.enabled:
+        t0 = time.perf_counter()
+        fresh = _fresh(scene, target_ids, dirty, previous)
+        prefetched = prefetch(pool, scene, end_effectors, params, fresh, cache, disk) if fresh else None
+        if prefetched is not None:
+            disk = ChainedStore(prefetched, disk)
+        t_prefetch = time.perf_counter() - t0
     t_cluster = 0.0
     timing = {"pruning": 0.0, "constraints": 0.0}
     failures: dict[str, str] = {}  # object id -> why its analysis failed (it is skipped; the others go on)
@@ -230,7 +241,7 @@ def analyze(
                 results[key] = _skipped(oid, effector)
     timings = {
         "clustering": t_cluster, "pruning": timing["pruning"], "constraints": timing["constraints"],
-        "total": time.perf_counter() - t_start,
+        "workers": t_prefetch, "total": time.perf_counter() - t_start,
     }
     return AnalysisResult(
         scene_version=scene.version, frame_id=scene.frame_id, end_effectors=tuple(e.name for e in end_effectors),
@@ -261,6 +272,18 @@ def _siblings(previous: AnalysisResult | None) -> dict[tuple[str, str], Sibling]
             if r.memo is not None and state is not None and pose is not None:
                 out[(ee, state[0])] = Sibling(r, pose)
     return out
+
+
+def _fresh(scene: SceneSnapshot, target_ids: Sequence[str], dirty: set[str],
+           previous: AnalysisResult | None) -> list[str]:
+    """The targets this run solves from scratch: changed, with no earlier result and no analysed object with their
+    mesh (an instance of a known mesh starts from its sibling)."""
+    if previous is None:
+        return [oid for oid in target_ids if not scene.objects[oid].is_obstacle]
+    analysed = {oid for _, oid in previous.objects}
+    known = {previous.object_states[oid][0] for oid in analysed if oid in previous.object_states}
+    return [oid for oid in target_ids if oid in dirty and oid not in analysed and not scene.objects[oid].is_obstacle
+            and scene.objects[oid].mesh.content_hash not in known]
 
 
 def _skipped(oid: str, effector: EndEffector) -> ObjectResult:

@@ -45,6 +45,10 @@ class BoundedCache[V]:
             self._evict()
         return value
 
+    def __contains__(self, key: Hashable) -> bool:
+        with self._lock:
+            return key in self._items
+
     def keep(self, contents: frozenset) -> None:
         """Never evict the entries of these mesh contents (the live scene's); the others go oldest first."""
         with self._lock:

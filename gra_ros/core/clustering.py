@@ -251,12 +251,21 @@ class ClusteringCache:
         self.store: BoundedCache[SurfaceSet] = BoundedCache(capacity, max_bytes, "clustering",
                                                             content_of=lambda key: key[0])
 
+    @staticmethod
+    def _key(mesh: TriangleMesh, contact_radius: float, params: ClusteringParameters,
+             line_radius: float | None) -> tuple:
+        line = None if line_radius is None else round(line_radius, 9)
+        return mesh.content_hash, round(contact_radius, 9), params, line
+
+    def contains(self, mesh: TriangleMesh, contact_radius: float, params: ClusteringParameters,
+                 line_radius: float | None = None) -> bool:
+        return self._key(mesh, contact_radius, params, line_radius) in self.store
+
     def get(self, mesh: TriangleMesh, contact_radius: float, params: ClusteringParameters,
             line_radius: float | None = None, disk: DiskStore | None = None) -> SurfaceSet:
-        """The mesh's surfaces: from memory, else from ``disk`` (the persistent cache), else clustered (and stored
-        there)."""
-        key = (mesh.content_hash, round(contact_radius, 9), params,
-               None if line_radius is None else round(line_radius, 9))
+        """The mesh's surfaces: from memory, else from ``disk`` (the persistent cache, or any store with its get /
+        put / drop), else clustered (and stored there)."""
+        key = self._key(mesh, contact_radius, params, line_radius)
 
         def build() -> SurfaceSet:
             if disk is None:

@@ -20,6 +20,7 @@ from .collision import BVH_CACHE, SceneCollisionChecker
 from .errors import GraError
 from .grasps import Grasp, candidate_problem
 from .mcg import EndEffector
+from .parallel import AnalysisPool, warm_up_pool
 from .scene import SceneSnapshot
 from .selection import Selection, select_end_effector
 from .store import DiskStore
@@ -46,8 +47,21 @@ class GraspPlanner:
     def __init__(self, cache: ClusteringCache | None = None) -> None:
         self.cache = cache or ClusteringCache()
         self.disk: DiskStore | None = None  # the persistent cache (``use_disk``)
+        self.pool = AnalysisPool(0)  # worker processes for cold work (``use_processes``)
         self._checker: tuple[int, SceneCollisionChecker] | None = None
         self._lock = threading.Lock()
+
+    def use_processes(self, processes: int) -> None:
+        """Compute cold work (new meshes, objects with nothing to start from) in this many worker processes."""
+        self.pool.resize(processes)
+
+    def start_processes(self) -> None:
+        """Start the worker processes now, on a thread of their own (each imports the core once, ~1-2 s)."""
+        threading.Thread(target=warm_up_pool, args=(self.pool,), name="gra_pool_start", daemon=True).start()
+
+    def close(self) -> None:
+        """Stop the worker processes (a job in progress is abandoned)."""
+        self.pool.shutdown()
 
     def use_disk(self, directory: Path | None, max_bytes: int, warn: Callable[[str], None]) -> None:
         """Read and fill the persistent cache in ``directory`` (None: none); reopened only when it moves."""
@@ -66,7 +80,8 @@ class GraspPlanner:
         live = frozenset(o.mesh.content_hash for o in snapshot.objects.values())
         self.cache.store.keep(live)
         BVH_CACHE.keep(live)
-        return analyze(snapshot, effectors, params, previous=previous, cache=self.cache, disk=self.disk)
+        return analyze(snapshot, effectors, params, previous=previous, cache=self.cache, disk=self.disk,
+                       pool=self.pool)
 
     def disk_counts(self) -> tuple[int, int]:
         """(entries read, entries written) by the persistent cache so far; (0, 0) without one."""

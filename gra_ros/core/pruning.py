@@ -25,6 +25,7 @@ from shapely.geometry.base import BaseGeometry
 from .planar import EMPTY, PlaneFrame, difference, open_region, slab_shadow
 from .scene import SceneObject, boxes_overlap
 from .surfaces import Surface, SurfaceSet
+from .transforms import RigidTransform
 
 
 @dataclass(frozen=True, eq=False)
@@ -40,9 +41,17 @@ class PrunedSurface:
     world_bounds: np.ndarray  # (2, 3) scene-frame bounds of the parent surface's triangles
 
 
-def _surface_world_bounds(surface: Surface, obj: SceneObject) -> np.ndarray:
-    pts = obj.pose.apply(surface.triangles.reshape(-1, 3))
+def _surface_world_bounds(surface: Surface, pose: RigidTransform) -> np.ndarray:
+    pts = pose.apply(surface.triangles.reshape(-1, 3))
     return np.stack([pts.min(axis=0), pts.max(axis=0)])
+
+
+def pruned_surface(object_id: str, s: Surface, pose: RigidTransform, region: BaseGeometry, removed_area: float,
+                   world_bounds: np.ndarray | None = None) -> PrunedSurface:
+    """s with its pruned (opened) ``region``, carried into the scene frame by its object's ``pose``."""
+    bounds = _surface_world_bounds(s, pose) if world_bounds is None else world_bounds
+    return PrunedSurface(object_id, s, s.frame.transformed(pose), pose.apply_vectors(s.normal), region, removed_area,
+                         bounds)
 
 
 def _depth(s: Surface) -> float:
@@ -144,7 +153,7 @@ def prune_object(
     for s in surfaces.surfaces:
         radius = s.footprint
         frame = s.frame.transformed(target.pose)
-        sb = _surface_world_bounds(s, target)
+        sb = _surface_world_bounds(s, target.pose)
         depth = _depth(s)
         region = self_pruned_region(s, target.mesh.triangles, contact_width, tolerance)
         sel = boxes_overlap(sb, tbounds, contact_width + tolerance + depth)
@@ -158,5 +167,5 @@ def prune_object(
         removed = s.region.area - region.area
         if opened.is_empty or opened.area <= 0:
             continue
-        out.append(PrunedSurface(target.id, s, frame, target.pose.apply_vectors(s.normal), opened, removed, sb))
+        out.append(pruned_surface(target.id, s, target.pose, opened, removed, sb))
     return tuple(out)

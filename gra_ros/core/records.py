@@ -23,9 +23,10 @@ from .constraints import ConstraintParameters, PortableSolve, signatures
 from .mcg import EndEffector
 from .mesh import TriangleMesh
 from .planar import PlaneFrame
-from .pruning import PrunedSurface, restore_self_pruned, self_pruned_state
+from .pruning import PrunedSurface, pruned_surface, restore_self_pruned, self_pruned_state
 from .store import digest
 from .surfaces import Surface, SurfaceSet
+from .transforms import RigidTransform
 
 if TYPE_CHECKING:  # clustering stores its results through this module
     from .clustering import ClusteringParameters
@@ -138,6 +139,24 @@ def decode_self_pruned(arrays: dict[str, np.ndarray], surface_set: SurfaceSet, c
     regions, opened = _restore_geometries(arrays, "region_"), _restore_geometries(arrays, "opened_")
     for s, region, open_ in zip(surface_set.surfaces, regions, opened, strict=True):
         restore_self_pruned(s, contact_width, tolerance, region, open_)
+
+
+# -- pruned surfaces (sent to a worker process) ------------------------------------------------------------------
+
+def encode_cuts(pruned: Sequence[PrunedSurface]) -> dict[str, np.ndarray]:
+    """Which surfaces of a set survived pruning, with their regions and removed areas (the rest follows from the
+    surfaces and the object's pose)."""
+    return {"index": np.array([p.surface.index for p in pruned], dtype=np.int64),
+            "removed": np.array([p.removed_area for p in pruned], dtype=np.float64),
+            **_prefixed("region_", _geometries([p.region for p in pruned]))}
+
+
+def decode_cuts(arrays: dict[str, np.ndarray], surface_set: SurfaceSet, object_id: str,
+                pose: RigidTransform) -> tuple[PrunedSurface, ...]:
+    """The pruned surfaces of ``encode_cuts``, as ``pruning.prune_object`` made them (the same bytes)."""
+    regions = _restore_geometries(arrays, "region_")
+    return tuple(pruned_surface(object_id, surface_set.surfaces[int(i)], pose, region, float(removed))
+                 for i, removed, region in zip(arrays["index"], arrays["removed"], regions, strict=True))
 
 
 # -- constraint satisfaction -----------------------------------------------------------------------------------

@@ -7,12 +7,14 @@ digest of what it depends on, always including ``FINGERPRINT`` (the format versi
 algorithms: a changed algorithm never reads an older result). A value is a set of named numpy arrays (``pack``:
 ``.npz`` without pickles, so a cache file cannot run code) with its own checksum; an entry that fails either
 check (or that names another key: each value holds its own) is deleted, reported through ``warn`` and recomputed
-by the caller. The file is bounded by ``max_bytes``: the least recently used entries go first. Any SQLite error disables the store for the process (with one
-warning): the cache is an accelerator, never a reason for an analysis to fail.
+by the caller. The file is bounded by ``max_bytes``: the least recently used entries go first. Any SQLite error
+disables the store for the process (with one warning): the cache is an accelerator, never a reason for an analysis
+to fail.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import io
 import os
@@ -40,11 +42,27 @@ def _source_fingerprint() -> str:
 FINGERPRINT = _source_fingerprint()
 
 
+def _canonical(x: object) -> object:
+    """``x`` as plain Python values: numpy scalars and arrays as floats and ints, dataclasses as (name, fields), so
+    equal values give equal keys whichever way they were made (np.deg2rad(30) and math.radians(30))."""
+    if dataclasses.is_dataclass(x) and not isinstance(x, type):
+        return (type(x).__name__, *(_canonical(getattr(x, f.name)) for f in dataclasses.fields(x)))
+    if isinstance(x, np.ndarray):
+        return tuple(_canonical(v) for v in x.tolist())
+    if isinstance(x, (tuple, list)):
+        return tuple(_canonical(v) for v in x)
+    if isinstance(x, (np.floating, float)):
+        return float(x)
+    if isinstance(x, (np.integer, bool, int)):
+        return x if isinstance(x, bool) else int(x)
+    return x
+
+
 def digest(*parts: object) -> str:
-    """A key: the fingerprint and ``parts`` (reprs of frozen dataclasses, tuples, floats and bytes)."""
+    """A key: the fingerprint and ``parts`` (frozen dataclasses, tuples, numbers, strings, bytes)."""
     h = hashlib.blake2b(FINGERPRINT.encode(), digest_size=20)
     for part in parts:
-        h.update(part if isinstance(part, bytes) else repr(part).encode())
+        h.update(part if isinstance(part, bytes) else repr(_canonical(part)).encode())
         h.update(b"\x00")
     return h.hexdigest()
 
@@ -129,6 +147,16 @@ class DiskStore:
             except sqlite3.Error as exc:
                 self._disable(f"result cache read failed: {exc}")
                 return None
+
+    def contains(self, key: str) -> bool:
+        """Whether ``key`` has an entry (not read, not checked)."""
+        with self._lock:
+            if self._db is None:
+                return False
+            try:
+                return self._db.execute("SELECT 1 FROM entries WHERE key = ?", (key,)).fetchone() is not None
+            except sqlite3.Error:
+                return False
 
     def drop(self, key: str, why: str) -> None:
         """Delete an entry that decoded but does not fit what it was looked up for (reported: it is recomputed)."""

@@ -1,0 +1,107 @@
+"""``ros2 run gra_ros precompute``: the installed executable fills a cache that analyses then read, unchanged."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import socket
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import shapely
+from conftest import END_EFFECTORS, INSTALL, REPO
+
+from gra_ros.core.analysis import analyze
+from gra_ros.core.clustering import ClusteringCache
+from gra_ros.core.mesh import load_mesh
+from gra_ros.core.scene import SceneObject, SceneSnapshot
+from gra_ros.core.scene_files import primitive_mesh
+from gra_ros.core.store import DiskStore
+from gra_ros.core.transforms import RigidTransform
+
+PRECOMPUTE = INSTALL / "gra_ros" / "lib" / "gra_ros" / "precompute"
+MESHES = ["ycb_009_gelatin_box.obj", "ycb_005_tomato_soup_can.obj"]
+
+
+def _catalogue(tmp_path):
+    folder = tmp_path / "catalogue"
+    folder.mkdir()
+    for name in MESHES:
+        shutil.copy(REPO / "data" / "meshes" / name, folder / name)
+    (folder / "broken.obj").write_text("v 0 0 0\nv 1 0 0\nf 1 2 3\n")  # a face indexing a missing vertex
+    return folder
+
+
+def _run(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+    return subprocess.run([str(PRECOMPUTE), *args], capture_output=True, text=True, timeout=timeout,
+                          env=dict(os.environ))
+
+
+def _scene_of(path) -> SceneSnapshot:
+    mesh = load_mesh(path)
+    table = SceneObject("table", primitive_mesh({"box": [1.0, 1.0, 0.05]}), RigidTransform(np.eye(3), [0, 0, -0.025]),
+                        True)
+    return SceneSnapshot.of([table, SceneObject("item", mesh,
+                                                RigidTransform(np.eye(3), [0, 0, -float(mesh.bounds[0, 2])]))])
+
+
+def _check_cache_is_used_and_changes_nothing(cache_dir, catalogue, end_effectors) -> None:
+    from gra_ros.core.mcg import load_end_effectors
+
+    ees = load_end_effectors(END_EFFECTORS)
+    for name in MESHES:
+        scene = _scene_of(catalogue / name)
+        disk = DiskStore(cache_dir, 1 << 30)
+        warm = analyze(scene, ees, cache=ClusteringCache(), disk=disk)
+        assert disk.hits >= 2 * len(ees), name  # surfaces and self-pruned regions per end-effector: read
+        cold = analyze(scene, ees, cache=ClusteringCache())
+        for e in ees:
+            a, b = warm.subsurfaces(e.name, "item"), cold.subsurfaces(e.name, "item")
+            assert a and len(a) == len(b), (name, e.name)
+            assert all(x.triangles.tobytes() == y.triangles.tobytes() and
+                       shapely.to_wkb(x.region) == shapely.to_wkb(y.region) for x, y in zip(a, b, strict=True))
+
+
+def test_precompute_fills_the_cache_reports_a_broken_mesh_and_skips_what_is_there(tmp_path, end_effectors) -> None:
+    catalogue, cache_dir = _catalogue(tmp_path), tmp_path / "cache"
+    first = _run(str(catalogue), "--cache-dir", str(cache_dir), "--processes", "2")
+    assert first.returncode == 1, first.stdout + first.stderr  # the broken mesh fails, named with its reason
+    assert "broken.obj" in first.stdout and "4 to compute" in first.stdout, first.stdout
+    assert first.stdout.count("  stored  ") == 4
+    _check_cache_is_used_and_changes_nothing(cache_dir, catalogue, end_effectors)
+    (catalogue / "broken.obj").unlink()
+    again = _run(str(catalogue), "--cache-dir", str(cache_dir))
+    assert again.returncode == 0 and "4 already cached, 0 to compute" in again.stdout, again.stdout
+    bad = _run(str(tmp_path / "missing"), "--cache-dir", str(cache_dir))
+    assert bad.returncode == 2 and "no such mesh file or directory" in bad.stderr
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_precompute_on_a_local_ray_cluster(tmp_path, end_effectors) -> None:
+    """A Ray head on loopback only, started and stopped here; precompute sends its work there."""
+    pytest.importorskip("ray")
+    ray_exe = shutil.which("ray", path=os.path.dirname(sys.executable)) or shutil.which("ray")
+    assert ray_exe, "the ray package is installed but its 'ray' command is not on PATH"
+    catalogue, cache_dir = _catalogue(tmp_path), tmp_path / "cache"
+    (catalogue / "broken.obj").unlink()
+    port = _free_port()
+    env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0")
+    temp = tmp_path / "ray"  # Ray's sockets and logs stay in this test's directory
+    start = subprocess.run([ray_exe, "start", "--head", "--node-ip-address=127.0.0.1", "--include-dashboard=false",
+                            f"--port={port}", "--num-cpus=2", f"--temp-dir={temp}", "--disable-usage-stats"],
+                           capture_output=True, text=True, timeout=180, env=env)
+    assert start.returncode == 0, start.stdout + start.stderr
+    try:
+        out = _run(str(catalogue), "--cache-dir", str(cache_dir), "--ray", f"127.0.0.1:{port}", timeout=600)
+        assert out.returncode == 0, out.stdout + out.stderr
+        assert "on Ray at" in out.stdout and out.stdout.count("  stored  ") == 4, out.stdout
+    finally:
+        subprocess.run([ray_exe, "stop", "--force"], capture_output=True, timeout=120, env=env)
+    _check_cache_is_used_and_changes_nothing(cache_dir, catalogue, end_effectors)
