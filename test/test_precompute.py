@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import os
+import secrets
 import shutil
-import socket
 import subprocess
 import sys
+import tempfile
 
 import numpy as np
 import pytest
@@ -34,9 +35,9 @@ def _catalogue(tmp_path):
     return folder
 
 
-def _run(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+def _run(*args: str, timeout: float = 300, env: dict | None = None) -> subprocess.CompletedProcess:
     return subprocess.run([str(PRECOMPUTE), *args], capture_output=True, text=True, timeout=timeout,
-                          env=dict(os.environ))
+                          env=dict(os.environ) if env is None else env)
 
 
 def _scene_of(path) -> SceneSnapshot:
@@ -78,30 +79,33 @@ def test_precompute_fills_the_cache_reports_a_broken_mesh_and_skips_what_is_ther
     assert bad.returncode == 2 and "no such mesh file or directory" in bad.stderr
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def test_precompute_on_a_local_ray_cluster(tmp_path, end_effectors) -> None:
-    """A Ray head on loopback only, started and stopped here; precompute sends its work there."""
+    """A Ray head started here, precompute sending its work there, the head stopped. Ray 2.61 binds its GCS and
+    raylet to every interface even with --node-ip-address=127.0.0.1, so all of it runs in a network namespace of
+    its own that has nothing but loopback (``unshare --net``): nothing is reachable from outside this machine."""
     pytest.importorskip("ray")
     ray_exe = shutil.which("ray", path=os.path.dirname(sys.executable)) or shutil.which("ray")
     assert ray_exe, "the ray package is installed but its 'ray' command is not on PATH"
+    unshare = shutil.which("unshare")
+    if unshare is None or subprocess.run([unshare, "--net", "true"], capture_output=True).returncode != 0:
+        pytest.skip("no network namespace here (unshare --net): Ray would listen on every interface")
     catalogue, cache_dir = _catalogue(tmp_path), tmp_path / "cache"
     (catalogue / "broken.obj").unlink()
-    port = _free_port()
-    env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0")
-    temp = tmp_path / "ray"  # Ray's sockets and logs stay in this test's directory
-    start = subprocess.run([ray_exe, "start", "--head", "--node-ip-address=127.0.0.1", "--include-dashboard=false",
-                            f"--port={port}", "--num-cpus=2", f"--temp-dir={temp}", "--disable-usage-stats"],
-                           capture_output=True, text=True, timeout=180, env=env)
-    assert start.returncode == 0, start.stdout + start.stderr
+    # Ray 2.61 authenticates every client with a token: a random one for this test's cluster only
+    env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0", RAY_AUTH_MODE="token", RAY_AUTH_TOKEN=secrets.token_hex(24))
+    temp = tempfile.mkdtemp(prefix="gra_ray_", dir="/tmp")  # Ray's sockets (short paths) and logs: removed below
+    script = (
+        'ip link set lo up && '
+        f'"{ray_exe}" start --head --node-ip-address=127.0.0.1 --include-dashboard=false --port=6379 '
+        f'--num-cpus=2 --temp-dir={temp} --disable-usage-stats > {temp}/start.log 2>&1 || {{ cat {temp}/start.log; '
+        'exit 97; }; '
+        f'"{PRECOMPUTE}" "{catalogue}" --cache-dir "{cache_dir}" --ray 127.0.0.1:6379; rc=$?; '
+        f'"{ray_exe}" stop --force > /dev/null 2>&1; exit $rc')
     try:
-        out = _run(str(catalogue), "--cache-dir", str(cache_dir), "--ray", f"127.0.0.1:{port}", timeout=600)
-        assert out.returncode == 0, out.stdout + out.stderr
-        assert "on Ray at" in out.stdout and out.stdout.count("  stored  ") == 4, out.stdout
+        out = subprocess.run([unshare, "--net", "sh", "-c", script], capture_output=True, text=True, timeout=600,
+                             env=env)
     finally:
-        subprocess.run([ray_exe, "stop", "--force"], capture_output=True, timeout=120, env=env)
+        shutil.rmtree(temp, ignore_errors=True)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert "on Ray at" in out.stdout and out.stdout.count("  stored  ") == 4, out.stdout
     _check_cache_is_used_and_changes_nothing(cache_dir, catalogue, end_effectors)
