@@ -100,7 +100,6 @@ class GraNode(Node):
             count = self._scene.load(load_scene_file(s["scene_file"], s["frame_id"], s["max_faces"]))
             self.get_logger().info(f"loaded scene file {s['scene_file']}: {count} objects")
             self._worker.request()
-        self._planner.start_processes()  # in the background: the workers import the core while the scene arrives
         self._worker.start()
         self._requests.start()
         self.get_logger().info(f"ready: frame '{s['frame_id']}', end-effectors {[e.name for e in s.effectors]}, "

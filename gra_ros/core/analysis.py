@@ -185,12 +185,13 @@ def analyze(
         previous = None
     dirty = _dirty_objects(scene, previous, margin)
     t_prefetch = 0.0
+    pruned_ahead: Mapping[tuple[str, str], tuple[PrunedSurface, ...]] = {}  # pruned while sending work to workers
     if pool is not None and pool.enabled:
         t0 = time.perf_counter()
         fresh = _fresh(scene, target_ids, dirty, previous)
         prefetched = prefetch(pool, scene, end_effectors, params, fresh, cache, disk) if fresh else None
         if prefetched is not None:
-            disk = ChainedStore(prefetched, disk)
+            disk, pruned_ahead = ChainedStore(prefetched, disk), prefetched.pruned
         t_prefetch = time.perf_counter() - t0
     t_cluster = 0.0
     timing = {"pruning": 0.0, "constraints": 0.0}
@@ -233,7 +234,8 @@ def analyze(
                     obj.mesh.content_hash, effector.contact_radius, params.clustering, effector.line_contact_radius))
                 sibling = (effector.name, obj.mesh.content_hash)
                 results[key] = _analyse_object(obj, surface_sets[oid], all_objects, effector, params, previous,
-                                               key, resolved, timing, stored, siblings.get(sibling))
+                                               key, resolved, timing, stored, siblings.get(sibling),
+                                               pruned_ahead.get(key))
                 if results[key].memo is not None:
                     siblings[sibling] = Sibling(results[key], obj.pose)
             except Exception as exc:  # as above: this object is reported and skipped, the scene goes on
@@ -338,7 +340,8 @@ class _Stored:
 def _analyse_object(obj: SceneObject, surface_set: SurfaceSet, all_objects: list[SceneObject],
                     effector: EndEffector, params: GraParameters, previous: AnalysisResult | None,
                     key: tuple[str, str], resolved: set[str], timing: dict[str, float],
-                    stored: _Stored | None = None, sibling: Sibling | None = None) -> ObjectResult:
+                    stored: _Stored | None = None, sibling: Sibling | None = None,
+                    pruned: tuple[PrunedSurface, ...] | None = None) -> ObjectResult:
     """Pruning (Alg. 1) and constraint satisfaction (Alg. 2) of one object for one end-effector, reusing what
     ``previous`` solved where the pruned surfaces did not change, else what ``stored`` holds for them, else what
     ``sibling`` (another object with the same mesh) solved on its equal regions."""
@@ -346,7 +349,10 @@ def _analyse_object(obj: SceneObject, surface_set: SurfaceSet, all_objects: list
     t0 = time.perf_counter()
     had_self = stored is None or stored.load_self_pruned(surface_set, effector.contact_width,
                                                          params.pruning_tolerance)
-    pruned = prune_object(obj, surface_set, all_objects, effector.contact_width, params.pruning_tolerance)
+    if pruned is not None and any(p.surface is not surface_set.surfaces[p.surface.index] for p in pruned):
+        pruned = None  # pruned ahead on another copy of the surfaces (the cache let it go meanwhile): again
+    if pruned is None:  # (else pruned already, on this scene, while the cold work went to worker processes)
+        pruned = prune_object(obj, surface_set, all_objects, effector.contact_width, params.pruning_tolerance)
     if not had_self:
         stored.save_self_pruned(surface_set, effector.contact_width, params.pruning_tolerance)
     t1 = time.perf_counter()

@@ -10,8 +10,9 @@ the calling process; it is cheap once the self-pruned regions are known). Only w
 scratch is sent: meshes not in memory or on disk, objects without a result to start from (no previous result,
 no other instance of their mesh); the first instance of a mesh is solved, the others start from it as usual.
 
-Workers are spawned, never forked (a ROS node's DDS threads must not be copied into a child), started on first use
-and kept; a pool that breaks is rebuilt on the next run and that run computes in process.
+Workers are spawned, never forked (a ROS node's DDS threads must not be copied into a child), started when a run
+first has work for them (a restart that finds everything in the persistent cache starts none), and kept; a pool
+that breaks is rebuilt on the next run and that run computes in process.
 """
 
 from __future__ import annotations
@@ -40,7 +41,9 @@ from .transforms import RigidTransform
 if TYPE_CHECKING:
     from .analysis import GraParameters
 
-MIN_FACES = 20_000  # below this many faces of work, a run stays in process (a pool round trip costs ~10 ms)
+# a run stays in process below this much work: faces, plus OBJECT_COST per object (Alg. 2 costs per object too)
+MIN_WORK = 20_000
+OBJECT_COST = 1_000
 
 
 class MemoryStore:
@@ -48,6 +51,7 @@ class MemoryStore:
 
     def __init__(self) -> None:
         self._items: dict[str, dict[str, np.ndarray]] = {}
+        self.pruned: dict[tuple[str, str], tuple] = {}  # (end-effector, object id) -> its pruned surfaces
         self.hits = self.misses = self.writes = 0
 
     def get(self, key: str) -> dict[str, np.ndarray] | None:
@@ -216,11 +220,11 @@ def prefetch(pool: AnalysisPool, scene: SceneSnapshot, effectors: Sequence[EndEf
             if not obj.is_obstacle and (effector.name, obj.mesh.content_hash) not in seen:
                 seen.add((effector.name, obj.mesh.content_hash))
                 work.append((effector, obj))
-    if not pool.enabled or len(work) < 2 or sum(o.mesh.face_count for _, o in work) < MIN_FACES:
+    if not pool.enabled or len(work) < 2 or sum(o.mesh.face_count + OBJECT_COST for _, o in work) < MIN_WORK:
         return None
     store = MemoryStore()
     try:
-        _Prefetch(pool.executor(), scene, params, cache, disk, store).run(work)
+        _Prefetch(pool, scene, params, cache, disk, store).run(work)
     except futures.process.BrokenProcessPool:  # a worker died (killed, out of memory): what came back is used
         pool.discard()
     return store
@@ -229,9 +233,9 @@ def prefetch(pool: AnalysisPool, scene: SceneSnapshot, effectors: Sequence[EndEf
 class _Prefetch:
     """One prefetch: surfaces jobs first; as each comes back, its object is pruned here and its solve job sent."""
 
-    def __init__(self, executor: futures.ProcessPoolExecutor, scene: SceneSnapshot, params: GraParameters,
+    def __init__(self, pool: AnalysisPool, scene: SceneSnapshot, params: GraParameters,
                  cache: ClusteringCache, disk: DiskStore | None, store: MemoryStore) -> None:
-        self.executor, self.params, self.cache, self.disk, self.store = executor, params, cache, disk, store
+        self.pool, self.params, self.cache, self.disk, self.store = pool, params, cache, disk, store
         self.objects = list(scene.objects.values())
         self.chain = ChainedStore(store, disk)
         self.pending: dict[futures.Future, tuple] = {}
@@ -246,9 +250,10 @@ class _Prefetch:
                     or (self.disk is not None and self.disk.contains(skey)):
                 self._solve(effector, obj, skey)
                 continue
-            job = self.executor.submit(surfaces_job, np.asarray(obj.mesh.vertices), np.asarray(obj.mesh.faces),
-                                       effector.contact_radius, p.clustering, effector.line_contact_radius,
-                                       effector.contact_width, p.pruning_tolerance)
+            mesh = obj.mesh
+            job = self.pool.executor().submit(surfaces_job, np.asarray(mesh.vertices), np.asarray(mesh.faces),
+                                              effector.contact_radius, p.clustering, effector.line_contact_radius,
+                                              effector.contact_width, p.pruning_tolerance)
             self.pending[job] = ("surfaces", effector, obj, skey)
         while self.pending:
             done, _ = futures.wait(self.pending, return_when=futures.FIRST_COMPLETED)
@@ -290,13 +295,15 @@ class _Prefetch:
                 self_pruned_state(surface_set.surfaces[-1], effector.contact_width, p.pruning_tolerance)[0] is None:
             records.decode_self_pruned(stored_self, surface_set, effector.contact_width, p.pruning_tolerance)
         pruned = prune_object(obj, surface_set, self.objects, effector.contact_width, p.pruning_tolerance)
+        self.store.pruned[(effector.name, obj.id)] = pruned  # the run uses these instead of pruning again
         solve_key = records.solve_key(skey, pruned, effector, p.constraints)
         if not pruned or (self.disk is not None and self.disk.contains(solve_key)):
             return
         encoded = self.encoded.get(skey)
         if encoded is None:
             encoded = self.encoded[skey] = records.encode_surfaces(surface_set)
-        job = self.executor.submit(solve_job, np.asarray(obj.mesh.vertices), np.asarray(obj.mesh.faces), skey,
-                                   encoded, obj.id, np.asarray(obj.pose.rotation), np.asarray(obj.pose.translation),
-                                   records.encode_cuts(pruned), effector, p.constraints)
+        mesh, pose = obj.mesh, obj.pose
+        job = self.pool.executor().submit(solve_job, np.asarray(mesh.vertices), np.asarray(mesh.faces), skey,
+                                          encoded, obj.id, np.asarray(pose.rotation), np.asarray(pose.translation),
+                                          records.encode_cuts(pruned), effector, p.constraints)
         self.pending[job] = ("solve", effector, obj, solve_key)

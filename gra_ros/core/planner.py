@@ -20,7 +20,7 @@ from .collision import BVH_CACHE, SceneCollisionChecker
 from .errors import GraError
 from .grasps import Grasp, candidate_problem
 from .mcg import EndEffector
-from .parallel import AnalysisPool, warm_up_pool
+from .parallel import AnalysisPool
 from .scene import SceneSnapshot
 from .selection import Selection, select_end_effector
 from .store import DiskStore
@@ -54,10 +54,6 @@ class GraspPlanner:
     def use_processes(self, processes: int) -> None:
         """Compute cold work (new meshes, objects with nothing to start from) in this many worker processes."""
         self.pool.resize(processes)
-
-    def start_processes(self) -> None:
-        """Start the worker processes now, on a thread of their own (each imports the core once, ~1-2 s)."""
-        threading.Thread(target=warm_up_pool, args=(self.pool,), name="gra_pool_start", daemon=True).start()
 
     def close(self) -> None:
         """Stop the worker processes (a job in progress is abandoned)."""
