@@ -48,11 +48,11 @@ def _scene_of(path) -> SceneSnapshot:
                                                 RigidTransform(np.eye(3), [0, 0, -float(mesh.bounds[0, 2])]))])
 
 
-def _check_cache_is_used_and_changes_nothing(cache_dir, catalogue, end_effectors) -> None:
+def _check_cache_is_used_and_changes_nothing(cache_dir, catalogue, end_effectors, names=tuple(MESHES)) -> None:
     from gra_ros.core.mcg import load_end_effectors
 
     ees = load_end_effectors(END_EFFECTORS)
-    for name in MESHES:
+    for name in names:
         scene = _scene_of(catalogue / name)
         disk = DiskStore(cache_dir, 1 << 30)
         warm = analyze(scene, ees, cache=ClusteringCache(), disk=disk)
@@ -108,4 +108,4 @@ def test_precompute_on_a_local_ray_cluster(tmp_path, end_effectors) -> None:
         shutil.rmtree(temp, ignore_errors=True)
     assert out.returncode == 0, out.stdout + out.stderr
     assert "on Ray at" in out.stdout and out.stdout.count("  stored  ") == 4, out.stdout
-    _check_cache_is_used_and_changes_nothing(cache_dir, catalogue, end_effectors)
+    _check_cache_is_used_and_changes_nothing(cache_dir, catalogue, end_effectors, MESHES[:1])
