@@ -6,7 +6,9 @@ Given the previous result it recomputes only the objects whose neighbourhood cha
 the objects whose (contact-width-grown) bounds touch its old or new place. Of those, an object whose pruned
 surfaces come out the same as before (in its own frame: an object slid across a table, a neighbour the move
 did not reach) keeps its previous constraint-satisfaction result, moved rigidly with the object: Alg. 2 depends
-on the pruned surfaces alone and is covariant with the object's pose.
+on the pruned surfaces alone and is covariant with the object's pose; for the same reason a new instance of a
+known mesh starts from the result of an analysed one. What a run would compute from scratch can be read from the
+persistent cache (``store``, ``records``) and computed ahead on every core (``parallel``), byte-identically.
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ from .mcg import EndEffector
 from .parallel import AnalysisPool, ChainedStore, prefetch
 from .pruning import PrunedSurface, prune_object, self_pruned_state
 from .scene import SceneObject, SceneSnapshot, boxes_overlap
-from .store import DiskStore
+from .store import DiskStore, RecordStore
 from .surfaces import GraspableSubsurface, SurfaceSet
 from .transforms import RigidTransform
 
@@ -295,14 +297,15 @@ def _skipped(oid: str, effector: EndEffector) -> ObjectResult:
 
 @dataclass(frozen=True)
 class _Stored:
-    """The persistent cache and the key of one object's surface set in it."""
+    """The persistent cache (or a run's records in front of it) and the key of one object's surface set in it."""
 
-    disk: DiskStore
+    disk: RecordStore
     surfaces_key: str
 
     def load_self_pruned(self, surface_set: SurfaceSet, contact_width: float, tolerance: float) -> bool:
         """Restore the set's self-pruned regions unless they are in memory already; False when missing."""
-        if not surface_set.surfaces or self_pruned_state(surface_set.surfaces[-1], contact_width, tolerance)[0]:
+        if not surface_set.surfaces or \
+                self_pruned_state(surface_set.surfaces[-1], contact_width, tolerance)[0] is not None:
             return True
         key = records.self_pruned_key(self.surfaces_key, contact_width, tolerance)
         arrays = self.disk.get(key)

@@ -25,7 +25,7 @@ from . import records
 from .cache import BoundedCache
 from .mesh import TriangleMesh
 from .planar import PlaneFrame, coverage_union, polygons_from_coords
-from .store import DiskStore
+from .store import RecordStore
 from .surfaces import Surface, SurfaceSet
 
 COS_TOLERANCE = 1e-9  # so that epsilon = 0 still groups triangles that are coplanar up to rounding
@@ -262,9 +262,9 @@ class ClusteringCache:
         return self._key(mesh, contact_radius, params, line_radius) in self.store
 
     def get(self, mesh: TriangleMesh, contact_radius: float, params: ClusteringParameters,
-            line_radius: float | None = None, disk: DiskStore | None = None) -> SurfaceSet:
-        """The mesh's surfaces: from memory, else from ``disk`` (the persistent cache, or any store with its get /
-        put / drop), else clustered (and stored there)."""
+            line_radius: float | None = None, disk: RecordStore | None = None) -> SurfaceSet:
+        """The mesh's surfaces: from memory, else from ``disk`` (the persistent cache, or a run's records in front
+        of it), else clustered (and stored there)."""
         key = self._key(mesh, contact_radius, params, line_radius)
 
         def build() -> SurfaceSet:

@@ -47,35 +47,25 @@ OBJECT_COST = 1_000
 
 
 class MemoryStore:
-    """A store in memory, for one run (the same get / put / drop as ``store.DiskStore``)."""
+    """A ``store.RecordStore`` in memory, for one run; plus the objects it pruned on the way (reused by the run)."""
 
     def __init__(self) -> None:
         self._items: dict[str, dict[str, np.ndarray]] = {}
         self.pruned: dict[tuple[str, str], tuple] = {}  # (end-effector, object id) -> its pruned surfaces
-        self.hits = self.misses = self.writes = 0
 
     def get(self, key: str) -> dict[str, np.ndarray] | None:
-        found = self._items.get(key)
-        if found is None:
-            self.misses += 1
-        else:
-            self.hits += 1
-        return found
+        return self._items.get(key)
 
     def put(self, key: str, kind: str, arrays: Mapping[str, np.ndarray]) -> None:
         self._items[key] = dict(arrays)
-        self.writes += 1
 
     def drop(self, key: str, why: str) -> None:
         self._items.pop(key, None)
 
-    def __contains__(self, key: str) -> bool:
-        return key in self._items
-
 
 class ChainedStore:
-    """``first`` (this run's prefetched records), then ``second`` (the persistent cache, or None); new records go
-    to ``second`` only (``prefetch`` has written its own there already)."""
+    """A ``store.RecordStore``: ``first`` (this run's prefetched records), then ``second`` (the persistent cache,
+    or None); new records go to ``second`` only (``prefetch`` has written its own there already)."""
 
     def __init__(self, first: MemoryStore, second: DiskStore | None) -> None:
         self.first, self.second = first, second

@@ -22,7 +22,7 @@ import sqlite3
 import threading
 import time
 from pathlib import Path
-from typing import Callable, Mapping
+from typing import Callable, Mapping, Protocol
 
 import numpy as np
 
@@ -84,6 +84,17 @@ def unpack(blob: bytes) -> dict[str, np.ndarray]:
     """The arrays of ``pack`` (raises on anything else)."""
     with np.load(io.BytesIO(blob), allow_pickle=False) as data:
         return {k: data[k] for k in data.files}
+
+
+class RecordStore(Protocol):
+    """What the analysis reads records from and writes them to: this module's DiskStore, or a run's stores in
+    memory (``parallel``)."""
+
+    def get(self, key: str) -> dict[str, np.ndarray] | None: ...
+
+    def put(self, key: str, kind: str, arrays: Mapping[str, np.ndarray]) -> None: ...
+
+    def drop(self, key: str, why: str) -> None: ...
 
 
 class DiskStore:
