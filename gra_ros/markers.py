@@ -10,6 +10,7 @@ under a new pose.
 
 from __future__ import annotations
 
+import numpy as np
 from geometry_msgs.msg import Point
 from std_msgs.msg import ColorRGBA, Header
 from visualization_msgs.msg import Marker, MarkerArray
@@ -31,17 +32,24 @@ def end_effector_colour(index: int, contact: int = 0) -> ColorRGBA:
 DISPLAY_SIMPLIFY = 1e-3  # m: marker outlines are simplified this much (the exact regions are on ~/surfaces)
 
 
-def subsurface_marker(s: GraspableSubsurface, ee_index: int, simplify: float = DISPLAY_SIMPLIFY) -> Marker:
+def marker_triangles(s: GraspableSubsurface, simplify: float = DISPLAY_SIMPLIFY) -> np.ndarray:
+    """(T, 3, 3) object-frame triangles that draw s's region just above its mesh (the same for every instance of a
+    mesh whose subsurface shares the region)."""
+    surface = s.surface
+    if surface is None:
+        raise ValueError("a marker needs the subsurface's parent surface (object frame)")
+    return display_triangles(s.region, surface.frame, surface.tri2d, surface.triangles, simplify=simplify)
+
+
+def subsurface_marker(s: GraspableSubsurface, ee_index: int, simplify: float = DISPLAY_SIMPLIFY,
+                      triangles: np.ndarray | None = None) -> Marker:
     """One TRIANGLE_LIST with points in the object frame (header, ns, id and pose are set by the caller, so a
-    cached marker can be reused while the object moves)."""
+    cached marker can be reused while the object moves); ``triangles``: ``marker_triangles(s)`` if known."""
     m = Marker(type=Marker.TRIANGLE_LIST, action=Marker.ADD)
     m.pose.orientation.w = 1.0
     m.scale.x = m.scale.y = m.scale.z = 1.0
     m.color = end_effector_colour(ee_index, s.contact_index)
-    surface = s.surface
-    if surface is None:
-        raise ValueError("a marker needs the subsurface's parent surface (object frame)")
-    tris = display_triangles(s.region, surface.frame, surface.tri2d, surface.triangles, simplify=simplify)
+    tris = marker_triangles(s, simplify) if triangles is None else triangles
     m.points = [Point(x=x, y=y, z=z) for x, y, z in tris.reshape(-1, 3).tolist()]
     m.text = f"{s.object_id} assignment {s.assignment_id} contact {s.contact_index}"
     return m

@@ -2,7 +2,8 @@
 (GraspableSurfaceArray), with the per-region message cache that makes a pose update cheap.
 
 A region's marker (object frame) and mesh (object frame) are converted once; when only its object moves, only the
-marker's pose and the re-posed mesh change. Entries of regions no longer in the result are dropped at every
+marker's pose and the re-posed mesh change; another instance of the mesh whose subsurface shares the region reuses
+its triangles and mesh. Entries of regions no longer in the result are dropped at every
 publish (the cache is bounded by the live result). The CDR fast paths (``cdr.py``) check themselves once against
 rclpy's serialiser. Runs on the analysis thread only; no DDS here, so it is tested without a node.
 """
@@ -24,7 +25,7 @@ from .conversions import ObjectFrameMesh, object_frame_mesh, subsurface_to_msg
 from .core.analysis import AnalysisResult
 from .core.surfaces import GraspableSubsurface
 from .core.transforms import RigidTransform
-from .markers import result_to_markers, subsurface_marker
+from .markers import marker_triangles, result_to_markers, subsurface_marker
 from .qos import OUTPUT_LATCHED
 
 
@@ -52,9 +53,20 @@ class Serialised:
 CHECK_SAMPLE = 16  # the CDR fast paths are checked on this many elements of the first output (all when fewer)
 
 
+@dataclass(eq=False)
+class _Shared:
+    """What the subsurfaces of one region have in common whichever object they belong to (instances of a mesh share
+    regions): the marker's triangles and the object-frame mesh."""
+
+    region: object
+    triangles: np.ndarray
+    mesh: ObjectFrameMesh | None = None
+
+
 class OutputBuilder:
     def __init__(self) -> None:
         self._cache: dict[tuple[str, int, str, int, float], _Converted] = {}
+        self._shared: dict[tuple[int, float], _Shared] = {}  # (id(region), simplification) -> its shared part
         self._surfaces = SurfaceArrayAssembler()
         self._encoder = SurfaceEncoder()
         self._markers = MarkerArrayAssembler()
@@ -68,11 +80,19 @@ class OutputBuilder:
         and assignment (its text), the simplification."""
         return s.object_id, id(s.region), s.grasp_mode, s.assignment_id, simplify
 
+    def _shared_part(self, s: GraspableSubsurface, simplify: float) -> _Shared:
+        key = (id(s.region), simplify)
+        hit = self._shared.get(key)
+        if hit is None or hit.region is not s.region:
+            hit = self._shared[key] = _Shared(s.region, marker_triangles(s, simplify))
+        return hit
+
     def _entry(self, s: GraspableSubsurface, ee_index: int, simplify: float) -> _Converted:
         key = self._key(s, simplify)
         hit = self._cache.get(key)
         if hit is None or hit.region is not s.region:
-            hit = _Converted(s.region, subsurface_marker(s, ee_index, simplify))
+            shared = self._shared_part(s, simplify)
+            hit = _Converted(s.region, subsurface_marker(s, ee_index, simplify, shared.triangles))
             self._cache[key] = hit
         return hit
 
@@ -99,6 +119,9 @@ class OutputBuilder:
         keep = {self._key(s, simplify) for s in result.subsurfaces()}
         for key in [k for k in self._cache if k not in keep]:
             del self._cache[key]
+        live = {(id(s.region), simplify) for s in result.subsurfaces()}
+        for key in [k for k in self._shared if k not in live]:
+            del self._shared[key]
         warning = None
         if self._markers.trusted is None and len(markers) > CHECK_SAMPLE + 1:  # check on the first few only
             _, warning = self._markers.serialize_array(markers[:CHECK_SAMPLE + 1], tails[:CHECK_SAMPLE + 1])
@@ -114,7 +137,10 @@ class OutputBuilder:
         """A subsurface's GraspableSurface, serialised; re-made only when the subsurface changed (moved)."""
         hit = self._entry(s, ee_index, simplify)
         if hit.mesh is None:
-            hit.mesh = object_frame_mesh(s.triangles, pose)
+            shared = self._shared_part(s, simplify)
+            if shared.mesh is None:
+                shared.mesh = object_frame_mesh(s.triangles, pose)
+            hit.mesh = shared.mesh
         if hit.subsurface is not s or hit.element is None:
             mesh = hit.mesh
             element = None
