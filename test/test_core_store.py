@@ -118,13 +118,20 @@ def mug_scene() -> SceneSnapshot:
                  box_on_table("box", (0.05, 0.07, 0.12), x=0.11))
 
 
+@pytest.fixture(scope="module")
+def mug_reference(end_effectors, mug_scene):
+    """The in-process analysis of ``mug_scene`` (no store, no workers) and its clustering cache."""
+    cache = ClusteringCache()
+    return analyze(mug_scene, end_effectors, cache=cache), cache
+
+
 def test_worker_processes_and_a_restart_give_the_in_process_result_and_so_does_what_follows(tmp_path, end_effectors,
-                                                                                          mug_scene) -> None:
+                                                                                          mug_scene,
+                                                                                          mug_reference) -> None:
     """The reference is an in-process run with no store. A run whose cold work goes to worker processes (and
     fills the persistent cache), and a restart that reads everything from that cache, give the same bytes; an
     incremental run after a neighbour is pushed against the mug, and the selected grasps, are the same too."""
-    reference_cache, restored_cache = ClusteringCache(), ClusteringCache()
-    reference = analyze(mug_scene, end_effectors, cache=reference_cache)
+    (reference, reference_cache), restored_cache = mug_reference, ClusteringCache()
     disk = DiskStore(tmp_path, max_bytes=1 << 30)
     pool = AnalysisPool(2)
     try:
@@ -174,3 +181,24 @@ def test_a_foreign_entry_under_a_key_is_dropped_and_recomputed(tmp_path, end_eff
     assert warnings and disk.corrupt >= 1
     for ee in (e.name for e in end_effectors):
         assert _same(fresh.subsurfaces(ee, "a"), again.subsurfaces(ee, "a")), ee
+
+
+def test_worker_processes_switched_off_or_killed_mid_run_leave_a_correct_analysis(end_effectors, mug_scene,
+                                                                                   mug_reference) -> None:
+    """The pool breaks while a run waits for it (its workers are terminated, then it is switched off): the run
+    computes what did not come back itself, and the result is the in-process one."""
+    import threading
+
+    reference = mug_reference[0]
+    pool = AnalysisPool(2)
+    try:
+        pool.executor()  # workers up
+        timer = threading.Timer(1.0, lambda: pool.resize(0))  # mid-run: terminate the workers, switch them off
+        timer.start()
+        broken = analyze(mug_scene, end_effectors, cache=ClusteringCache(), pool=pool)
+        timer.join()
+    finally:
+        pool.shutdown()
+    for ee in (e.name for e in end_effectors):
+        for oid in mug_scene.targets:
+            assert _same(reference.subsurfaces(ee, oid), broken.subsurfaces(ee, oid)), (ee, oid)

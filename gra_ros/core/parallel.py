@@ -145,6 +145,8 @@ class AnalysisPool:
 
     def executor(self) -> futures.ProcessPoolExecutor:
         with self._lock:
+            if self.processes < 2:  # switched off while a run was sending work: that run computes the rest itself
+                raise futures.process.BrokenProcessPool("the worker processes were switched off")
             if self._executor is None:
                 # every worker is spawned here, with SIGINT blocked (a child inherits the mask): a terminal's
                 # Ctrl-C reaches the whole process group, and a worker interrupted while it starts up prints a
