@@ -202,3 +202,49 @@ def test_worker_processes_switched_off_or_killed_mid_run_leave_a_correct_analysi
     for ee in (e.name for e in end_effectors):
         for oid in mug_scene.targets:
             assert _same(reference.subsurfaces(ee, oid), broken.subsurfaces(ee, oid)), (ee, oid)
+
+
+_POOL_OWNER = """
+import multiprocessing, sys, time
+from gra_ros.core.parallel import AnalysisPool
+if __name__ == "__main__":
+    pool = AnalysisPool(2)
+    pool.executor()
+    print(" ".join(str(p.pid) for p in multiprocessing.active_children()), flush=True)
+    time.sleep(120)
+"""
+
+
+def test_workers_end_when_their_parent_is_killed(tmp_path) -> None:
+    """kill -9 of the process that owns the pool cannot stop its workers: they notice and end on their own."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    script = tmp_path / "owner.py"
+    script.write_text(_POOL_OWNER)
+    owner = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True)
+    try:
+        pids = [int(p) for p in owner.stdout.readline().split()]
+        assert len(pids) >= 2  # two workers (and multiprocessing's resource tracker)
+    finally:
+        owner.send_signal(signal.SIGKILL)
+        owner.wait(10)
+
+    def alive(pid: int) -> bool:
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return False
+        with open(f"/proc/{pid}/stat") as f:  # a zombie waiting for init counts as gone
+            return f.read().split(") ")[1][0] != "Z"
+
+    end = time.monotonic() + 10
+    while time.monotonic() < end and any(alive(p) for p in pids):
+        time.sleep(0.1)
+    left = [p for p in pids if alive(p)]
+    for p in left:
+        os.kill(p, signal.SIGKILL)
+    assert not left, f"orphaned after the parent's SIGKILL: {left}"

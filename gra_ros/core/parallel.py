@@ -19,8 +19,10 @@ from __future__ import annotations
 
 import concurrent.futures as futures
 import multiprocessing
+import os
 import signal
 import threading
+import time
 from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Mapping, Sequence
@@ -91,9 +93,17 @@ class ChainedStore:
 _WORKER_SETS: OrderedDict[str, SurfaceSet] = OrderedDict()  # surfaces key -> the last few a worker used
 
 
-def worker_init() -> None:
-    """A worker leaves Ctrl-C to its parent (which stops it)."""
+def worker_init(parent: int) -> None:
+    """A worker leaves Ctrl-C to its parent (which stops it), and ends when its parent (pid ``parent``) is gone: a
+    node killed with SIGKILL cannot stop its workers, which would live on, orphaned, holding their memory."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os._exit(0)
+
+    threading.Thread(target=watch, name="gra_parent_watch", daemon=True).start()
 
 
 def _mesh(vertices: np.ndarray, faces: np.ndarray) -> TriangleMesh:
@@ -154,7 +164,8 @@ class AnalysisPool:
                 mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
                 try:
                     executor = futures.ProcessPoolExecutor(
-                        self.processes, mp_context=multiprocessing.get_context("spawn"), initializer=worker_init)
+                        self.processes, mp_context=multiprocessing.get_context("spawn"), initializer=worker_init,
+                        initargs=(os.getpid(),))
                     # (starting multiprocessing's resource tracker above unblocks SIGINT again: block it anew)
                     signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
                     for _ in range(self.processes):  # workers are started on demand: demand them all now
