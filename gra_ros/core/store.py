@@ -117,6 +117,7 @@ class DiskStore:
             db.execute("CREATE TABLE IF NOT EXISTS entries (key TEXT PRIMARY KEY, kind TEXT NOT NULL, "
                        "size INTEGER NOT NULL, used REAL NOT NULL, checksum BLOB NOT NULL, value BLOB NOT NULL)")
             db.execute("CREATE INDEX IF NOT EXISTS entries_used ON entries (used)")
+            self._total = int(db.execute("SELECT COALESCE(SUM(size), 0) FROM entries").fetchone()[0])
             self._db = db
         except (OSError, sqlite3.Error) as exc:
             self._disable(f"cannot open the result cache in {self.directory}: {exc}")
@@ -195,30 +196,34 @@ class DiskStore:
                 self._db.execute("INSERT OR REPLACE INTO entries VALUES (?, ?, ?, ?, ?, ?)",
                                  (key, kind, len(value), time.time(), checksum, value))
                 self.writes += 1
-                self._evict()
+                self._total += len(value)  # an estimate between evictions (other processes write too)
+                if self._total > self.max_bytes:
+                    self._evict()
             except sqlite3.Error as exc:
                 self._disable(f"result cache write failed: {exc}")
 
     def _evict(self) -> None:
-        """(lock held) Delete the least recently used entries until the values fit in ``max_bytes``."""
-        total = self._db.execute("SELECT COALESCE(SUM(size), 0) FROM entries").fetchone()[0]
+        """(lock held) When the values exceed ``max_bytes``, delete the least recently used until they fill 90 % of
+        it: the scan runs once per tenth of the bound written, not on every write."""
+        total = self._total = int(self._db.execute("SELECT COALESCE(SUM(size), 0) FROM entries").fetchone()[0])
         if total <= self.max_bytes:
             return
-        rows = self._db.execute("SELECT key, size FROM entries ORDER BY used").fetchall()
+        goal = 0.9 * self.max_bytes
         doomed = []
-        for key, size in rows:
-            if total <= self.max_bytes:
+        for key, size in self._db.execute("SELECT key, size FROM entries ORDER BY used"):
+            if total <= goal:
                 break
             doomed.append((key,))
             total -= size
         self._db.executemany("DELETE FROM entries WHERE key = ?", doomed)
+        self._total = total
 
     def resize(self, max_bytes: int) -> None:
         with self._lock:
             self.max_bytes = int(max_bytes)
             if self._db is not None:
                 try:
-                    self._evict()
+                    self._evict()  # (measures the file's values first: other processes may have written)
                 except sqlite3.Error as exc:
                     self._disable(f"result cache eviction failed: {exc}")
 
