@@ -27,7 +27,7 @@ from .constraints import ConstraintParameters, SolveMemo, export_memo, import_me
 from .errors import UnknownObjectError
 from .mcg import EndEffector
 from .parallel import AnalysisPool, ChainedStore, prefetch
-from .pruning import PrunedSurface, prune_object, self_pruned_state
+from .pruning import PrunedSurface, prune_object
 from .scene import SceneObject, SceneSnapshot, boxes_overlap
 from .store import DiskStore, RecordStore
 from .surfaces import GraspableSubsurface, SurfaceSet
@@ -304,19 +304,7 @@ class _Stored:
 
     def load_self_pruned(self, surface_set: SurfaceSet, contact_width: float, tolerance: float) -> bool:
         """Restore the set's self-pruned regions unless they are in memory already; False when missing."""
-        if not surface_set.surfaces or \
-                self_pruned_state(surface_set.surfaces[-1], contact_width, tolerance)[0] is not None:
-            return True
-        key = records.self_pruned_key(self.surfaces_key, contact_width, tolerance)
-        arrays = self.disk.get(key)
-        if arrays is None:
-            return False
-        try:
-            records.decode_self_pruned(arrays, surface_set, contact_width, tolerance)
-            return True
-        except Exception as exc:  # damaged or foreign: recomputed
-            self.disk.drop(key, f"{type(exc).__name__}: {exc}")
-            return False
+        return records.load_self_pruned(self.disk, self.surfaces_key, surface_set, contact_width, tolerance)
 
     def save_self_pruned(self, surface_set: SurfaceSet, contact_width: float, tolerance: float) -> None:
         arrays = records.encode_self_pruned(surface_set, contact_width, tolerance)

@@ -34,7 +34,7 @@ from .clustering import ClusteringCache, ClusteringParameters, cluster_mesh
 from .constraints import ConstraintParameters, export_memo, satisfy_constraints
 from .mcg import EndEffector
 from .mesh import TriangleMesh
-from .pruning import prune_object, self_pruned_region, self_pruned_state
+from .pruning import prune_object, self_pruned_region
 from .scene import SceneObject, SceneSnapshot
 from .store import DiskStore
 from .surfaces import SurfaceSet
@@ -292,11 +292,7 @@ class _Prefetch:
         p = self.params
         surface_set = self.cache.get(obj.mesh, effector.contact_radius, p.clustering, effector.line_contact_radius,
                                      self.chain)
-        self_key = records.self_pruned_key(skey, effector.contact_width, p.pruning_tolerance)
-        stored_self = self.chain.get(self_key)
-        if stored_self is not None and surface_set.surfaces and \
-                self_pruned_state(surface_set.surfaces[-1], effector.contact_width, p.pruning_tolerance)[0] is None:
-            records.decode_self_pruned(stored_self, surface_set, effector.contact_width, p.pruning_tolerance)
+        records.load_self_pruned(self.chain, skey, surface_set, effector.contact_width, p.pruning_tolerance)
         pruned = prune_object(obj, surface_set, self.objects, effector.contact_width, p.pruning_tolerance)
         self.store.pruned[(effector.name, obj.id)] = pruned  # the run uses these instead of pruning again
         solve_key = records.solve_key(skey, pruned, effector, p.constraints)

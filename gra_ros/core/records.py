@@ -24,7 +24,7 @@ from .mcg import EndEffector
 from .mesh import TriangleMesh
 from .planar import PlaneFrame
 from .pruning import PrunedSurface, pruned_surface, restore_self_pruned, self_pruned_state
-from .store import digest
+from .store import RecordStore, digest
 from .surfaces import Surface, SurfaceSet
 from .transforms import RigidTransform
 
@@ -139,6 +139,24 @@ def decode_self_pruned(arrays: dict[str, np.ndarray], surface_set: SurfaceSet, c
     regions, opened = _restore_geometries(arrays, "region_"), _restore_geometries(arrays, "opened_")
     for s, region, open_ in zip(surface_set.surfaces, regions, opened, strict=True):
         restore_self_pruned(s, contact_width, tolerance, region, open_)
+
+
+def load_self_pruned(store: RecordStore, surfaces_key_: str, surface_set: SurfaceSet, contact_width: float,
+                     tolerance: float) -> bool:
+    """Restore the set's self-pruned regions from ``store`` unless they are in memory already; False when the store
+    has none (a damaged or foreign record is dropped there, reported, and counts as none)."""
+    if not surface_set.surfaces or self_pruned_state(surface_set.surfaces[-1], contact_width, tolerance)[0] is not None:
+        return True
+    key = self_pruned_key(surfaces_key_, contact_width, tolerance)
+    arrays = store.get(key)
+    if arrays is None:
+        return False
+    try:
+        decode_self_pruned(arrays, surface_set, contact_width, tolerance)
+        return True
+    except Exception as exc:  # damaged or foreign: recomputed
+        store.drop(key, f"{type(exc).__name__}: {exc}")
+        return False
 
 
 # -- pruned surfaces (sent to a worker process) ------------------------------------------------------------------
