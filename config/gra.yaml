@@ -9,6 +9,9 @@
     n_samples: 500                  # N: grasp configurations evaluated per end-effector per service call
     theta_deg: 15.0                 # Theta: rotation step about the contact normal, degrees
     max_grasps: 20                  # grasps returned by the service when the request says 0
+    approach_distance: 0.1          # approach of the open hand checked before each grasp, m (pre-grasp pose this far back)
+    retreat_distance: 0.1           # retreat with the object held checked after each grasp, m
+    retreat: lift                   # 'lift' (scene +z) or 'reverse' (back along the approach)
     pose_tolerance_m: 0.001         # pose changes below this (and below pose_tolerance_deg) do not re-analyse
     pose_tolerance_deg: 0.5         # a rotation below this is ignored, degrees
     max_faces: 2000000              # meshes with more faces are rejected

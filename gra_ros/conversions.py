@@ -15,6 +15,7 @@ from gra_ros_interfaces.msg import Grasp as GraspMsg
 from .core.errors import GraError, TooManyFacesError, TooManyVerticesError
 from .core.grasps import Grasp
 from .core.mesh import DEFAULT_BOUND, DEFAULT_MAX_FACES, DEFAULT_MAX_VERTICES, TriangleMesh, mesh_from_arrays
+from .core.motions import GraspMotion, MotionLimits
 from .core.planner import RequestError, SelectionRequest
 from .core.selection import Selection
 from .core.surfaces import GraspableSubsurface
@@ -94,11 +95,22 @@ def subsurface_to_msg(s: GraspableSubsurface, region: Mesh | None = None) -> Gra
     )
 
 
+def vector_to_msg(v: np.ndarray) -> Vector3:
+    return Vector3(x=float(v[0]), y=float(v[1]), z=float(v[2]))
+
+
 def grasp_to_msg(g: Grasp) -> GraspMsg:
-    return GraspMsg(end_effector=g.end_effector, grasp_mode=g.grasp_mode, pose=pose_to_msg(g.pose),
-                    aperture=float(g.aperture),
-                    contacts=[Point(x=float(x), y=float(y), z=float(z)) for x, y, z in g.contacts],
-                    score=float(g.score))
+    msg = GraspMsg(end_effector=g.end_effector, grasp_mode=g.grasp_mode, pose=pose_to_msg(g.pose),
+                   aperture=float(g.aperture),
+                   contacts=[Point(x=float(x), y=float(y), z=float(z)) for x, y, z in g.contacts],
+                   score=float(g.score))
+    m: GraspMotion | None = g.motion
+    if m is not None:
+        msg.mount_pose, msg.pre_grasp_pose = pose_to_msg(m.mount_pose), pose_to_msg(m.pre_grasp_pose)
+        msg.approach_direction, msg.approach_distance = vector_to_msg(m.approach_direction), m.approach_distance
+        msg.retreat_direction, msg.retreat_distance = vector_to_msg(m.retreat_direction), m.retreat_distance
+        msg.pre_grasp_aperture, msg.mount_frame = m.pre_grasp_aperture, m.mount_frame
+    return msg
 
 
 def grasp_from_msg(m: GraspMsg) -> Grasp:
@@ -127,7 +139,32 @@ def selection_request(msg, settings) -> SelectionRequest:
     return SelectionRequest(
         target_id=msg.target_id, end_effectors=tuple(msg.end_effectors),
         candidates=candidates_from_msgs(msg.candidate_grasps), n_samples=settings["n_samples"],
-        theta=math.radians(settings["theta_deg"]), seed=settings["seed"])
+        theta=math.radians(settings["theta_deg"]), seed=settings["seed"], limits=motion_limits(msg, settings))
+
+
+MAX_MOTION_M = 1.0  # a request's approach or retreat distance beyond this is refused (as the parameters' range)
+
+
+def motion_limits(msg, settings) -> MotionLimits:
+    """A request's approach cone and distances (0: the node's parameters); RequestError names a bad field."""
+    distances = {}
+    for name in ("approach_distance", "retreat_distance"):
+        value = float(getattr(msg, name))
+        if not (math.isfinite(value) and 0.0 <= value <= MAX_MOTION_M):
+            raise RequestError(f"request rejected: {name} = {value} must be in [0, {MAX_MOTION_M:g}] m (0: the "
+                               f"node's {name} parameter, {settings[name]} m)")
+        distances[name] = value or settings[name]
+    cone = float(msg.approach_cone_deg)
+    if not (math.isfinite(cone) and 0.0 <= cone <= 180.0):
+        raise RequestError(f"request rejected: approach_cone_deg = {cone} must be in [0, 180] (0: no limit)")
+    axis = np.array([msg.approach_axis.x, msg.approach_axis.y, msg.approach_axis.z], dtype=np.float64)
+    limited = 0.0 < cone < 180.0
+    if limited and not (np.all(np.isfinite(axis)) and 1e-9 < float(np.linalg.norm(axis)) < 1e9):
+        raise RequestError(f"request rejected: approach_cone_deg = {cone} needs a finite, non-zero approach_axis "
+                           f"(the direction the hand moves in, e.g. (0, 0, -1) for top-down), got {axis.tolist()}")
+    return MotionLimits(approach_distance=distances["approach_distance"],
+                        retreat_distance=distances["retreat_distance"], retreat=settings["retreat"],
+                        cone_axis=axis if limited else None, cone_half_angle=math.radians(cone) if limited else 0.0)
 
 
 def fill_response(response, selection: Selection, limit: int):

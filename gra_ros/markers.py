@@ -17,8 +17,11 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from .conversions import pose_to_msg
 from .core.analysis import AnalysisResult
+from .core.grasps import Grasp, grasp_boxes
+from .core.mcg import EndEffector
 from .core.planar import display_triangles
 from .core.surfaces import GraspableSubsurface
+from .core.transforms import RigidTransform
 
 PALETTE = [(0.12, 0.47, 0.71), (1.0, 0.5, 0.05), (0.17, 0.63, 0.17), (0.84, 0.15, 0.16), (0.58, 0.4, 0.74)]
 
@@ -73,5 +76,40 @@ def result_to_markers(result: AnalysisResult, header: Header, make=subsurface_ma
             m = make(s, ee_index)
             m.header, m.ns, m.id = header, ns, ids[ns]
             m.pose = poses[s.object_id]
+            out.markers.append(m)
+    return out
+
+
+def score_colour(score: float, alpha: float = 0.6) -> ColorRGBA:
+    """Red (score 0) through yellow to green (score 1)."""
+    s = float(np.clip(score, 0.0, 1.0))
+    return ColorRGBA(r=min(1.0, 2.0 * (1.0 - s)), g=min(1.0, 2.0 * s), b=0.1, a=alpha)
+
+
+def grasp_markers(grasps: list[Grasp], effectors: dict[str, EndEffector], header: Header) -> MarkerArray:
+    """``~/grasp_markers``: DELETEALL, then per grasp (rank k, best first) its end-effector's collision boxes at
+    the grasp (CUBEs, namespace "grasp_<k>/boxes") and its approach from the pre-grasp position (an ARROW,
+    "grasp_<k>/approach"), coloured by score; scene frame."""
+    out = MarkerArray()
+    out.markers.append(Marker(header=header, action=Marker.DELETEALL))
+    for rank, g in enumerate(grasps):
+        colour = score_colour(g.score)
+        effector = effectors.get(g.end_effector)
+        boxes = grasp_boxes(effector, g) if effector is not None else []
+        for k, b in enumerate(boxes):
+            m = Marker(header=header, ns=f"grasp_{rank}/boxes", id=k, type=Marker.CUBE, action=Marker.ADD)
+            m.pose = pose_to_msg(RigidTransform(b.rotation, b.center))
+            m.scale.x, m.scale.y, m.scale.z = (float(v) for v in b.size)
+            m.color = colour
+            m.text = f"{g.end_effector}/{g.grasp_mode} #{rank} {b.name} score {g.score:.2f}"
+            out.markers.append(m)
+        if g.motion is not None:
+            m = Marker(header=header, ns=f"grasp_{rank}/approach", id=0, type=Marker.ARROW, action=Marker.ADD)
+            m.pose.orientation.w = 1.0
+            start, end = g.motion.pre_grasp_pose.translation, g.pose.translation
+            m.points = [Point(x=float(x), y=float(y), z=float(z)) for x, y, z in (start, end)]
+            m.scale.x, m.scale.y, m.scale.z = 0.004, 0.010, 0.015  # shaft and head diameters, head length (m)
+            m.color = ColorRGBA(r=colour.r, g=colour.g, b=colour.b, a=1.0)
+            m.text = f"{g.end_effector}/{g.grasp_mode} #{rank} approach {g.motion.approach_distance:.3f} m"
             out.markers.append(m)
     return out

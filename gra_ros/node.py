@@ -3,7 +3,8 @@ the outputs (``publishing``), QoS (``qos``) and the planner (``core.planner``) e
 
 Topics (default node name ``gra``): subscribes ``objects`` (ObjectMesh) and ``object_poses`` (ObjectPoses);
 publishes ``~/graspable_surfaces`` (MarkerArray), ``~/surfaces`` (GraspableSurfaceArray) and
-``~/input_errors`` (std_msgs/String, one line per rejected input); serves ``~/select_end_effector``.
+``~/input_errors`` (std_msgs/String, one line per rejected input) and ``~/grasp_markers`` (MarkerArray, the last
+answer's grasps); serves ``~/select_end_effector``.
 """
 
 from __future__ import annotations
@@ -18,7 +19,8 @@ from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from std_msgs.msg import String
+from std_msgs.msg import Header, String
+from visualization_msgs.msg import MarkerArray
 
 from . import qos, runtime
 from .conversions import fill_response, selection_request
@@ -28,6 +30,7 @@ from .core.errors import GraError
 from .core.planner import GraspPlanner, RequestError
 from .diagnostics import Health
 from .intake import ErrorThrottle, Intake, IntakeLimits, Outcome, message_key
+from .markers import grasp_markers
 from .params import SPECS, Settings, coerce_changes, integers_as_doubles, load_scene_file, start_overrides
 from .publishing import OutputPublisher
 from .scene_model import SceneModel
@@ -82,6 +85,7 @@ class GraNode(Node):
         self._diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", qos.INPUT_ERRORS)
         self._input_errors = self.create_publisher(String, "~/input_errors", qos.INPUT_ERRORS)
         self._outputs = OutputPublisher(self, lambda: self._worker.superseded)
+        self._grasp_markers = self.create_publisher(MarkerArray, "~/grasp_markers", qos.OUTPUT_LATCHED)
         inputs = MutuallyExclusiveCallbackGroup()
         # a publisher that matches brings its latched objects as a burst: analyse them together, not piecemeal
         matched = SubscriptionEventCallbacks(matched=lambda info: info.current_count_change > 0
@@ -213,7 +217,11 @@ class GraNode(Node):
         try:
             selection = self._planner.select(snapshot, settings.effectors, settings.gra,
                                              selection_request(request, settings), latest=self._latest)
-            return fill_response(response, selection, request.max_grasps or settings["max_grasps"])
+            limit = request.max_grasps or settings["max_grasps"]
+            header = Header(frame_id=snapshot.frame_id, stamp=self.get_clock().now().to_msg())
+            self._grasp_markers.publish(grasp_markers(list(selection.grasps[:limit]),
+                                                      {e.name: e for e in settings.effectors}, header))
+            return fill_response(response, selection, limit)
         except RequestError as exc:
             self.get_logger().warning(f"select_end_effector: {exc}")
             response.success, response.message = False, str(exc)

@@ -24,6 +24,7 @@ from .core.clustering import ClusteringParameters
 from .core.constraints import ConstraintParameters
 from .core.errors import GraError
 from .core.mcg import EndEffector, load_end_effectors
+from .core.motions import RETREATS
 from .core.scene import SceneSnapshot
 from .core.scene_files import load_scene
 from .core.store import default_directory
@@ -99,6 +100,14 @@ SPECS: tuple[ParamSpec, ...] = (
        "N: grasp configurations evaluated per end-effector per service call"),
     _d("theta_deg", 15.0, 1.0, 180.0, "Theta: rotation step about the contact normal, degrees"),
     _i("max_grasps", 20, 1, 10000, "grasps returned by the service when the request says 0"),
+    _d("approach_distance", 0.10, 0.0, 1.0, "straight approach of the open hand checked collision-free before each "
+       "returned grasp (its pre_grasp_pose is this far back), m; a request may set its own",
+       "approach of the open hand checked before each grasp, m (pre-grasp pose this far back)"),
+    _d("retreat_distance", 0.10, 0.0, 1.0, "retreat with the object held checked collision-free after each returned "
+       "grasp, m; a request may set its own", "retreat with the object held checked after each grasp, m"),
+    ParamSpec(name="retreat", kind="string", default="lift",
+              description="direction of the retreat: 'lift' (scene +z, up from the table) or 'reverse' (back along "
+              "the approach)", yaml_comment="'lift' (scene +z) or 'reverse' (back along the approach)"),
     _d("pose_tolerance_m", 0.001, 0.0, 1.0, "a pose change below this (and the angle below) is ignored, m",
        "pose changes below this (and below pose_tolerance_deg) do not re-analyse"),
     _d("pose_tolerance_deg", 0.5, 0.0, 90.0, "a rotation below this is ignored, degrees"),
@@ -223,6 +232,8 @@ class Settings:
     def _checked(values: dict[str, Any], effectors: tuple[tuple[EndEffector, ...], str] | None) -> Settings:
         if not values["frame_id"]:
             raise ParameterError("frame_id must be a non-empty frame name")
+        if values["retreat"] not in RETREATS:
+            raise ParameterError(f"retreat must be one of {list(RETREATS)}, got {values['retreat']!r}")
         if values["max_epsilon_deg"] < values["initial_epsilon_deg"]:
             raise ParameterError(f"max_epsilon_deg ({values['max_epsilon_deg']}) must be >= initial_epsilon_deg "
                                  f"({values['initial_epsilon_deg']})")

@@ -16,10 +16,16 @@ line_contact_radius: 0.0015 # a pad on a handle or a thin side touches a strip (
 contact_width: 0.012       # upsilon: clearance a finger needs next to a contact (its thickness)
 normal_tolerance_deg: 15   # delta: how far a surface normal may be from the pad normal
 finger_clearance: 0.002    # m between pad and surface when a grasp pose is collision-checked
-approach_axis: [0, 0, 1]
+approach: [0, 0, 1]           # the hand moves along +z (hand frame) to reach the object (older files: approach_axis)
+# The link the arm commands and the tool frame's pose in it (robotiq_85_base_link of the same URDF: its origin on
+# the coupling face, z towards the fingers, fingers closing along its x). Fingertip links start 98.3 mm out
+# (knuckle 54.9 + finger -3.8 + tip joint 47.2 mm, robotiq_2f_85_macro.urdf.xacro); the pads' contact line 4 mm
+# from their 57 mm tips: 150 mm. Our y (closing) is its x: the tool frame is turned -90 deg about z.
+mount_frame: {name: robotiq_85_base_link, tool_position: [0.0, 0.0, 0.150], tool_rpy_deg: [0, 0, -90]}
 modes:
   - name: fingertip
     # the contact sits at the tip of the pads: the fingers end 4 mm beyond it (pinches thin parts on a table)
+    pre_grasp_aperture: 0.085  # m: the hand opens fully before it closes (narrower where that collides)
     contacts:
       - {name: left_pad, position: [0.0, 0.0425, 0.0], normal: [0, -1, 0]}
       - {name: right_pad, position: [0.0, -0.0425, 0.0], normal: [0, 1, 0]}
@@ -27,6 +33,8 @@ modes:
       - {between: [0, 1], min: 0.0, max: 0.085}
   - name: deep
     # same pads, but the object sits 3 cm deeper between the fingers (more stable, needs more free space)
+    pre_grasp_aperture: 0.085
+    mount_frame: {tool_position: [0.0, 0.0, 0.120]}  # the tool point 3 cm closer to the coupling
     contacts:
       - {name: left_pad, position: [0.0, 0.0425, 0.0], normal: [0, -1, 0]}
       - {name: right_pad, position: [0.0, -0.0425, 0.0], normal: [0, 1, 0]}

@@ -8,9 +8,12 @@ line_contact_radius: 0.004 # a finger on a handle or a thin side touches a strip
 contact_width: 0.02
 normal_tolerance_deg: 20
 finger_clearance: 0.002
-approach_axis: [0, 0, 1]
+approach: [0, 0, 1]           # the hand moves along +z (hand frame) to reach the object (older files: approach_axis)
+# No published kinematics used: the mount is taken at the back face of the palm box below (z = -0.11 m).
+mount_frame: {name: reflex_mount, tool_position: [0.0, 0.0, 0.11], tool_rpy_deg: [0, 0, 0]}
 modes:
   - name: tripod
+    pre_grasp_aperture: 0.13   # m: fully open before closing (narrower where that collides)
     contacts:
       - {name: thumb, position: [0.0, -0.035, 0.0], normal: [0, 1, 0]}
       - name: finger_1
@@ -27,8 +30,8 @@ modes:
       - {between: [1, 2], min: 0.03, max: 0.09}
   - name: pinch
     # fingers 1 and 2 swivelled 90 deg to face each other; the thumb stays back. A parallel mode: the fingers
-    # close along the line between them until they first touch (msg_docs/select_end_effector.md). A parallel mode: the fingers
     # close along the line between them until they first touch (msg_docs/select_end_effector.md)
+    pre_grasp_aperture: 0.11
     contacts:
       - {name: finger_1, position: [0.03, 0.03, 0.0], normal: [-1, 0, 0]}
       - {name: finger_2, position: [-0.03, 0.03, 0.0], normal: [1, 0, 0]}

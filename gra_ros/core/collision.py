@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import threading
 from dataclasses import dataclass
+from typing import Iterable, NamedTuple
 
 import fcl
 import numpy as np
@@ -35,6 +36,14 @@ def mesh_bvh(mesh: TriangleMesh) -> fcl.BVHModel:
         return bvh
 
     return BVH_CACHE.get(mesh.content_hash, build, BVH_BYTES_PER_FACE * mesh.face_count)
+
+
+class Shape(NamedTuple):
+    """An fcl geometry at a pose (scene frame): a placed box, a swept volume, a moved mesh."""
+
+    geometry: fcl.CollisionGeometry
+    rotation: np.ndarray  # (3, 3)
+    center: np.ndarray  # (3,)
 
 
 @dataclass(frozen=True)
@@ -113,8 +122,53 @@ class SceneCollisionChecker:
         self._manager = fcl.DynamicAABBTreeCollisionManager()
         self._manager.registerObjects(self._objects)
         self._manager.setup()
+        self._without: dict[str, fcl.DynamicAABBTreeCollisionManager] = {}  # every object but one (a target)
+        self._meshes = {oid: o.mesh for oid, o in scene.objects.items()}
+        self._poses = {oid: o.pose for oid, o in scene.objects.items()}
         self._lock = threading.Lock()  # fcl managers are not re-entrant
         self.checks = 0
+
+    def _manager_without(self, oid: str | None) -> fcl.DynamicAABBTreeCollisionManager:
+        """(lock held) The broad phase of every object, or of every object but ``oid``."""
+        if oid is None or oid not in self._meshes:
+            return self._manager
+        manager = self._without.get(oid)
+        if manager is None:
+            manager = fcl.DynamicAABBTreeCollisionManager()
+            manager.registerObjects([o for i, o in zip(self._ids, self._objects, strict=True) if i != oid])
+            manager.setup()
+            self._without[oid] = manager
+        return manager
+
+    def shapes_collide(self, shapes: Iterable[Shape], without: str | None = None) -> bool:
+        """Whether any shape collides with the scene (``without``: ignoring that object); stops at the first."""
+        with self._lock:
+            manager = self._manager_without(without)
+            for geometry, rotation, center in shapes:
+                self.checks += 1
+                data = fcl.CollisionData(request=fcl.CollisionRequest())
+                manager.collide(fcl.CollisionObject(geometry, fcl.Transform(rotation, center)), data,
+                                fcl.defaultCollisionCallback)
+                if data.result.is_collision:
+                    return True
+            return False
+
+    def shape_hits(self, shapes: Iterable[Shape], without: str | None = None) -> list[str]:
+        """The ids of the objects the shapes collide with (each object on its own: for reports)."""
+        hit: list[str] = []
+        with self._lock:
+            for geometry, rotation, center in shapes:
+                query = fcl.CollisionObject(geometry, fcl.Transform(rotation, center))
+                for oid, obj in zip(self._ids, self._objects, strict=True):
+                    if oid != without and oid not in hit and fcl.collide(query, obj, fcl.CollisionRequest(),
+                                                                         fcl.CollisionResult()):
+                        hit.append(oid)
+        return hit
+
+    def mesh_shape(self, oid: str, offset: np.ndarray) -> Shape:
+        """Object ``oid``'s mesh moved by ``offset`` (scene frame) from its pose."""
+        pose = self._poses[oid]
+        return Shape(mesh_bvh(self._meshes[oid]), pose.rotation, pose.translation + offset)
 
     def placed_collide(self, placed: list[tuple[str, np.ndarray, np.ndarray, np.ndarray]], i: int) -> bool:
         """Whether hand ``i`` of a ``place_boxes_batch`` result collides with the scene."""
@@ -123,26 +177,12 @@ class SceneCollisionChecker:
     def blockers(self, placed: list[tuple[str, np.ndarray, np.ndarray, np.ndarray]], i: int) -> list[str]:
         """The ids of the objects that hand ``i`` of a ``place_boxes_batch`` result collides with (each object and
         box tested on its own: for reports, not for the hot path)."""
-        hit: list[str] = []
-        with self._lock:
-            for _, size, rotations, centers in placed:
-                query = fcl.CollisionObject(fcl.Box(*size), fcl.Transform(rotations[i], centers[i]))
-                for oid, obj in zip(self._ids, self._objects, strict=True):
-                    if oid not in hit and fcl.collide(query, obj, fcl.CollisionRequest(), fcl.CollisionResult()):
-                        hit.append(oid)
-        return hit
+        return self.shape_hits(Shape(fcl.Box(*size), rotations[i], centers[i])
+                               for _, size, rotations, centers in placed)
 
     def boxes_collide(self, boxes: list[PlacedBox]) -> bool:
         return self._any_collides((b.size, b.rotation, b.center) for b in boxes)
 
     def _any_collides(self, boxes) -> bool:
         """Whether any of the (size, rotation, centre) boxes collides with the scene; stops at the first."""
-        with self._lock:
-            for size, rotation, center in boxes:
-                self.checks += 1
-                query = fcl.CollisionObject(fcl.Box(*size), fcl.Transform(rotation, center))
-                data = fcl.CollisionData(request=fcl.CollisionRequest())
-                self._manager.collide(query, data, fcl.defaultCollisionCallback)
-                if data.result.is_collision:
-                    return True
-            return False
+        return self.shapes_collide(Shape(fcl.Box(*size), rotation, center) for size, rotation, center in boxes)

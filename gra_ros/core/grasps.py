@@ -23,15 +23,23 @@ import numpy as np
 import shapely
 
 from .analysis import ObjectResult
-from .collision import SceneCollisionChecker, hand_pose, hand_translations, place_boxes, place_boxes_batch
+from .collision import (
+    PlacedBox,
+    SceneCollisionChecker,
+    hand_pose,
+    hand_translations,
+    place_boxes,
+    place_boxes_batch,
+)
 from .constraints import align_contact
 from .mcg import EndEffector, GraspMode
+from .motions import GraspMotion, MotionChecker, MotionFailure, MotionLimits
 from .planar import PlaneFrame, triangle_areas
 from .proximity import RayTargets, TriangleSet, first_hits
 from .scene import SceneObject
 from .surfaces import GraspableSubsurface
 from .touch import close_parallel, line_translations, openings, world_samples
-from .transforms import RigidTransform, cross3, rotations_about_axis
+from .transforms import RigidTransform, cross3, rotation_about_axis, rotation_between, rotations_about_axis
 
 
 @dataclass(frozen=True, eq=False)
@@ -42,6 +50,7 @@ class Grasp:
     aperture: float  # m
     contacts: np.ndarray  # (k, 3)
     score: float
+    motion: GraspMotion | None = None  # how it is executed: mount and pre-grasp poses, approach, retreat
 
 
 @dataclass(frozen=True)
@@ -54,12 +63,18 @@ class GraspRun:
     time_to_first_s: float | None
     unclosed: int = 0  # configurations whose other contacts found no place on the mesh (MCG edges, normals)
     blocked_by: tuple[tuple[str, int], ...] = ()  # (object id, count) hit by the first colliding configurations
+    motion_failures: tuple[tuple[str, int], ...] = ()  # (stage, count): free at the grasp, not on the way
+    motion_blocked_by: tuple[tuple[str, str, int], ...] = ()  # (stage, object id, count), first failures
+    outside_limit: bool = False  # no subsurface admits an approach within the request's limit
 
 
 class RejectReason(StrEnum):
     APERTURE = "aperture_out_of_range"
     NO_SURFACE = "no_surface"
     COLLISION = "collision"
+    APPROACH_LIMIT = "approach_outside_limit"  # the request's approach cone excludes it
+    APPROACH_BLOCKED = "approach_blocked"  # the open hand's approach or its closing collides
+    RETREAT_BLOCKED = "retreat_blocked"  # the retreat with the object held collides
     UNKNOWN_MODE = "unknown_mode"
     MALFORMED = "malformed"  # contacts do not match the mode's, or a number is not finite
 
@@ -223,31 +238,41 @@ def _open_hand(mode: GraspMode) -> np.ndarray:
 def generate_grasps(
     result: ObjectResult, target: SceneObject, effector: EndEffector, checker: SceneCollisionChecker,
     n_samples: int = 500, theta: float = np.deg2rad(15.0), rng: np.random.Generator | None = None,
-    delta: float = np.deg2rad(20.0),
+    delta: float = np.deg2rad(20.0), limits: MotionLimits | None = MotionLimits(),
 ) -> GraspRun:
     """Sec. V-A: sample a subsurface by area, a contact on it, the others by the MCG, rotations by theta.
 
     The N configurations go where grasps are likely: subsurfaces are drawn by area (line contacts at
     ``LINE_WEIGHT``) times (valid points + 1) / (points tried + 1); at each point the theta rotations are ordered
-    by ``approach_order`` and the clearest quarter is tried first, the rest only if those gave a valid grasp."""
+    by ``approach_order`` and the clearest quarter is tried first, the rest only if those gave a valid grasp.
+    ``limits``: the approach cone (rotations outside it are never evaluated, subsurfaces no spin of which fits it
+    never drawn) and the approach and retreat every valid grasp passes (``motions``); None: the grasp pose only."""
     rng = rng or np.random.default_rng(0)
     t0 = time.perf_counter()
     first: float | None = None
-    subs = list(result.subsurfaces)
+    everything = list(result.subsurfaces)
     grasps: list[Grasp] = []
     evaluated = 0
-    if not subs:
+    if not everything:
         return GraspRun((), 0, time.perf_counter() - t0, None)
+    cone = limits or MotionLimits()  # the subsurfaces a sampled contact may sit on: some spin fits the cone
+    subs = [s for s in everything if cone.admits(effector, effector.mode(s.grasp_mode), s.contact_index, s.normal,
+                                                 s.surface.spread if s.surface is not None else 0.0)]
+    if not subs:
+        return GraspRun((), 0, time.perf_counter() - t0, None, outside_limit=True)
+    motions = None if limits is None else MotionChecker(checker, target, limits).for_effector(effector)
+    motion_failures: dict[str, int] = {}
+    motion_blocked: dict[tuple[str, str], int] = {}
     delta = effector.tolerance(delta)
     by_assignment: dict[tuple[str, int], dict[int, GraspableSubsurface]] = {}
-    for s in subs:
+    for s in everything:
         by_assignment.setdefault((s.grasp_mode, s.assignment_id), {})[s.contact_index] = s
     # per mode and contact, every graspable triangle of it: where a finger closing from a curved strip may land
     # (modes closing along their MCG edges; parallel modes close to first touch on ``samples``)
     pieces: dict[tuple[str, int], list[np.ndarray]] = {}
     closing_by_edges = {m.name for m in effector.modes if not m.parallel}
-    if any(s.surface is not None and s.surface.curved and s.grasp_mode in closing_by_edges for s in subs):
-        for s in subs:  # only fingers closing along the edges from a curved strip land on them
+    if any(s.surface is not None and s.surface.curved and s.grasp_mode in closing_by_edges for s in everything):
+        for s in everything:  # only fingers closing along the edges from a curved strip land on them
             if s.grasp_mode in closing_by_edges:
                 pieces.setdefault((s.grasp_mode, s.contact_index), []).append(s.triangles)
     anywhere = {key: np.concatenate(tris) for key, tris in pieces.items()}
@@ -280,6 +305,10 @@ def generate_grasps(
         base = align_contact(mode.contacts[sub.contact_index].normal, frame)
         phase = rng.random() * 2 * np.pi
         turns = rotations_about_axis(normal, phase + np.arange(steps) * theta) @ base
+        turns = turns[cone.allows(turns @ effector.approach_axis)]  # no budget on forbidden approaches
+        if not len(turns):
+            misses += 1
+            continue
         order = approach_order(effector, mode, sub.contact_index, point, turns, checker.object_bounds)
         found = 0
         for stage, batch in enumerate((order[:probe], order[probe:])):
@@ -299,26 +328,50 @@ def generate_grasps(
             rots_v = rots[valid]
             translations = _translations(mode, rots_v, contacts_v, point)
             placed = place_boxes_batch(effector, mode, rots_v, translations, contacts_v, pads_v)
+            free = []  # (k, i): collision-free at the grasp
             for k, i in enumerate(valid):
-                if checker.placed_collide(placed, k):
-                    if examined < BLOCKER_SAMPLE and not grasps:
-                        examined += 1
-                        for oid in checker.blockers(placed, k):
-                            blocked[oid] = blocked.get(oid, 0) + 1
+                if not checker.placed_collide(placed, k):
+                    free.append((k, i))
+                elif examined < BLOCKER_SAMPLE and not grasps:
+                    examined += 1
+                    for oid in checker.blockers(placed, k):
+                        blocked[oid] = blocked.get(oid, 0) + 1
+            if not free:
+                continue
+            for _, i in free:
+                if not mode.parallel:
+                    closed[i].normals[sub.contact_index] = normal
+            ks = [k for k, _ in free]
+            apertures = np.array([_aperture(mode, rots_v[k], closed[i].contacts) for k, i in free])
+            moves = (motions.check_batch(effector, mode, rots_v[ks], translations[ks], contacts_v[ks], pads_v[ks],
+                                         apertures) if motions is not None else [None] * len(free))
+            for (k, i), aperture, motion in zip(free, apertures, moves, strict=True):
+                if isinstance(motion, MotionFailure):
+                    _count_failure(motion, checker, motion_failures, motion_blocked, sample=not grasps)
                     continue
                 contacts, pads, normals = closed[i]
-                if not mode.parallel:
-                    normals[sub.contact_index] = normal
-                aperture = _aperture(mode, rots_v[k], contacts)
-                grasps.append(Grasp(effector.name, mode.name, RigidTransform(rots_v[k], translations[k]), aperture,
-                                    contacts, _score(mode, pads, normals, aperture)))
+                grasps.append(Grasp(effector.name, mode.name, RigidTransform(rots_v[k], translations[k]),
+                                    float(aperture), contacts, _score(mode, pads, normals, float(aperture)), motion))
                 found += 1
                 if first is None:
                     first = time.perf_counter() - t0
         tried[pick] += 1
         good[pick] += found > 0
     return GraspRun(diverse_order(grasps), evaluated, time.perf_counter() - t0, first, unclosed,
-                    tuple(sorted(blocked.items(), key=lambda kv: (-kv[1], kv[0]))))
+                    tuple(sorted(blocked.items(), key=lambda kv: (-kv[1], kv[0]))),
+                    tuple(sorted(motion_failures.items())),
+                    tuple((stage, oid, n) for (stage, oid), n in sorted(motion_blocked.items(),
+                                                                       key=lambda kv: (-kv[1], kv[0]))))
+
+
+def _count_failure(failure: MotionFailure, checker: SceneCollisionChecker, failures: dict[str, int],
+                   blocked: dict[tuple[str, str], int], sample: bool) -> None:
+    """Count a grasp free at its pose whose approach or retreat collides; while ``sample`` (nothing valid yet) and
+    for the first ``BLOCKER_SAMPLE`` of a stage, also what it hits (for the report)."""
+    failures[failure.stage] = failures.get(failure.stage, 0) + 1
+    if sample and failures[failure.stage] <= BLOCKER_SAMPLE:
+        for oid in checker.shape_hits(failure.shapes, failure.without):
+            blocked[(failure.stage, oid)] = blocked.get((failure.stage, oid), 0) + 1
 
 
 def _edge_targets(sub: GraspableSubsurface, mode: GraspMode, by_assignment: dict,
@@ -386,9 +439,11 @@ def approach_order(effector: EndEffector, mode: GraspMode, anchor_index: int, an
 def random_grasps(
     target: SceneObject, effector: EndEffector, checker: SceneCollisionChecker, n_samples: int = 500,
     rng: np.random.Generator | None = None, delta: float = np.deg2rad(20.0), stop_at_first: bool = False,
+    limits: MotionLimits | None = MotionLimits(),
 ) -> GraspRun:
     """RAND (Sec. VI-A): hand poses around the target approaching its centre, no surfaces; same budget and checks.
     ``stop_at_first``: end at the first valid grasp (a feasibility probe); ``evaluated`` says how many were tried.
+    ``limits``: as in ``generate_grasps`` (orientations are drawn inside the approach cone).
 
     The hand is placed with its contact centre at a random point of the target's bounding box, a random
     orientation, fingers open as far as the MCG's distance edges allow; each finger closes along its pad normal to
@@ -407,13 +462,21 @@ def random_grasps(
     samples = world_samples(target.mesh, target.pose) if any(m.parallel for m in effector.modes) else None
     grasps: list[Grasp] = []
     evaluated = 0
+    motions = None if limits is None else MotionChecker(checker, target, limits).for_effector(effector)
+
+    def executable(mode: GraspMode, pose: RigidTransform, cp: np.ndarray, pads: np.ndarray,
+                   aperture: float) -> tuple[bool, GraspMotion | None]:
+        if motions is None:
+            return True, None
+        motion = motions.check(effector, mode, pose.rotation, pose.translation, cp, pads, aperture)
+        return not isinstance(motion, MotionFailure), None if isinstance(motion, MotionFailure) else motion
+
     for _ in range(n_samples):
         if stop_at_first and grasps:
             break
         evaluated += 1
         mode = effector.modes[rng.integers(len(effector.modes))]
-        q = rng.normal(size=4)
-        rot = RigidTransform.from_pose([0, 0, 0], q).rotation
+        rot = _random_rotation(rng, effector, limits)
         centre = lo + rng.random(3) * (hi - lo)
         open_width = mode.aperture_range[1]
         if mode.parallel:  # the open pads close from both sides of the centre until they touch
@@ -426,8 +489,11 @@ def random_grasps(
             if checker.boxes_collide(place_boxes(effector, mode, pose, cp, placed.pads)):
                 continue
             aperture = _aperture(mode, rot, cp)
+            ok, motion = executable(mode, pose, cp, placed.pads, aperture)
+            if not ok:
+                continue
             grasps.append(Grasp(effector.name, mode.name, pose, aperture, cp,
-                                _score(mode, placed.pads, placed.normals, aperture)))
+                                _score(mode, placed.pads, placed.normals, aperture), motion))
             if first is None:
                 first = time.perf_counter() - t0
             continue
@@ -453,12 +519,31 @@ def random_grasps(
         pose = hand_pose(effector, mode, rot, cp)
         if checker.boxes_collide(place_boxes(effector, mode, pose, cp, np.array(pads))):
             continue
+        ok, motion = executable(mode, pose, cp, np.array(pads), aperture)
+        if not ok:
+            continue
         grasps.append(Grasp(effector.name, mode.name, pose, aperture, cp, _score(mode, np.array(pads),
-                                                                                    np.array(surf_n), aperture)))
+                                                                                    np.array(surf_n), aperture),
+                            motion))
         if first is None:
             first = time.perf_counter() - t0
     grasps.sort(key=lambda g: -g.score)
     return GraspRun(tuple(grasps), evaluated, time.perf_counter() - t0, first)
+
+
+def _random_rotation(rng: np.random.Generator, effector: EndEffector, limits: MotionLimits | None) -> np.ndarray:
+    """A uniformly random hand rotation; with an approach cone, one whose approach is uniform inside it (a
+    direction on the cone's cap, then a random spin about it)."""
+    if limits is None or not limits.limited:
+        return RigidTransform.from_pose([0, 0, 0], rng.normal(size=4)).rotation
+    axis = limits.cone_axis
+    cos_angle = 1.0 - rng.random() * (1.0 - np.cos(limits.cone_half_angle))
+    side = rotation_between([0.0, 0.0, 1.0], axis)
+    phi = rng.random() * 2 * np.pi
+    sin_angle = np.sqrt(max(0.0, 1.0 - cos_angle**2))
+    direction = side @ np.array([sin_angle * np.cos(phi), sin_angle * np.sin(phi), cos_angle])
+    spin = rotation_about_axis(direction, rng.random() * 2 * np.pi)
+    return spin @ rotation_between(effector.approach_axis, direction)
 
 
 _INDEXES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
@@ -494,17 +579,20 @@ class SurfaceIndex:
 def prune_database(
     candidates: Sequence[Grasp], target: SceneObject, result: ObjectResult, effector: EndEffector,
     checker: SceneCollisionChecker, tolerance: float = 0.005, stop_at_first: bool = False,
+    limits: MotionLimits | None = MotionLimits(),
 ) -> PruneResult:
     """Sec. V-B: keep the database grasps (object frame) whose contacts lie within ``tolerance`` of a graspable
-    subsurface of their mode and that are collision-free in the scene; a reason for every rejection."""
-    return _walk(candidates, target, effector, checker, SurfaceIndex.of(result), tolerance, stop_at_first)
+    subsurface of their mode and that are collision-free in the scene, inside the approach limit and on the way
+    in and out (``limits``, as in ``generate_grasps``); a reason for every rejection."""
+    return _walk(candidates, target, effector, checker, SurfaceIndex.of(result), tolerance, stop_at_first, limits)
 
 
 def walk_database(
     candidates: Sequence[Grasp], target: SceneObject, effector: EndEffector, checker: SceneCollisionChecker,
+    limits: MotionLimits | None = MotionLimits(),
 ) -> PruneResult:
     """DATABASE baseline: check the grasps in order, without the surfaces, until one is valid."""
-    return _walk(candidates, target, effector, checker, None, 0.0, True)
+    return _walk(candidates, target, effector, checker, None, 0.0, True, limits)
 
 
 CHUNK = 32  # database grasps evaluated together at most (one surface query and one box placement per mode)
@@ -512,15 +600,17 @@ CHUNK = 32  # database grasps evaluated together at most (one surface query and 
 
 def _walk(
     candidates: Sequence[Grasp], target: SceneObject, effector: EndEffector, checker: SceneCollisionChecker,
-    index: SurfaceIndex | None, tolerance: float, stop_at_first: bool,
+    index: SurfaceIndex | None, tolerance: float, stop_at_first: bool, limits: MotionLimits | None,
 ) -> PruneResult:
-    """Evaluate database grasps in order: mode, form, aperture, (with ``index``) contacts on surfaces, collisions.
+    """Evaluate database grasps in order: mode, form, aperture, approach limit, (with ``index``) contacts on
+    surfaces, collisions at the grasp, then on the approach and the retreat.
     They go in chunks of 1, 2, 4, ... ``CHUNK`` grasps (an early valid grasp pays for little look-ahead): one
     nearest-neighbour query and one batched box placement per chunk and mode, then the collision checks in order."""
     t0 = time.perf_counter()
     kept: list[Grasp] = []
     rejected: list[tuple[int, RejectReason]] = []
     first: float | None = None
+    motions = None if limits is None else MotionChecker(checker, target, limits).for_effector(effector)
     start, size = 0, 1
     while start < len(candidates) and not (stop_at_first and kept):
         ids = range(start, min(len(candidates), start + size))
@@ -539,6 +629,11 @@ def _walk(
         placed: dict[int, tuple] = {}
         for mode, group in ready.items():
             scene_grasps = _in_scene([candidates[i] for i in group], target)
+            if limits is not None and limits.limited:
+                inside = limits.allows(scene_grasps[0] @ effector.approach_axis)
+                rejected += [(i, RejectReason.APPROACH_LIMIT) for i, ok in zip(group, inside, strict=True) if not ok]
+                group = [i for i, ok in zip(group, inside, strict=True) if ok]
+                scene_grasps = tuple(a[inside] for a in scene_grasps)
             if index is not None:
                 on = _on_surfaces(index, mode.name, scene_grasps[2], tolerance)
                 rejected += [(i, RejectReason.NO_SURFACE) for i, ok in zip(group, on, strict=True) if not ok]
@@ -553,8 +648,17 @@ def _walk(
                 rejected.append((i, RejectReason.COLLISION))
                 continue
             g = candidates[i]
+            motion = None
+            if motions is not None:
+                mode = effector.mode(g.grasp_mode)
+                motion = motions.check(effector, mode, rotations[k], translations[k], contacts[k],
+                                       _pads(mode, rotations[k][None])[0], g.aperture)
+                if isinstance(motion, MotionFailure):
+                    rejected.append((i, RejectReason.APPROACH_BLOCKED if motion.stage == "approach"
+                                     else RejectReason.RETREAT_BLOCKED))
+                    continue
             kept.append(Grasp(g.end_effector, g.grasp_mode, RigidTransform(rotations[k], translations[k]), g.aperture,
-                              contacts[k], g.score))
+                              contacts[k], g.score, motion))
             if first is None:
                 first = time.perf_counter() - t0
                 if stop_at_first:
@@ -610,6 +714,13 @@ def _in_scene(grasps: Sequence[Grasp], target: SceneObject) -> tuple[np.ndarray,
     rotations = np.einsum("ij,rjk->rik", pose.rotation, np.array([g.pose.rotation for g in grasps]))
     translations = pose.apply(np.array([g.pose.translation for g in grasps]))
     return rotations, translations, pose.apply(np.array([g.contacts for g in grasps]))
+
+
+def grasp_boxes(effector: EndEffector, grasp: Grasp) -> list[PlacedBox]:
+    """The end-effector's collision boxes (scene frame) of a grasp at its pose, fingers on their contacts: what
+    the collision check placed (for display: ``~/grasp_markers``)."""
+    mode = effector.mode(grasp.grasp_mode)
+    return place_boxes(effector, mode, grasp.pose, grasp.contacts, _pads(mode, grasp.pose.rotation[None])[0])
 
 
 def _pads(mode: GraspMode, rotations: np.ndarray) -> np.ndarray:

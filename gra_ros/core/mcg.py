@@ -18,7 +18,7 @@ import numpy as np
 import yaml
 
 from .errors import EndEffectorConfigError
-from .transforms import rotation_about_axis
+from .transforms import RigidTransform, rotation_about_axis, rpy_to_matrix
 
 
 @dataclass(frozen=True, eq=False)
@@ -69,11 +69,22 @@ class ContactPose(NamedTuple):
 
 
 @dataclass(frozen=True, eq=False)
+class MountFrame:
+    """The link the arm commands (its flange side) and where the tool frame (the end-effector frame of the
+    modes) sits in it: a grasp's mount pose is its tool pose composed with ``tool_in_mount`` inverted."""
+
+    name: str
+    tool_in_mount: RigidTransform
+
+
+@dataclass(frozen=True, eq=False)
 class GraspMode:
     name: str
     contacts: tuple[Contact, ...]
     edges: tuple[DistanceEdge, ...]
     collision: tuple[CollisionBox, ...] | None = None  # None: the end-effector's collision model
+    pre_grasp_opening: float | None = None  # m, ``pre_grasp_aperture``; None: the largest opening
+    mount: MountFrame | None = None  # None: the end-effector's mount frame
 
     def edge(self, i: int, j: int) -> DistanceEdge | None:
         for e in self.edges:
@@ -105,6 +116,11 @@ class GraspMode:
         """Smallest edge minimum and largest edge maximum: the opening a grasp of this mode can have."""
         return min(e.min_distance for e in self.edges), max(e.max_distance for e in self.edges)
 
+    @property
+    def pre_grasp_aperture(self) -> float:
+        """The opening of the hand before it closes (m): the file's ``pre_grasp_aperture``, else fully open."""
+        return self.aperture_range[1] if self.pre_grasp_opening is None else self.pre_grasp_opening
+
 
 @dataclass(frozen=True, eq=False)
 class EndEffector:
@@ -118,6 +134,12 @@ class EndEffector:
     finger_clearance: float = 0.002  # m between a pad and the object's surface when placed for a check
     source: str = ""
     line_contact_radius: float | None = None  # m: the pad's footprint on a handle or a thin side (None: r only)
+    mount: MountFrame = MountFrame("tool", RigidTransform.identity())  # the frame the arm commands
+
+    def mount_for(self, mode: GraspMode) -> MountFrame:
+        """The mount frame of ``mode``: its own (a mode holding the object deeper moves the tool point), else the
+        end-effector's."""
+        return self.mount if mode.mount is None else mode.mount
 
     @property
     def footprints(self) -> tuple[float, ...]:
@@ -182,8 +204,8 @@ def end_effector_from_dict(data: Any, source: str = "<dict>") -> EndEffector:
     if not isinstance(data, dict):
         raise _fail(src, "top level", "must be a mapping")
     _known_keys(src, "top level", data, {"name", "contact_radius", "contact_width", "normal_tolerance_deg",
-                                         "finger_clearance", "approach_axis", "modes", "collision", "description",
-                                         "line_contact_radius", "source_data"})
+                                         "finger_clearance", "approach", "approach_axis", "modes", "collision",
+                                         "description", "line_contact_radius", "source_data", "mount_frame"})
     for key in ("name", "contact_radius", "contact_width", "modes"):
         if key not in data:
             raise _fail(src, "top level", f"missing required key '{key}'")
@@ -197,7 +219,8 @@ def end_effector_from_dict(data: Any, source: str = "<dict>") -> EndEffector:
     clearance = _num(src, "finger_clearance", data.get("finger_clearance", 0.002), 0.0, 0.05)
     line = data.get("line_contact_radius")
     line_radius = None if line is None else _num(src, "line_contact_radius", line, 1e-4, radius)
-    approach = _vec(src, "approach_axis", data.get("approach_axis", [0, 0, 1]), unit=True)
+    approach = _approach(src, data)
+    mount = _mount(src, "mount_frame", data.get("mount_frame"), MountFrame("tool", RigidTransform.identity()))
     modes_raw = data["modes"]
     if not isinstance(modes_raw, list) or not modes_raw:
         raise _fail(src, "modes", "must be a non-empty list of grasp modes")
@@ -206,7 +229,7 @@ def end_effector_from_dict(data: Any, source: str = "<dict>") -> EndEffector:
         where = f"modes[{mi}]"
         if not isinstance(m, dict):
             raise _fail(src, where, "must be a mapping")
-        _known_keys(src, where, m, {"name", "contacts", "edges", "collision"})
+        _known_keys(src, where, m, {"name", "contacts", "edges", "collision", "pre_grasp_aperture", "mount_frame"})
         mname = m.get("name")
         if not isinstance(mname, str) or not mname:
             raise _fail(src, f"{where}.name", "must be a non-empty string")
@@ -266,12 +289,43 @@ def end_effector_from_dict(data: Any, source: str = "<dict>") -> EndEffector:
             raise _fail(src, f"{where}.edges", f"contacts {sorted(set(range(len(contacts))) - covered)} have no edge")
         mode_boxes = None if m.get("collision") is None else _boxes(src, f"{where}.collision", m["collision"],
                                                                     len(contacts))
-        modes.append(GraspMode(mname, tuple(contacts), tuple(edges), mode_boxes))
+        widest = max(e.max_distance for e in edges)
+        pre = m.get("pre_grasp_aperture")
+        pre = None if pre is None else _num(src, f"{where}.pre_grasp_aperture", pre, 0.0, widest)
+        mode_mount = None if m.get("mount_frame") is None else _mount(src, f"{where}.mount_frame", m["mount_frame"],
+                                                                       mount)
+        modes.append(GraspMode(mname, tuple(contacts), tuple(edges), mode_boxes, pre, mode_mount))
     if len({m.name for m in modes}) != len(modes):
         raise _fail(src, "modes", "grasp mode names must be unique")
     users = [len(m.contacts) for m in modes if m.collision is None] or [len(m.contacts) for m in modes]
     boxes = _boxes(src, "collision", data.get("collision", []), min(users))
-    return EndEffector(name, radius, width, tuple(modes), boxes, approach, delta, clearance, src, line_radius)
+    return EndEffector(name, radius, width, tuple(modes), boxes, approach, delta, clearance, src, line_radius, mount)
+
+
+def _approach(src: str, data: dict) -> np.ndarray:
+    """The approach axis (hand frame): ``approach``, or its older spelling ``approach_axis``; both must agree."""
+    given = {k: _vec(src, k, data[k], unit=True) for k in ("approach", "approach_axis") if k in data}
+    if len(given) == 2 and not np.allclose(given["approach"], given["approach_axis"]):
+        raise _fail(src, "approach", "approach and approach_axis (its older spelling) differ; give one")
+    return next(iter(given.values()), np.array([0.0, 0.0, 1.0]))
+
+
+def _mount(src: str, where: str, raw: Any, base: MountFrame) -> MountFrame:
+    """A ``mount_frame`` mapping: ``name`` and the tool frame's pose in it (``tool_position`` m,
+    ``tool_rpy_deg``); a mode's entry inherits what it leaves out from ``base``."""
+    if not isinstance(raw, dict):
+        raise _fail(src, where, "must be a mapping with name, tool_position, tool_rpy_deg")
+    _known_keys(src, where, raw, {"name", "tool_position", "tool_rpy_deg"})
+    name = raw.get("name", base.name)
+    if not isinstance(name, str) or not name.strip() or any(c.isspace() for c in name):
+        raise _fail(src, f"{where}.name", f"must be a non-empty frame name without spaces, got {name!r}")
+    position = (_vec(src, f"{where}.tool_position", raw["tool_position"]) if "tool_position" in raw
+                else base.tool_in_mount.translation)
+    if float(np.linalg.norm(position)) > 2.0:
+        raise _fail(src, f"{where}.tool_position", f"must lie within 2 m of the mount, got {position.tolist()}")
+    rotation = (rpy_to_matrix(*np.deg2rad(_vec(src, f"{where}.tool_rpy_deg", raw["tool_rpy_deg"])))
+                if "tool_rpy_deg" in raw else base.tool_in_mount.rotation)
+    return MountFrame(name, RigidTransform(rotation, position))
 
 
 def _boxes(src: str, where: str, coll: Any, n_contacts: int) -> tuple[CollisionBox, ...]:

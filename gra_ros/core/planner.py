@@ -10,7 +10,7 @@ use it at the same time.
 from __future__ import annotations
 
 import threading
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Sequence
 
@@ -20,6 +20,7 @@ from .collision import BVH_CACHE, SceneCollisionChecker
 from .errors import GraError
 from .grasps import Grasp, candidate_problem
 from .mcg import EndEffector
+from .motions import MotionLimits
 from .parallel import AnalysisPool
 from .scene import SceneSnapshot
 from .selection import Selection, select_end_effector
@@ -33,7 +34,8 @@ class RequestError(GraError):
 @dataclass(frozen=True, kw_only=True)
 class SelectionRequest:
     """What a client asks: a target, optionally a subset of end-effectors and a database of candidate grasps
-    (object frame; none: grasps are generated with N = ``n_samples`` and Theta = ``theta``, radians)."""
+    (object frame; none: grasps are generated with N = ``n_samples`` and Theta = ``theta``, radians), and the
+    approach limit and motions every returned grasp must pass (``limits``)."""
 
     target_id: str
     end_effectors: tuple[str, ...] = ()
@@ -41,6 +43,7 @@ class SelectionRequest:
     n_samples: int = 500
     theta: float = 0.2617993877991494
     seed: int = 0
+    limits: MotionLimits = field(default_factory=MotionLimits)
 
 
 class GraspPlanner:
@@ -121,7 +124,7 @@ class GraspPlanner:
             return select_end_effector(
                 snapshot, result, request.target_id, chosen, n_samples=request.n_samples, theta=request.theta,
                 candidates=request.candidates, seed=request.seed, checker=self.checker(snapshot),
-                normal_tolerance=params.constraints.normal_tolerance)
+                normal_tolerance=params.constraints.normal_tolerance, limits=request.limits)
         except RequestError:
             raise
         except GraError as exc:

@@ -18,6 +18,7 @@ from .analysis import AnalysisResult, ObjectResult
 from .collision import SceneCollisionChecker
 from .grasps import Grasp, GraspRun, generate_grasps, prune_database
 from .mcg import EndEffector
+from .motions import MotionLimits
 from .scene import SceneSnapshot, boxes_overlap
 
 
@@ -48,9 +49,11 @@ def select_end_effector(
     scene: SceneSnapshot, analysis: AnalysisResult, target_id: str, effectors: Sequence[EndEffector], *,
     n_samples: int = 500, theta: float = np.deg2rad(15.0), candidates: Sequence[Grasp] = (), seed: int = 0,
     checker: SceneCollisionChecker | None = None, normal_tolerance: float = np.deg2rad(20.0),
+    limits: MotionLimits | None = MotionLimits(),
 ) -> Selection:
     """Sec. V-C for ``target_id``; ``candidates`` (object frame) switch from generation to database pruning.
-    ``normal_tolerance``: delta for end-effectors whose file sets none (as in constraint satisfaction)."""
+    ``normal_tolerance``: delta for end-effectors whose file sets none (as in constraint satisfaction).
+    ``limits``: the approach cone and the approach / retreat every returned grasp passes (None: the grasp only)."""
     target = scene.objects[target_id]
     checker = checker or SceneCollisionChecker(scene)
     reports: list[EndEffectorReport] = []
@@ -64,15 +67,15 @@ def select_end_effector(
             continue
         mine = [g for g in candidates if g.end_effector in ("", effector.name)]
         if candidates:
-            run = prune_database(mine, target, result, effector, checker)
+            run = prune_database(mine, target, result, effector, checker, limits=limits)
             why = Counter(reason.value for _, reason in run.rejected)
             grasps = run.kept
             reason_none = (f"none of {len(mine)} candidate grasps lies on a graspable subsurface and is "
                            f"collision-free ({', '.join(f'{n} {r}' for r, n in why.most_common()) or 'none given'})")
         else:
             rng = np.random.default_rng(seed)
-            gen = generate_grasps(result, target, effector, checker, n_samples, theta, rng, normal_tolerance)
-            grasps, reason_none = gen.grasps, no_grasp_reason(gen, count, target_id)
+            gen = generate_grasps(result, target, effector, checker, n_samples, theta, rng, normal_tolerance, limits)
+            grasps, reason_none = gen.grasps, no_grasp_reason(gen, count, target_id, limits)
         feasible = len(grasps) > 0
         reports.append(EndEffectorReport(effector.name, feasible, "" if feasible else reason_none, area, count,
                                          len(grasps), time.perf_counter() - t0, tuple(grasps)))
@@ -103,14 +106,27 @@ def no_subsurface_reason(scene: SceneSnapshot, result: ObjectResult, effector: E
             f"end-effector's distance ({1000 * lo:.0f}-{1000 * hi:.0f} mm) and normal ({delta:.0f} deg) limits")
 
 
-def no_grasp_reason(run: GraspRun, count: int, target_id: str) -> str:
-    """Why generation found nothing: contacts that found no partner on the mesh, and what the hand hit."""
+def no_grasp_reason(run: GraspRun, count: int, target_id: str, limits: MotionLimits | None = None) -> str:
+    """Why generation found nothing: no subsurface fits the approach limit, contacts that found no partner on the
+    mesh, what the hand hit at the grasp, and what it hit on the approach or the retreat."""
+    if run.outside_limit:
+        return (f"graspable subsurfaces exist ({count}), but none admits {(limits or MotionLimits()).describe()} "
+                "(the request's approach limit)")
+
+    def named(oid: str) -> str:
+        return "the target itself" if oid == target_id else oid
+
     parts = []
     if run.unclosed:
         parts.append(f"{run.unclosed} found no partner contact on the mesh")
+    moving = sum(n for _, n in run.motion_failures)
     if run.blocked_by:
-        hits = ", ".join(f"{'the target itself' if oid == target_id else oid} ({n})" for oid, n in run.blocked_by)
-        parts.append(f"{run.evaluated - run.unclosed} collide: the hand hits {hits}")
+        hits = ", ".join(f"{named(oid)} ({n})" for oid, n in run.blocked_by)
+        parts.append(f"{run.evaluated - run.unclosed - moving} collide: the hand hits {hits}")
+    for stage, n in run.motion_failures:
+        hits = ", ".join(f"{named(oid)} ({k})" for s, oid, k in run.motion_blocked_by if s == stage)
+        what = "approach of the open hand" if stage == "approach" else "retreat with the object held"
+        parts.append(f"{n} free at the grasp collide on the {what}" + (f": {hits}" if hits else ""))
     detail = f" ({'; '.join(parts)})" if parts else ""
     return (f"graspable subsurfaces exist ({count}), but none of {run.evaluated} sampled grasps is "
             f"collision-free{detail}")

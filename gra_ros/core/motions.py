@@ -1,0 +1,268 @@
+"""A pick's straight-line motions, checked with python-fcl: the open hand's approach, its closing, the retreat
+with the object held.
+
+A grasp that is collision-free where it touches (Sec. V-A) is executable only if the hand gets there and away:
+
+- approach: the open hand (the mode's ``pre_grasp_aperture``; where that collides, each pad ``MIN_RETRACT`` off its
+  contact; then only the finger clearance off it, as at the grasp check) moves ``approach_distance`` along its
+  approach axis, from the pre-grasp pose to the grasp pose; checked against everything, the target included (open
+  fingers touch nothing);
+- closing: each finger from its open place to its contact; against everything but the target (a finger stops at
+  its first touch of the target, ``touch``);
+- retreat: the closed hand and the target move ``retreat_distance`` along the retreat direction (``lift``: scene
+  +z; ``reverse``: back along the approach); against everything but the target, whose own sweep starts
+  ``LIFT_START`` off where it rests (its support and the neighbours it leans on are not collisions).
+
+Every motion is a translation, so swept volumes are exact: a box moving along one of its axes sweeps a longer box
+(every box of the shipped hands on the approach and on the closing), any other a convex hull of its start and end
+(``fcl.Convex``). The target is swept as its convex hull (once per request and direction); where the hull
+collides, its mesh is stepped instead, in steps no longer than half the thinnest finger.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import fcl
+import numpy as np
+from scipy.spatial import ConvexHull
+
+from .cache import BoundedCache
+from .collision import SceneCollisionChecker, Shape, place_boxes_batch
+from .mcg import EndEffector, GraspMode
+from .scene import SceneObject
+from .transforms import RigidTransform
+
+MIN_RETRACT = 0.005  # m each finger opens beyond its contact where the full pre-grasp opening collides
+LIFT_START = 0.002  # m: the target's retreat sweep starts this far along the retreat, off what it rests on
+UP = np.array([0.0, 0.0, 1.0])  # scene frame: a lift
+RETREATS = ("lift", "reverse")
+
+
+@dataclass(frozen=True, kw_only=True)
+class MotionLimits:
+    """What a request allows and asks for: approach and retreat distances (m), the retreat kind, and optionally an
+    approach cone (the hand's approach direction within ``cone_half_angle`` rad of ``cone_axis``, scene frame)."""
+
+    approach_distance: float = 0.10
+    retreat_distance: float = 0.10
+    retreat: str = "lift"
+    cone_axis: np.ndarray | None = None
+    cone_half_angle: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.retreat not in RETREATS:
+            raise ValueError(f"retreat must be one of {RETREATS}, got {self.retreat!r}")
+        if self.cone_axis is not None:
+            axis = np.asarray(self.cone_axis, dtype=np.float64)
+            object.__setattr__(self, "cone_axis", axis / np.linalg.norm(axis))
+
+    @property
+    def limited(self) -> bool:
+        return self.cone_axis is not None and 0.0 < self.cone_half_angle < np.pi
+
+    def allows(self, directions: np.ndarray) -> np.ndarray:
+        """Whether each approach direction (R, 3), unit, lies within the cone (all True without one)."""
+        directions = np.reshape(directions, (-1, 3))
+        if not self.limited:
+            return np.ones(len(directions), dtype=bool)
+        return directions @ self.cone_axis >= np.cos(self.cone_half_angle) - 1e-12
+
+    def admits(self, effector: EndEffector, mode: GraspMode, contact_index: int, normal: np.ndarray,
+               spread: float = 0.0) -> bool:
+        """Whether some spin of a hand whose contact ``contact_index`` opposes a surface of ``normal`` (scene frame;
+        within ``spread`` rad on a curved strip) approaches inside the cone: those approaches form a cone about the
+        normal whose half angle is the one between the approach axis and the pad's normal reversed."""
+        if not self.limited:
+            return True
+        own = float(np.arccos(np.clip(effector.approach_axis @ -mode.contacts[contact_index].normal, -1, 1)))
+        to_axis = float(np.arccos(np.clip(normal @ self.cone_axis, -1, 1)))
+        return abs(to_axis - own) <= self.cone_half_angle + spread + 1e-9
+
+    def retreat_direction(self, approach: np.ndarray) -> np.ndarray:
+        return UP if self.retreat == "lift" else -approach
+
+    def describe(self) -> str:
+        axis = ", ".join(f"{v:.2f}" for v in self.cone_axis) if self.limited else ""
+        return f"an approach within {np.rad2deg(self.cone_half_angle):.0f} deg of ({axis})" if axis else "any approach"
+
+
+@dataclass(frozen=True, kw_only=True)
+class GraspMotion:
+    """How a grasp is executed (scene frame): the mount pose the arm commands, the pre-grasp pose of the tool
+    frame, the straight approach and retreat that were checked collision-free, and the opening before closing."""
+
+    mount_frame: str
+    mount_pose: RigidTransform
+    pre_grasp_pose: RigidTransform
+    approach_direction: np.ndarray  # unit: the direction the hand moves in
+    approach_distance: float  # m from the pre-grasp pose to the grasp pose
+    retreat_direction: np.ndarray  # unit
+    retreat_distance: float  # m
+    pre_grasp_aperture: float  # m, the hand's opening before it closes
+
+
+class MotionFailure(NamedTuple):
+    stage: str  # "approach" (with the closing) or "retreat"
+    shapes: tuple[Shape, ...]  # what collided, for a look-up of the objects it hits
+    without: str | None  # the object that motion may touch (the target), None: none
+
+
+def swept_boxes(size: np.ndarray, rotations: np.ndarray, centres: np.ndarray, motions: np.ndarray) -> list[Shape]:
+    """The volumes R boxes of one ``size`` (full extents; rotations (R, 3, 3), centres (R, 3)) sweep when each is
+    translated by its motion (R, 3): a longer box where the motion runs along one of its axes, else the convex hull
+    of its start and end."""
+    local = np.einsum("rji,rj->ri", rotations, motions)  # the motion in each box's frame
+
+    # along one axis: every other component below 1e-7 of the motion
+    length = np.linalg.norm(local, axis=1)
+    along = np.argmax(np.abs(local), axis=1)
+    off_axis = np.sqrt(np.maximum(0.0, length**2 - local[np.arange(len(local)), along] ** 2))
+    aligned = off_axis <= 1e-7 * np.maximum(length, 1e-300)
+    grown = np.tile(np.asarray(size, dtype=np.float64), (len(local), 1))
+    grown[np.arange(len(local)), along] += np.where(aligned, np.abs(local[np.arange(len(local)), along]), 0.0)
+
+    corners = CORNERS * (np.asarray(size) / 2)
+    return [Shape(fcl.Box(*grown[i]), rotations[i], centres[i] + motions[i] / 2) if aligned[i]
+            else Shape(convex(np.concatenate([corners, corners + local[i]])), rotations[i], centres[i])
+            for i in range(len(local))]
+
+
+CORNERS = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=np.float64)
+
+
+def convex(points: np.ndarray) -> fcl.Convex:
+    """The convex hull of ``points`` (P, 3) as an fcl shape. fcl's GJK uses only a convex's vertices (its support
+    function); the points are given as they are, with one placeholder face, so no hull is computed per query
+    (``test_core_motions`` checks this against the true hull's faces, should a future fcl start using them)."""
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    return fcl.Convex(points, 1, PLACEHOLDER_FACE)
+
+
+PLACEHOLDER_FACE = np.array([3, 0, 1, 2], dtype=np.int64)
+
+
+class MotionChecker:
+    """The motion checks of one request on one target: ``check`` per grasp; the target's own sweep is computed
+    once per retreat direction."""
+
+    def __init__(self, checker: SceneCollisionChecker, target: SceneObject, limits: MotionLimits) -> None:
+        self.checker, self.target, self.limits = checker, target, limits
+        self._lifts: dict[bytes, MotionFailure | None] = {}
+        self.step = 0.005  # m: the target mesh's steps where its hull collides (set per effector: ``for_effector``)
+
+    def for_effector(self, effector: EndEffector) -> MotionChecker:
+        """Steps of at most half the thinnest finger of ``effector`` for the stepped target sweep."""
+        thin = min((float(b.size.min()) for m in effector.modes for b in effector.collision_for(m)
+                    if b.attached_to >= 0), default=0.01)
+        self.step = min(self.step, thin / 2)
+        return self
+
+    def check(self, effector: EndEffector, mode: GraspMode, rotation: np.ndarray, translation: np.ndarray,
+              contacts: np.ndarray, pads: np.ndarray, aperture: float) -> GraspMotion | MotionFailure:
+        """The motion of one grasp that is collision-free at its pose (hand ``rotation`` (3, 3), ``translation``
+        (3,), ``contacts`` and ``pads`` (k, 3), scene frame), or what stopped it."""
+        return self.check_batch(effector, mode, rotation[None], translation[None], contacts[None], pads[None],
+                                np.array([aperture]))[0]
+
+    def check_batch(self, effector: EndEffector, mode: GraspMode, rotations: np.ndarray, translations: np.ndarray,
+                    contacts: np.ndarray, pads: np.ndarray, apertures: np.ndarray) -> list[GraspMotion | MotionFailure]:
+        """``check`` for R grasps of one mode at once: rotations (R, 3, 3), translations (R, 3), contacts and pads
+        (R, k, 3), apertures (R,). The boxes of all R are placed together; the fcl queries go one grasp at a time."""
+        limits, checker, target = self.limits, self.checker, self.target
+        approach = rotations @ effector.approach_axis  # (R, 3)
+        retreat = np.stack([limits.retreat_direction(a) for a in approach])
+        outcome: list[GraspMotion | MotionFailure | None] = [self._target_sweep(d) for d in retreat]
+
+        # the retreat of the closed hand, the object held
+        closed = place_boxes_batch(effector, mode, rotations, translations, contacts, pads)
+        away = [swept_boxes(size, rots, centres, retreat * limits.retreat_distance)
+                for _, size, rots, centres in closed]
+        for i in range(len(rotations)):
+            shapes = [per_box[i] for per_box in away]
+            if outcome[i] is None and checker.shapes_collide(shapes, without=target.id):
+                outcome[i] = MotionFailure("retreat", tuple(shapes), target.id)
+
+        # the approach of the open hand, then its closing: the widest opening that is free
+        fingers = [k for k, b in enumerate(effector.collision_for(mode)) if b.attached_to >= 0]
+        tries = np.array([_openings(mode, float(a), effector.finger_clearance) for a in apertures])  # (R, 3)
+        for attempt, opening in enumerate(tries.T):
+            todo = [i for i in range(len(rotations)) if outcome[i] is None or (
+                attempt > 0 and isinstance(outcome[i], MotionFailure) and outcome[i].stage == "approach"
+                and tries[i, attempt] < tries[i, attempt - 1])]
+            if not todo:
+                break
+            retract = np.maximum(0.0, (opening - apertures) / 2 - effector.finger_clearance)
+            opened = place_boxes_batch(effector, mode, rotations, translations,
+                                       contacts - pads * retract[:, None, None], pads)
+            sweep = [swept_boxes(size, rots, centres, -approach * limits.approach_distance)
+                     for _, size, rots, centres in opened]
+            closing = [swept_boxes(opened[k][1], opened[k][2], opened[k][3], closed[k][3] - opened[k][3])
+                       for k in fingers]
+            for i in todo:
+                shapes = [per_box[i] for per_box in sweep]
+                if checker.shapes_collide(shapes):
+                    outcome[i] = MotionFailure("approach", tuple(shapes), None)
+                    continue
+                shapes = [per_box[i] for per_box in closing]
+                if shapes and checker.shapes_collide(shapes, without=target.id):
+                    outcome[i] = MotionFailure("approach", tuple(shapes), target.id)
+                    continue
+                pose = RigidTransform(rotations[i], translations[i])
+                mount = effector.mount_for(mode)
+                outcome[i] = GraspMotion(
+                    mount_frame=mount.name, mount_pose=pose.compose(mount.tool_in_mount.inverse()),
+                    pre_grasp_pose=RigidTransform(rotations[i],
+                                                  translations[i] - approach[i] * limits.approach_distance),
+                    approach_direction=approach[i], approach_distance=limits.approach_distance,
+                    retreat_direction=retreat[i], retreat_distance=limits.retreat_distance,
+                    pre_grasp_aperture=float(opening[i]))
+        return outcome
+
+    def _target_sweep(self, direction: np.ndarray) -> MotionFailure | None:
+        """Whether the target, moved along ``direction`` from ``LIFT_START`` to the retreat distance, stays clear
+        of everything else: its hull's sweep first, its mesh in steps where the hull collides."""
+        key = np.round(direction, 9).tobytes()
+        if key in self._lifts:
+            return self._lifts[key]
+        target, checker, distance = self.target, self.checker, self.limits.retreat_distance
+        start = direction * LIFT_START
+        travel = max(0.0, distance - LIFT_START)
+        hull = target_hull(target)
+        shape = Shape(convex(np.concatenate([hull + start, hull + start + direction * travel])), np.eye(3),
+                      np.zeros(3))
+        failure = None
+        if checker.shapes_collide([shape], without=target.id):  # the hull is not free: step the mesh itself
+            steps = max(1, int(np.ceil(travel / self.step)))
+            for s in np.linspace(0.0, travel, steps + 1):
+                moved = checker.mesh_shape(target.id, start + direction * s)
+                if checker.shapes_collide([moved], without=target.id):
+                    failure = MotionFailure("retreat", (moved,), target.id)
+                    break
+        self._lifts[key] = failure
+        return failure
+
+
+def _openings(mode: GraspMode, aperture: float, clearance: float) -> tuple[float, float, float]:
+    """The pads' separations tried before closing, widest first: the mode's pre-grasp aperture, each pad
+    ``MIN_RETRACT`` off its contact, each pad ``clearance`` (the end-effector's finger clearance, as at the grasp
+    check) off it; never wider than the hand opens unless the grasp itself needs it. Repeats mean fewer tries."""
+    widest = mode.aperture_range[1]
+    tightest = aperture + 2 * clearance
+    narrow = max(tightest, min(widest, aperture + 2 * MIN_RETRACT))
+    return max(narrow, min(widest, mode.pre_grasp_aperture)), narrow, tightest
+
+
+HULLS: BoundedCache[np.ndarray] = BoundedCache(256, 32 << 20, "target_hulls")
+
+
+def target_hull(target: SceneObject) -> np.ndarray:
+    """The vertices (H, 3) of the target's convex hull in the scene frame (kept per mesh content)."""
+
+    def build() -> np.ndarray:
+        vertices = target.mesh.vertices
+        return vertices[ConvexHull(vertices, qhull_options="QJ").vertices]
+
+    local = HULLS.get(target.mesh.content_hash, build, 24 * len(target.mesh.vertices))
+    return target.pose.apply(local)
