@@ -32,35 +32,50 @@ def _parallel(mode) -> bool:
             and float(mode.contacts[0].normal @ mode.contacts[1].normal) < -0.9999)
 
 
-def independent_collision(snapshot: SceneSnapshot, effector, grasp: Grasp) -> bool:
-    """Re-derive the hand's boxes from the YAML model and check each against each object with plain fcl."""
+def independent_boxes(effector, grasp: Grasp, retract: float = 0.0) -> list[tuple[object, np.ndarray, np.ndarray]]:
+    """Re-derive the hand's boxes from the YAML model: (box, rotation, centre) per box, fingers ``retract`` m further
+    back from their contacts than at the grasp (an open hand)."""
     mode = effector.mode(grasp.grasp_mode)
     rot = grasp.pose.rotation
     approach = rot @ effector.approach_axis
     pads = [rot @ c.normal for c in mode.contacts]
-    parallel = _parallel(mode)
-    meshes = []
+    out = []
+    for box in effector.collision_for(mode):
+        if box.attached_to < 0:
+            out.append((box, rot, grasp.pose.apply(box.center)))
+            continue
+        y = -pads[box.attached_to]
+        z = approach - (approach @ y) * y
+        z /= np.linalg.norm(z)
+        r = np.stack([np.cross(y, z), y, z], axis=1)
+        contact = grasp.contacts[box.attached_to]
+        if _parallel(mode):  # a jaw finger sits on the hand's closing line, at its contact's depth
+            on_line = grasp.pose.apply(mode.contacts[box.attached_to].position)
+            contact = on_line + y * ((contact - on_line) @ y)
+        out.append((box, r, contact + y * (effector.finger_clearance + retract) + r @ box.center))
+    return out
+
+
+def fcl_objects(snapshot: SceneSnapshot, skip: str | None = None) -> list[tuple[str, fcl.CollisionObject]]:
+    """Every object of the scene (but ``skip``) as its own fcl mesh object."""
+    out = []
     for o in snapshot.objects.values():
+        if o.id == skip:
+            continue
         bvh = fcl.BVHModel()
         bvh.beginModel(len(o.mesh.vertices), len(o.mesh.faces))
         bvh.addSubModel(o.mesh.vertices, o.mesh.faces.astype(np.int32))
         bvh.endModel()
-        meshes.append(fcl.CollisionObject(bvh, fcl.Transform(o.pose.rotation, o.pose.translation)))
-    for box in effector.collision_for(mode):
-        if box.attached_to < 0:
-            r, centre = rot, grasp.pose.apply(box.center)
-        else:
-            y = -pads[box.attached_to]
-            z = approach - (approach @ y) * y
-            z /= np.linalg.norm(z)
-            r = np.stack([np.cross(y, z), y, z], axis=1)
-            contact = grasp.contacts[box.attached_to]
-            if parallel:  # a jaw finger sits on the hand's closing line, at its contact's depth
-                on_line = grasp.pose.apply(mode.contacts[box.attached_to].position)
-                contact = on_line + y * ((contact - on_line) @ y)
-            centre = contact + y * effector.finger_clearance + r @ box.center
+        out.append((o.id, fcl.CollisionObject(bvh, fcl.Transform(o.pose.rotation, o.pose.translation))))
+    return out
+
+
+def independent_collision(snapshot: SceneSnapshot, effector, grasp: Grasp) -> bool:
+    """Re-derive the hand's boxes from the YAML model and check each against each object with plain fcl."""
+    meshes = fcl_objects(snapshot)
+    for box, r, centre in independent_boxes(effector, grasp):
         q = fcl.CollisionObject(fcl.Box(*box.size), fcl.Transform(r, centre))
-        for m in meshes:
+        for _, m in meshes:
             if fcl.collide(q, m, fcl.CollisionRequest(), fcl.CollisionResult()):
                 return True
     return False

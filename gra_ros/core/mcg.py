@@ -220,7 +220,9 @@ def end_effector_from_dict(data: Any, source: str = "<dict>") -> EndEffector:
     line = data.get("line_contact_radius")
     line_radius = None if line is None else _num(src, "line_contact_radius", line, 1e-4, radius)
     approach = _approach(src, data)
-    mount = _mount(src, "mount_frame", data.get("mount_frame"), MountFrame("tool", RigidTransform.identity()))
+    mount = MountFrame("tool", RigidTransform.identity())  # none given: the arm commands the tool frame itself
+    if data.get("mount_frame") is not None:
+        mount = _mount(src, "mount_frame", data["mount_frame"], mount)
     modes_raw = data["modes"]
     if not isinstance(modes_raw, list) or not modes_raw:
         raise _fail(src, "modes", "must be a non-empty list of grasp modes")
