@@ -70,6 +70,8 @@ class GraHarness:
         gra = f"{namespace}/gra"
         self.node.create_subscription(GraspableSurfaceArray, f"{gra}/surfaces", self._keep(self.surfaces), LATCHED)
         self.node.create_subscription(MarkerArray, f"{gra}/graspable_surfaces", self._keep(self.markers), LATCHED)
+        self.grasp_markers: list[MarkerArray] = []
+        self.node.create_subscription(MarkerArray, f"{gra}/grasp_markers", self._keep(self.grasp_markers), LATCHED)
         self.node.create_subscription(String, f"{gra}/input_errors", lambda m: self._add(self.errors, m.data), 50)
         self.objects = self.node.create_publisher(ObjectMesh, f"{namespace}/objects", OBJECTS_QOS)
         self.poses = self.node.create_publisher(ObjectPoses, f"{namespace}/object_poses", 10)

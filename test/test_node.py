@@ -9,6 +9,7 @@ import time
 
 import numpy as np
 import pytest
+from geometry_msgs.msg import Vector3
 from node_harness import GraHarness, box_mesh, pose, table_and_boxes, vertices_of
 from visualization_msgs.msg import Marker
 
@@ -114,6 +115,32 @@ def test_service_for_both_end_effectors(gra: GraHarness) -> None:
             assert abs(c.x) <= 0.0301 and abs(c.y) <= 0.0301 and -1e-6 <= c.z <= 0.1001
     only = gra.call(target_id="a", end_effectors=["parallel_gripper"])
     assert only.success and [r.name for r in only.reports] == ["parallel_gripper"]
+
+
+def test_service_returns_executable_grasps_within_the_cone_and_draws_them(gra: GraHarness) -> None:
+    table_and_boxes(gra, {"a": (0.0, 0.0)})
+    gra.wait_version_covering({"table", "a"})
+    resp = gra.call(target_id="a", max_grasps=4, approach_axis=Vector3(z=-1.0), approach_cone_deg=30.0,
+                    retreat_distance=0.05)
+    assert resp.success and resp.grasps, resp.message
+    mounts = {"parallel_gripper": "robotiq_85_base_link", "reflex_hand": "reflex_mount"}
+    for g in resp.grasps:
+        d = np.array([g.approach_direction.x, g.approach_direction.y, g.approach_direction.z])
+        assert abs(np.linalg.norm(d) - 1.0) < 1e-9 and d[2] <= -np.cos(np.radians(30.0)) + 1e-9
+        assert g.approach_distance == pytest.approx(0.10) and g.retreat_distance == pytest.approx(0.05)
+        pre, at = g.pre_grasp_pose.position, g.pose.position
+        assert np.allclose([pre.x, pre.y, pre.z], np.array([at.x, at.y, at.z]) - 0.10 * d, atol=1e-9)
+        assert g.mount_frame == mounts[g.end_effector] and g.pre_grasp_aperture >= g.aperture
+        assert [g.retreat_direction.x, g.retreat_direction.y, g.retreat_direction.z] == [0.0, 0.0, 1.0]
+    gra.wait_for(lambda: gra.grasp_markers, what="~/grasp_markers")
+    markers = gra.grasp_markers[-1].markers
+    assert markers[0].action == Marker.DELETEALL
+    arrows = [m for m in markers if m.type == Marker.ARROW and m.action == Marker.ADD]
+    assert len(arrows) == len(resp.grasps), [(m.ns, m.type, m.action) for m in markers]
+    assert all(m.header.frame_id == "world" for m in markers)
+    assert {m.ns for m in markers if m.type == Marker.CUBE} == {f"grasp_{k}/boxes" for k in range(len(resp.grasps))}
+    bad = gra.call(target_id="a", approach_cone_deg=30.0)
+    assert not bad.success and "approach_axis" in bad.message, bad.message
 
 
 def test_service_prunes_candidate_grasps(gra: GraHarness) -> None:

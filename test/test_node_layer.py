@@ -257,6 +257,31 @@ def test_planner_refuses_bad_requests_with_typed_errors(end_effectors) -> None:
     assert sel.selected and sel.grasps
 
 
+def test_request_motion_fields_are_checked_and_zero_means_the_parameters() -> None:
+    from geometry_msgs.msg import Vector3
+
+    from gra_ros.conversions import motion_limits
+    from gra_ros_interfaces.srv import SelectEndEffector
+
+    settings = Settings.create({"approach_distance": 0.12, "retreat_distance": 0.07})
+    plain = motion_limits(SelectEndEffector.Request(target_id="a"), settings)
+    assert (plain.approach_distance, plain.retreat_distance, plain.limited) == (0.12, 0.07, False)
+    own = motion_limits(SelectEndEffector.Request(approach_distance=0.05, approach_axis=Vector3(z=-2.0),
+                                                  approach_cone_deg=30.0), settings)
+    assert own.approach_distance == 0.05 and own.limited and np.allclose(own.cone_axis, [0, 0, -1])
+    for fields, words in [({"approach_cone_deg": 30.0}, "needs a finite, non-zero approach_axis"),
+                          ({"approach_cone_deg": -1.0}, "approach_cone_deg = -1.0 must be in [0, 180]"),
+                          ({"approach_distance": -0.1}, "approach_distance = -0.1 must be in [0, 1] m"),
+                          ({"retreat_distance": float("nan")}, "retreat_distance = nan must be"),
+                          ({"retreat_distance": 1e300}, "retreat_distance = 1e+300 must be"),
+                          ({"approach_cone_deg": 10.0, "approach_axis": Vector3(x=float("inf"))}, "approach_axis")]:
+        with pytest.raises(RequestError) as err:
+            motion_limits(SelectEndEffector.Request(**fields), settings)
+        assert words in str(err.value), str(err.value)
+    with pytest.raises(ParameterError, match="retreat must be one of"):
+        Settings.create().changed(coerce_changes({"retreat": "sideways"}))
+
+
 # ---------------------------------------------------------------- render_markers
 def test_render_scene_uses_initial_poses_and_survives_remove() -> None:
     meshes = SceneMeshes()

@@ -2,7 +2,8 @@
 start gra_node, publish the scene like a perception system, wait for the surfaces, ask the
 select_end_effector service about a target, print the report, render the markers to a PNG.
 
-    python -m gra_ros.tools.demo [--target cracker_box] [--output out/graspable_surfaces.png] [--keep-running]
+    python -m gra_ros.tools.demo [--target cracker_box] [--top-down DEG] [--output out/graspable_surfaces.png]
+                                 [--keep-running]
 """
 
 from __future__ import annotations
@@ -40,6 +41,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--target", default="cracker_box")
     parser.add_argument("--output", default="out/graspable_surfaces.png")
     parser.add_argument("--timeout", type=float, default=300.0)
+    parser.add_argument("--top-down", type=float, default=0.0, metavar="DEG",
+                        help="only grasps approaching within DEG of straight down (0: any approach)")
     parser.add_argument("--keep-running", action="store_true", help="leave node and publisher up (Ctrl-C stops)")
     args = parser.parse_args(argv)
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
@@ -73,7 +76,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"[demo] scene_version {surf.scene_version}: {len(surf.surfaces)} graspable subsurfaces "
               f"{by_ee}, analysis {surf.computation_time:.2f} s")
         client.wait_for_service(timeout_sec=30.0)
-        future = client.call_async(SelectEndEffector.Request(target_id=args.target, max_grasps=5))
+        request = SelectEndEffector.Request(target_id=args.target, max_grasps=5, approach_cone_deg=args.top_down)
+        request.approach_axis.z = -1.0 if args.top_down else 0.0
+        future = client.call_async(request)
         rclpy.spin_until_future_complete(node, future, timeout_sec=120.0)
         resp = future.result()
         if resp is None:
@@ -87,9 +92,13 @@ def main(argv: list[str] | None = None) -> int:
                   f"{r.valid_grasp_count:>8}{r.computation_time:>8.2f}  {r.reason}")
         for g in resp.grasps[:5]:  # grasps differing only by the Theta rotation share contacts, not orientation
             p, q = g.pose.position, g.pose.orientation
+            a, m = g.approach_direction, g.mount_pose.position
             print(f"  grasp {g.grasp_mode:<10} score {g.score:.2f} aperture {g.aperture * 100:.1f} cm "
                   f"at ({p.x:.3f}, {p.y:.3f}, {p.z:.3f}) orientation xyzw ({q.x:.2f}, {q.y:.2f}, {q.z:.2f}, "
                   f"{q.w:.2f})")
+            print(f"        approach ({a.x:.2f}, {a.y:.2f}, {a.z:.2f}) over {g.approach_distance * 100:.0f} cm open "
+                  f"to {g.pre_grasp_aperture * 100:.1f} cm, retreat {g.retreat_distance * 100:.0f} cm; "
+                  f"{g.mount_frame} at ({m.x:.3f}, {m.y:.3f}, {m.z:.3f})")
         Path(args.output).parent.mkdir(parents=True, exist_ok=True)
         rc = subprocess.call([_exe("render_markers"), "--output", args.output, "--timeout", "30"])
         if args.keep_running:
