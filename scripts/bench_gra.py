@@ -51,6 +51,8 @@ def table_one(repeats: int) -> list[dict]:
     rows = []
     for path in sorted((ROOT / "config" / "scenes").glob("paper_*.yaml")):
         meta = yaml.safe_load(path.read_text())["benchmark"]
+        if meta["clutter"] not in ("sparse", "dense"):  # Table I: the paper's twelve (occluded: Table II's series)
+            continue
         try:
             scene = load_scene(path, [SHARED])
         except Exception as exc:  # the APC meshes live in ../shared/meshes

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Grasp experiment (paper Sec. VI-A/B, Table II trends): MCG vs RAND generation, MCG-pruned database vs DATABASE.
 
-    scripts/bench_grasps [--json PATH] [--seeds 30] [--samples 500]
+    scripts/bench_grasps [--json PATH] [--seeds 30] [--samples 500] [--series occluded|paper|all]
 
 Per scene and seed: MCG generates N grasp configurations from the goal's graspable subsurfaces (rotations by
 Theta = 15 deg); RAND evaluates the same N configurations sampled around the goal without surfaces; both with the
@@ -40,6 +40,7 @@ from gra_ros.core.analysis import analyze  # noqa: E402
 from gra_ros.core.clustering import ClusteringCache  # noqa: E402
 from gra_ros.core.collision import SceneCollisionChecker  # noqa: E402
 from gra_ros.core.grasps import (  # noqa: E402
+    RejectReason,
     SurfaceIndex,
     generate_grasps,
     prune_database,
@@ -53,6 +54,16 @@ from gra_ros.core.scene_files import load_scene  # noqa: E402
 SHARED = ROOT.parent / "shared" / "meshes"
 PROBE_FACTOR = 60  # a scene where no method finds a valid grasp is searched with this many times the budget
 PAPER_TRENDS = "paper Table II: MCG > RAND valid grasps and success in every benchmark; MCG-pruned DB faster than DB"
+
+
+VALIDATED = {RejectReason.COLLISION, RejectReason.APPROACH_BLOCKED, RejectReason.RETREAT_BLOCKED}
+
+
+def validations(run) -> int:
+    """Database grasps validated until the first valid one (or all, if none is): each one's collision check at the
+    grasp, then its approach and retreat checks, the paper's IK + approach plan; cheap rejections (a wrong mode, an
+    aperture out of range, no graspable subsurface under a contact) are not validations."""
+    return sum(1 for _, why in run.rejected if why in VALIDATED) + (1 if run.kept else 0)
 
 
 def _timed(work) -> float:
@@ -92,7 +103,8 @@ def run_scene(path: Path, seeds: int, samples: int, db_dir: Path) -> list[dict]:
         shuffled = [database[i] for i in order]
         walk = walk_database(shuffled, target, effector, checker)
         acc["DATABASE"].append({"valid": len(walk.kept), "time": walk.time_s, "first": walk.time_to_first_s,
-                                "first_with_gra": walk.time_to_first_s, "checks": len(walk.rejected) + 1})
+                                "first_with_gra": walk.time_to_first_s, "checks": len(walk.rejected) + 1,
+                                "validations": validations(walk)})
         before = checker.checks
         t0 = time.perf_counter()
         pruned = prune_database(shuffled, target, result, effector, checker, stop_at_first=True)
@@ -101,7 +113,7 @@ def run_scene(path: Path, seeds: int, samples: int, db_dir: Path) -> list[dict]:
         checks = sum(1 for _, why in pruned.rejected if why.value == "collision") + (1 if pruned.kept else 0)
         acc["MCG_DB"].append({"valid": len(pruned.kept), "time": elapsed, "first": first,
                               "first_with_gra": None if first is None else first + gra_time, "checks": checks,
-                              "box_checks": checker.checks - before})
+                              "box_checks": checker.checks - before, "validations": validations(pruned)})
     probe = None
     if not any(r["valid"] for r in acc["MCG"] + acc["RAND"] + acc["DATABASE"]):
         # nothing valid anywhere: is the goal graspable at all with this end-effector? 60x the budget, both ways
@@ -125,6 +137,9 @@ def run_scene(path: Path, seeds: int, samples: int, db_dir: Path) -> list[dict]:
                                                     else None),
             "checks_to_first_valid_mean": (float(np.mean([r["checks"] for r in runs])) if "checks" in runs[0]
                                            else None),
+            "validations_to_first_valid_mean": (float(np.mean([r["validations"] for r in runs]))
+                                                if "validations" in runs[0] else None),
+            "series": "occluded" if meta["clutter"] == "occluded" else "paper",
             "gra_time_s": gra_time if method.startswith("MCG") else 0.0, "database_size": len(database),
             "feasibility_probe": probe,
             "database_full_prune_s": full_prune_s if method == "MCG_DB" else None,
@@ -138,11 +153,16 @@ def main() -> int:
     parser.add_argument("--seeds", type=int, default=30)
     parser.add_argument("--samples", type=int, default=500)
     parser.add_argument("--db-dir", default=str(ROOT / "out" / "grasp_db"))
+    parser.add_argument("--series", choices=("occluded", "paper", "all"), default="all",
+                        help="occluded: the dense scenes with neighbours touching the goal; paper: Table I's twelve")
     args = parser.parse_args()
     rows: list[dict] = []
     compile_kernels()  # no row pays for JIT
     print(f"{'id':5} {'scene':22} {'method':9} {'valid':>7} {'time s':>7} {'valid/s':>8} {'first s':>8} {'success':>7}")
     for path in sorted((ROOT / "config" / "scenes").glob("paper_*.yaml")):
+        occluded = path.stem.startswith("paper_occluded_")
+        if args.series != "all" and occluded != (args.series == "occluded"):
+            continue
         try:
             scene_rows = run_scene(path, args.seeds, args.samples, Path(args.db_dir))
         except Exception as exc:
@@ -156,6 +176,7 @@ def main() -> int:
         rows += scene_rows
     print("\nMCG vs RAND (valid grasps per second, ratio) and MCG_DB vs DATABASE (time to first valid, ratio)")
     by = {(r["name"], r["method"]): r for r in rows}
+    compared: list[dict] = []
     for name in sorted({r["name"] for r in rows}):
         m, rd = by[(name, "MCG")], by[(name, "RAND")]
         if m["feasibility_probe"] is not None:
@@ -169,16 +190,46 @@ def main() -> int:
         rr = rd["valid_grasps_mean"] / rd["time_s_mean"]
         d, md = by[(name, "DATABASE")], by[(name, "MCG_DB")]
         tf = (d["time_to_first_valid_s_mean"] or float("nan")) / (md["time_to_first_valid_s_mean"] or float("nan"))
-        ck = (d["checks_to_first_valid_mean"] or float("nan")) / (md["checks_to_first_valid_mean"] or float("nan"))
+        dv, mv = d["validations_to_first_valid_mean"], md["validations_to_first_valid_mean"]
+        ratio = dv / mv if mv else float("nan")
+        sampling = m["valid_grasps_mean"] / max(1e-9, m["time_s_mean"] - m["gra_time_s"])
+        compared.append({"name": name, "series": m["series"], "mcg_over_rand_valid_per_s": mr / rr if rr > 0 else None,
+                         "mcg_over_rand_valid_per_s_without_gra": sampling / rr if rr > 0 else None,
+                         "database_over_mcg_db_validations": ratio, "mcg_db_fewer_validations": bool(mv < dv),
+                         "database_has_a_valid_grasp": bool(d["success_rate"] > 0 or md["success_rate"] > 0)})
         print(f"  {name:22} MCG/RAND valid per s {mr / rr if rr > 0 else float('inf'):>7.1f}x   valid "
-              f"{m['valid_grasps_mean']:.1f} vs {rd['valid_grasps_mean']:.1f}   DATABASE/MCG_DB: time to first "
-              f"{tf:>5.2f}x, checks to first {d['checks_to_first_valid_mean']:.1f} vs "
-              f"{md['checks_to_first_valid_mean']:.1f} ({ck:.1f}x); whole database of {md['database_size']} pruned "
-              f"in {md['database_full_prune_s'] * 1000:.0f} ms")
+              f"{m['valid_grasps_mean']:.1f} vs {rd['valid_grasps_mean']:.1f}   DATABASE/MCG_DB: validations to "
+              f"first {dv:.1f} vs {mv:.1f} ({ratio:.1f}x), time to first {tf:>5.2f}x; whole database of "
+              f"{md['database_size']} pruned in {md['database_full_prune_s'] * 1000:.0f} ms")
+    summary = {}
+    for series in ("occluded", "paper"):
+        group = [c for c in compared if c["series"] == series]
+        if not group:
+            continue
+        with_db = [c for c in group if c["database_has_a_valid_grasp"]]  # else validations to first: undefined
+        rand = [c["mcg_over_rand_valid_per_s"] for c in group if c["mcg_over_rand_valid_per_s"] is not None]
+        rand_sampling = [c["mcg_over_rand_valid_per_s_without_gra"] for c in group
+                         if c["mcg_over_rand_valid_per_s_without_gra"] is not None]
+        summary[series] = {
+            "scenes_compared": len(group),
+            "scenes_with_a_valid_database_grasp": len(with_db),
+            "mcg_db_fewer_validations_in": sum(c["mcg_db_fewer_validations"] for c in with_db),
+            "database_over_mcg_db_validations_mean": (float(np.mean([c["database_over_mcg_db_validations"]
+                                                                     for c in with_db])) if with_db else None),
+            "mcg_over_rand_valid_per_s_min": float(min(rand)) if rand else None,
+            "mcg_over_rand_valid_per_s_without_gra_min": float(min(rand_sampling)) if rand_sampling else None,
+        }
+        sm = summary[series]
+        print(f"\n{series} series ({len(group)} scenes with a valid grasp, {len(with_db)} with a valid database "
+              f"grasp): MCG_DB needs fewer validations than DATABASE in {sm['mcg_db_fewer_validations_in']} of "
+              f"{len(with_db)} (goal: all), {sm['database_over_mcg_db_validations_mean'] or float('nan'):.1f}x fewer "
+              f"on average (goal: >= 2x); MCG/RAND valid grasps per second >= "
+              f"{sm['mcg_over_rand_valid_per_s_min']:.1f}x in every scene (goal: >= 5x; without MCG's share of "
+              f"GRA >= {sm['mcg_over_rand_valid_per_s_without_gra_min']:.1f}x)")
     print(f"\n({PAPER_TRENDS})")
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps({"scenes": rows}, indent=2))
+        Path(args.json).write_text(json.dumps({"scenes": rows, "summary": summary}, indent=2))
         print(f"wrote {args.json}")
     return 0
 

@@ -97,9 +97,10 @@ def overlaps(a: np.ndarray, b: np.ndarray) -> bool:
     return bool(np.all(np.minimum(a[1], b[1]) > np.maximum(a[0], b[0]) + 1e-6))
 
 
-def dense_clutter(goal: np.ndarray) -> list[dict]:
+def dense_clutter(goal: np.ndarray, taken: list[dict] | None = None) -> list[dict]:
     """Items packed around the goal's bounds: one within the contact width (prunes), others a finger apart; an
-    item that would overlap one placed before it slides along the goal's side until it is clear."""
+    item that would overlap one placed before it (or one of ``taken``, placed already) slides along the goal's side
+    until it is clear. Returns ``taken`` followed by the items."""
     cyl = {"cylinder": {"radius": 0.033, "height": 0.12, "sections": 48}}
     plan = [
         ({"id": "tissue_box", "mesh": "arc2017_kleenex_tissue_box_hull.obj"}, "+x", 0.005, 0.0),
@@ -111,7 +112,7 @@ def dense_clutter(goal: np.ndarray) -> list[dict]:
         ({"id": "block_1", "primitive": {"box": [0.05, 0.05, 0.15]}}, "-x", 0.04, 0.13),
         ({"id": "block_2", "primitive": {"box": [0.04, 0.12, 0.06]}}, "-y", 0.09, 0.17),
     ]
-    items: list[dict] = []
+    items: list[dict] = list(taken or [])
     for item, side, gap, along in plan:
         step = -0.01 if along <= 0 else 0.01
         for _ in range(60):
@@ -128,6 +129,104 @@ def dense_clutter(goal: np.ndarray) -> list[dict]:
          "pose": {"position": [-0.33, 0.27, 0.11]}},
     ]
     return items
+
+
+def occluders(goal_item: dict, goal: np.ndarray) -> list[dict]:
+    """Neighbours touching the goal (paper Fig. 1: "severely occluded"): a 2 cm board 1 mm from its -y side over
+    the lower 60 % of its height and 80 % of its width, one 3 mm from its -x side over 80 % of its height, and two
+    4 cm blocks 2 mm from its +y side (the dense clutter adds one 5 mm from its +x face); all within every contact
+    width. Boxes resting on the table, each slid towards the goal until its distance to the goal's mesh
+    (python-fcl) is the gap: a scanned or curved goal is touched on its surface, not on its bounding box."""
+    size = goal[1] - goal[0]
+    height = size[2]
+    boards = [
+        (place({"id": "board_y", "primitive": {"box": [round(float(max(0.04, 0.8 * size[0])), 4), 0.02,
+                                                       round(float(0.6 * height), 4)]}}, goal, "-y", 0.001), 1, 0.001),
+        (place({"id": "board_x", "primitive": {"box": [0.02, round(float(max(0.03, 0.8 * size[1])), 4),
+                                                       round(float(0.8 * height), 4)]}}, goal, "-x", 0.003), 0, 0.003),
+    ]
+    out = [slide_to_gap(goal_item, board, axis, gap) for board, axis, gap in boards]
+
+    # two blocks on the +y side, 30 deg either side of +y, slid in until 2 mm from the goal's mesh (one that would
+    # then intersect a board placed before is left out)
+    for name, angle in (("block_a", 60.0), ("block_b", 120.0)):
+        direction = np.array([np.cos(np.deg2rad(angle)), np.sin(np.deg2rad(angle))])
+        block = {"id": name, "primitive": {"box": [0.04, 0.04, round(float(min(0.08, 0.5 * height)), 4)]}}
+        far = float(np.linalg.norm(size[:2])) / 2 + 0.05
+        block["pose"] = {"position": [round(float(far * direction[0]), 5), round(float(far * direction[1]), 5),
+                                      round(float(min(0.08, 0.5 * height)) / 2, 5)]}
+        block = slide_to_gap(goal_item, block, direction, 0.002)
+        if not interpenetrating([goal_item, *out, block]):
+            out.append(block)
+    return out
+
+
+def slide_to_gap(goal_item: dict, item: dict, axis: int | np.ndarray, gap: float) -> dict:
+    """``item`` moved towards the goal (at the origin) along a scene axis (0 = x, 1 = y) or a horizontal
+    direction (2,) pointing from the goal to the item, until its mesh distance to the goal is ``gap``
+    (bisection on python-fcl distances, 0.1 mm)."""
+    import fcl
+
+    start = np.array(item["pose"]["position"], dtype=float)
+    if isinstance(axis, int):
+        towards = np.zeros(3)
+        towards[axis] = -np.sign(start[axis])
+    else:
+        towards = -np.array([axis[0], axis[1], 0.0])
+
+    def moved(offset: float) -> dict:
+        position = [round(float(v), 5) for v in start + towards * offset]
+        return {**item, "pose": {**item["pose"], "position": position}}
+
+    def distance(offset: float) -> float:
+        scene = load_scene_from_dicts([goal_item, moved(offset)])
+        objs = []
+        for o in (scene.objects[goal_item["id"]], scene.objects[item["id"]]):
+            bvh = fcl.BVHModel()
+            bvh.beginModel(len(o.mesh.vertices), len(o.mesh.faces))
+            bvh.addSubModel(o.mesh.vertices, o.mesh.faces.astype(np.int32))
+            bvh.endModel()
+            objs.append(fcl.CollisionObject(bvh, fcl.Transform(o.pose.rotation, o.pose.translation)))
+        return fcl.distance(*objs, fcl.DistanceRequest(), fcl.DistanceResult())
+
+    hi = 0.0
+    while distance(hi + 0.005) > gap and hi < 0.3:
+        hi += 0.005
+    lo, hi = hi, hi + 0.005
+    while hi - lo > 1e-4:
+        mid = (lo + hi) / 2
+        lo, hi = (mid, hi) if distance(mid) > gap else (lo, mid)
+    return moved(lo)
+
+
+def check_no_interpenetration(objects: list[dict]) -> None:
+    """Physical placement, checked on the meshes with python-fcl: no two objects intersect and none sinks into the
+    table (every vertex at or above its top, z = 0, within the files' 10 um rounding of positions)."""
+    problem = interpenetrating(objects)
+    if problem:
+        raise SystemExit(problem)
+
+
+def interpenetrating(objects: list[dict]) -> str:
+    """The first problem ``check_no_interpenetration`` would report ("" if none)."""
+    import fcl
+
+    scene = load_scene_from_dicts(objects)
+    items = [o for o in scene.objects.values() if not o.is_obstacle]
+    fcl_objects = []
+    for o in items:
+        bvh = fcl.BVHModel()
+        bvh.beginModel(len(o.mesh.vertices), len(o.mesh.faces))
+        bvh.addSubModel(o.mesh.vertices, o.mesh.faces.astype(np.int32))
+        bvh.endModel()
+        fcl_objects.append(fcl.CollisionObject(bvh, fcl.Transform(o.pose.rotation, o.pose.translation)))
+        if o.pose.apply(o.mesh.vertices)[:, 2].min() < -1e-5:
+            return f"{o.id} sinks into the table"
+    for i, a in enumerate(items):
+        for j in range(i + 1, len(items)):
+            if fcl.collide(fcl_objects[i], fcl_objects[j], fcl.CollisionRequest(), fcl.CollisionResult()):
+                return f"{a.id} and {items[j].id} interpenetrate"
+    return ""
 
 
 def check_no_overlap(objects: list[dict]) -> None:
@@ -178,15 +277,22 @@ def ycb_dense() -> None:
 
 def main() -> None:
     for name, (ee, shape, z) in GOALS.items():
-        for clutter in ("sparse", "dense"):
+        for clutter in ("sparse", "dense", "occluded"):
             goal = {"id": name, **shape, "pose": {"position": [0.0, 0.0, z]}}
             gb = local_bounds(goal) + np.array([0.0, 0.0, z])
-            objects = [TABLE, goal, *(sparse_clutter() if clutter == "sparse" else dense_clutter(gb))]
-            check_no_overlap(objects)
-            paper = PAPER[(name, clutter)]
+            if clutter == "sparse":
+                around = sparse_clutter()
+            else:
+                around = dense_clutter(gb, occluders(goal, gb) if clutter == "occluded" else None)
+            objects = [TABLE, goal, *around]
+            if clutter == "occluded":  # the touching neighbours overlap the goal's box, not the goal
+                check_no_interpenetration(objects)
+            else:
+                check_no_overlap(objects)
+            paper = PAPER[(name, "dense" if clutter == "occluded" else clutter)]
             doc = {
                 "frame_id": "world",
-                "benchmark": {"id": f"{'S' if clutter == 'sparse' else 'D'}{IDS[(name, ee)][1:]}", "goal": name,
+                "benchmark": {"id": f"{clutter[0].upper()}{IDS[(name, ee)][1:]}", "goal": name,
                               "end_effector": ee, "clutter": clutter,
                               "paper": {"goal_surfaces": paper[0], "goal_triangles": paper[1],
                                         "scene_surfaces": paper[2], "scene_triangles": paper[3],
@@ -196,6 +302,9 @@ def main() -> None:
             path = OUT / f"paper_{clutter}_{name}.yaml"
             header = f"# Paper Table I benchmark {doc['benchmark']['id']} {name} ({clutter}); generated by " \
                      "scripts/make_paper_scenes.py, do not edit by hand.\n"
+            if clutter == "occluded":
+                header += ("# Occluded series: the dense scene plus two boards touching the goal (1 mm from -y, 3 mm "
+                           "from -x); placement checked with python-fcl (no interpenetration).\n")
             path.write_text(header + yaml.safe_dump(doc, sort_keys=False, default_flow_style=None))
             print(path)
     ycb_dense()

@@ -22,6 +22,7 @@ from .transforms import RigidTransform, cross3
 
 BVH_BYTES_PER_FACE = 600  # an FCL OBBRSS BVH with its copy of the mesh (~550 measured)
 BVH_CACHE: BoundedCache[fcl.BVHModel] = BoundedCache(512, 512 << 20, "bvh")
+REQUEST = fcl.CollisionRequest()  # a yes/no query: one contact is enough
 
 
 def mesh_bvh(mesh: TriangleMesh) -> fcl.BVHModel:
@@ -39,11 +40,21 @@ def mesh_bvh(mesh: TriangleMesh) -> fcl.BVHModel:
 
 
 class Shape(NamedTuple):
-    """An fcl geometry at a pose (scene frame): a placed box, a swept volume, a moved mesh."""
+    """An fcl geometry at a pose (scene frame): a placed box, a swept volume, a moved mesh; ``bounds`` (2, 3), its
+    axis-aligned bounds when known (queries then skip the broad phase: only objects whose bounds overlap are
+    tested)."""
 
     geometry: fcl.CollisionGeometry
     rotation: np.ndarray  # (3, 3)
     center: np.ndarray  # (3,)
+    bounds: np.ndarray | None = None
+
+
+def box_bounds(sizes: np.ndarray, rotations: np.ndarray, centres: np.ndarray) -> np.ndarray:
+    """Axis-aligned bounds (..., 2, 3) of boxes of full extents ``sizes`` (..., 3) at ``rotations`` (..., 3, 3) and
+    ``centres`` (..., 3)."""
+    half = np.einsum("...ij,...j->...i", np.abs(rotations), np.asarray(sizes) / 2)
+    return np.stack([centres - half, centres + half], axis=-2)
 
 
 @dataclass(frozen=True)
@@ -141,23 +152,30 @@ class SceneCollisionChecker:
         return manager
 
     def shapes_collide(self, shapes: Iterable[Shape], without: str | None = None) -> bool:
-        """Whether any shape collides with the scene (``without``: ignoring that object); stops at the first."""
+        """Whether any shape collides with the scene (``without``: ignoring that object); stops at the first. A
+        shape with bounds is tested against the objects whose bounds overlap them, one fcl call each; others go
+        through the broad phase."""
+        lows, highs = self.object_bounds[:, 0], self.object_bounds[:, 1]
         with self._lock:
-            manager = self._manager_without(without)
-            for geometry, rotation, center in shapes:
+            for geometry, rotation, center, bounds in shapes:
                 self.checks += 1
-                data = fcl.CollisionData(request=fcl.CollisionRequest())
-                manager.collide(fcl.CollisionObject(geometry, fcl.Transform(rotation, center)), data,
-                                fcl.defaultCollisionCallback)
-                if data.result.is_collision:
-                    return True
+                query = fcl.CollisionObject(geometry, fcl.Transform(rotation, center))
+                if bounds is None:
+                    data = fcl.CollisionData(request=fcl.CollisionRequest())
+                    self._manager_without(without).collide(query, data, fcl.defaultCollisionCallback)
+                    if data.result.is_collision:
+                        return True
+                    continue
+                for j in np.flatnonzero(np.all((lows <= bounds[1]) & (highs >= bounds[0]), axis=1)):
+                    if self._ids[j] != without and fcl.collide(query, self._objects[j], REQUEST, fcl.CollisionResult()):
+                        return True
             return False
 
     def shape_hits(self, shapes: Iterable[Shape], without: str | None = None) -> list[str]:
         """The ids of the objects the shapes collide with (each object on its own: for reports)."""
         hit: list[str] = []
         with self._lock:
-            for geometry, rotation, center in shapes:
+            for geometry, rotation, center, *_ in shapes:
                 query = fcl.CollisionObject(geometry, fcl.Transform(rotation, center))
                 for oid, obj in zip(self._ids, self._objects, strict=True):
                     if oid != without and oid not in hit and fcl.collide(query, obj, fcl.CollisionRequest(),
@@ -172,7 +190,12 @@ class SceneCollisionChecker:
 
     def placed_collide(self, placed: list[tuple[str, np.ndarray, np.ndarray, np.ndarray]], i: int) -> bool:
         """Whether hand ``i`` of a ``place_boxes_batch`` result collides with the scene."""
-        return self._any_collides((size, rotations[i], centers[i]) for _, size, rotations, centers in placed)
+        sizes = np.array([p[1] for p in placed])
+        rotations = np.array([p[2][i] for p in placed])
+        centres = np.array([p[3][i] for p in placed])
+        bounds = box_bounds(sizes, rotations, centres)
+        return self.shapes_collide(Shape(fcl.Box(*size), r, c, b)
+                                   for size, r, c, b in zip(sizes, rotations, centres, bounds, strict=True))
 
     def blockers(self, placed: list[tuple[str, np.ndarray, np.ndarray, np.ndarray]], i: int) -> list[str]:
         """The ids of the objects that hand ``i`` of a ``place_boxes_batch`` result collides with (each object and

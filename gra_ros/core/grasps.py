@@ -249,9 +249,7 @@ def generate_grasps(
     never drawn) and the approach and retreat every valid grasp passes (``motions``); None: the grasp pose only."""
     rng = rng or np.random.default_rng(0)
     t0 = time.perf_counter()
-    first: float | None = None
     everything = list(result.subsurfaces)
-    grasps: list[Grasp] = []
     evaluated = 0
     if not everything:
         return GraspRun((), 0, time.perf_counter() - t0, None)
@@ -261,8 +259,7 @@ def generate_grasps(
     if not subs:
         return GraspRun((), 0, time.perf_counter() - t0, None, outside_limit=True)
     motions = None if limits is None else MotionChecker(checker, target, limits).for_effector(effector)
-    motion_failures: dict[str, int] = {}
-    motion_blocked: dict[tuple[str, str], int] = {}
+    pending = _Executable(effector, motions, checker, t0)
     delta = effector.tolerance(delta)
     by_assignment: dict[tuple[str, int], dict[int, GraspableSubsurface]] = {}
     for s in everything:
@@ -332,36 +329,82 @@ def generate_grasps(
             for k, i in enumerate(valid):
                 if not checker.placed_collide(placed, k):
                     free.append((k, i))
-                elif examined < BLOCKER_SAMPLE and not grasps:
+                elif examined < BLOCKER_SAMPLE and not pending.grasps and not pending.count:
                     examined += 1
                     for oid in checker.blockers(placed, k):
                         blocked[oid] = blocked.get(oid, 0) + 1
             if not free:
                 continue
-            for _, i in free:
-                if not mode.parallel:
-                    closed[i].normals[sub.contact_index] = normal
-            ks = [k for k, _ in free]
-            apertures = np.array([_aperture(mode, rots_v[k], closed[i].contacts) for k, i in free])
-            moves = (motions.check_batch(effector, mode, rots_v[ks], translations[ks], contacts_v[ks], pads_v[ks],
-                                         apertures) if motions is not None else [None] * len(free))
-            for (k, i), aperture, motion in zip(free, apertures, moves, strict=True):
-                if isinstance(motion, MotionFailure):
-                    _count_failure(motion, checker, motion_failures, motion_blocked, sample=not grasps)
-                    continue
+            for k, i in free:
                 contacts, pads, normals = closed[i]
-                grasps.append(Grasp(effector.name, mode.name, RigidTransform(rots_v[k], translations[k]),
-                                    float(aperture), contacts, _score(mode, pads, normals, float(aperture)), motion))
+                if not mode.parallel:
+                    normals[sub.contact_index] = normal
+                pending.add(mode, rots_v[k], translations[k], contacts, pads, normals,
+                            [(name, size, r[k], c[k]) for name, size, r, c in placed])
                 found += 1
-                if first is None:
-                    first = time.perf_counter() - t0
         tried[pick] += 1
         good[pick] += found > 0
-    return GraspRun(diverse_order(grasps), evaluated, time.perf_counter() - t0, first, unclosed,
+    pending.flush()
+    return GraspRun(diverse_order(pending.grasps), evaluated, time.perf_counter() - t0, pending.first, unclosed,
                     tuple(sorted(blocked.items(), key=lambda kv: (-kv[1], kv[0]))),
-                    tuple(sorted(motion_failures.items())),
-                    tuple((stage, oid, n) for (stage, oid), n in sorted(motion_blocked.items(),
+                    tuple(sorted(pending.failures.items())),
+                    tuple((stage, oid, n) for (stage, oid), n in sorted(pending.blocked.items(),
                                                                        key=lambda kv: (-kv[1], kv[0]))))
+
+
+class _Executable:
+    """Grasps free at their pose on their way to becoming Grasps: without motion checks at once; with them
+    (``motions``), checked together per mode once ``FLUSH`` are waiting and at the end (one batch of boxes and
+    sweeps, not one per sampled point). ``first``: seconds from ``t0`` to the first executable grasp."""
+
+    def __init__(self, effector: EndEffector, motions: MotionChecker | None, checker: SceneCollisionChecker,
+                 t0: float) -> None:
+        self.effector, self.motions, self.checker, self.t0 = effector, motions, checker, t0
+        self.waiting: dict[str, tuple[GraspMode, list]] = {}
+        self.count = 0
+        self.grasps: list[Grasp] = []
+        self.first: float | None = None
+        self.failures: dict[str, int] = {}
+        self.blocked: dict[tuple[str, str], int] = {}
+
+    def add(self, mode: GraspMode, rotation: np.ndarray, translation: np.ndarray, contacts: np.ndarray,
+            pads: np.ndarray, normals: np.ndarray, boxes: list) -> None:
+        """One grasp free at its pose; ``boxes``: its closed hand's (name, size, rotation, centre) per box."""
+        aperture = _aperture(mode, rotation, contacts)
+        if self.motions is None:
+            self._keep(mode, rotation, translation, contacts, pads, normals, aperture, None)
+            return
+        self.waiting.setdefault(mode.name, (mode, []))[1].append(
+            (rotation, translation, contacts, pads, normals, aperture, boxes))
+        self.count += 1
+        if self.count >= FLUSH:
+            self.flush()
+
+    def flush(self) -> None:
+        for mode, items in self.waiting.values():
+            rotations, translations, contacts, pads = (np.array([it[j] for it in items]) for j in range(4))
+            apertures = np.array([it[5] for it in items])
+            boxes = [(name, size, np.array([it[6][b][2] for it in items]), np.array([it[6][b][3] for it in items]))
+                     for b, (name, size, _, _) in enumerate(items[0][6])]
+            moves = self.motions.check_batch(self.effector, mode, rotations, translations, contacts, pads, apertures,
+                                             boxes)
+            for it, motion in zip(items, moves, strict=True):
+                if isinstance(motion, MotionFailure):
+                    _count_failure(motion, self.checker, self.failures, self.blocked, sample=not self.grasps)
+                else:
+                    self._keep(mode, *it[:6], motion)
+        self.waiting.clear()
+        self.count = 0
+
+    def _keep(self, mode: GraspMode, rotation: np.ndarray, translation: np.ndarray, contacts: np.ndarray,
+              pads: np.ndarray, normals: np.ndarray, aperture: float, motion: GraspMotion | None) -> None:
+        self.grasps.append(Grasp(self.effector.name, mode.name, RigidTransform(rotation, translation), aperture,
+                                 contacts, _score(mode, pads, normals, aperture), motion))
+        if self.first is None:
+            self.first = time.perf_counter() - self.t0
+
+
+FLUSH = 64  # grasps free at their pose waiting for their motion checks at most
 
 
 def _count_failure(failure: MotionFailure, checker: SceneCollisionChecker, failures: dict[str, int],

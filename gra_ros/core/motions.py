@@ -29,7 +29,7 @@ import numpy as np
 from scipy.spatial import ConvexHull
 
 from .cache import BoundedCache
-from .collision import SceneCollisionChecker, Shape, place_boxes_batch
+from .collision import SceneCollisionChecker, Shape, box_bounds, place_boxes_batch
 from .mcg import EndEffector, GraspMode
 from .scene import SceneObject
 from .transforms import RigidTransform
@@ -80,9 +80,6 @@ class MotionLimits:
         to_axis = float(np.arccos(np.clip(normal @ self.cone_axis, -1, 1)))
         return abs(to_axis - own) <= self.cone_half_angle + spread + 1e-9
 
-    def retreat_direction(self, approach: np.ndarray) -> np.ndarray:
-        return UP if self.retreat == "lift" else -approach
-
     def describe(self) -> str:
         axis = ", ".join(f"{v:.2f}" for v in self.cone_axis) if self.limited else ""
         return f"an approach within {np.rad2deg(self.cone_half_angle):.0f} deg of ({axis})" if axis else "any approach"
@@ -113,20 +110,51 @@ def swept_boxes(size: np.ndarray, rotations: np.ndarray, centres: np.ndarray, mo
     """The volumes R boxes of one ``size`` (full extents; rotations (R, 3, 3), centres (R, 3)) sweep when each is
     translated by its motion (R, 3): a longer box where the motion runs along one of its axes, else the convex hull
     of its start and end."""
-    local = np.einsum("rji,rj->ri", rotations, motions)  # the motion in each box's frame
+    sweeps = Sweeps(np.asarray(size)[None], rotations[None], centres[None], motions[None])
+    return [sweeps.shape(0, i) for i in range(len(rotations))]
 
-    # along one axis: every other component below 1e-7 of the motion
-    length = np.linalg.norm(local, axis=1)
-    along = np.argmax(np.abs(local), axis=1)
-    off_axis = np.sqrt(np.maximum(0.0, length**2 - local[np.arange(len(local)), along] ** 2))
-    aligned = off_axis <= 1e-7 * np.maximum(length, 1e-300)
-    grown = np.tile(np.asarray(size, dtype=np.float64), (len(local), 1))
-    grown[np.arange(len(local)), along] += np.where(aligned, np.abs(local[np.arange(len(local)), along]), 0.0)
 
-    corners = CORNERS * (np.asarray(size) / 2)
-    return [Shape(fcl.Box(*grown[i]), rotations[i], centres[i] + motions[i] / 2) if aligned[i]
-            else Shape(convex(np.concatenate([corners, corners + local[i]])), rotations[i], centres[i])
-            for i in range(len(local))]
+class Sweeps:
+    """The swept volumes of B boxes of R hands, computed together (the fcl shapes are made one at a time, when a
+    query needs them): sizes (B, 3), rotations (B, R, 3, 3), centres and motions (B, R, 3)."""
+
+    def __init__(self, sizes: np.ndarray, rotations: np.ndarray, centres: np.ndarray, motions: np.ndarray) -> None:
+        self.sizes, self.rotations, self.centres, self.motions = sizes, rotations, centres, motions
+
+        # the motion in each box's frame, and whether it runs along one axis (the rest below 1e-7 of it)
+        self.local = np.einsum("brji,brj->bri", rotations, motions)
+        length = np.linalg.norm(self.local, axis=-1)
+        self.along = np.argmax(np.abs(self.local), axis=-1)
+        main = np.take_along_axis(self.local, self.along[..., None], axis=-1)[..., 0]
+        self.aligned = np.sqrt(np.maximum(0.0, length**2 - main**2)) <= 1e-7 * np.maximum(length, 1e-300)
+
+        # an aligned box grows by the motion along its axis, centred half way
+        self.grown = np.broadcast_to(sizes[:, None, :], self.local.shape).copy()
+        np.put_along_axis(self.grown, self.along[..., None],
+                          np.take_along_axis(self.grown, self.along[..., None], axis=-1) + np.abs(main)[..., None],
+                          axis=-1)
+
+        # the bounds of a sweep: those of its start and end boxes together
+        start = box_bounds(np.broadcast_to(sizes[:, None, :], self.local.shape), rotations, centres)
+        self.bounds = np.stack([np.minimum(start[..., 0, :], start[..., 0, :] + motions),
+                                np.maximum(start[..., 1, :], start[..., 1, :] + motions)], axis=-2)
+
+    def shape(self, b: int, i: int) -> Shape:
+        """Box ``b`` of hand ``i``, swept."""
+        if self.aligned[b, i]:
+            return Shape(fcl.Box(*self.grown[b, i]), self.rotations[b, i], self.centres[b, i] + self.motions[b, i] / 2,
+                         self.bounds[b, i])
+        corners = CORNERS * (self.sizes[b] / 2)
+        return Shape(convex(np.concatenate([corners, corners + self.local[b, i]])), self.rotations[b, i],
+                     self.centres[b, i], self.bounds[b, i])
+
+    def shapes(self, i: int, boxes: range | list[int] | None = None) -> list[Shape]:
+        return [self.shape(b, i) for b in (range(len(self.sizes)) if boxes is None else boxes)]
+
+
+def _stacked(placed: list[tuple[str, np.ndarray, np.ndarray, np.ndarray]]) -> tuple[np.ndarray, ...]:
+    """A ``place_boxes_batch`` result as arrays: sizes (B, 3), rotations (B, R, 3, 3), centres (B, R, 3)."""
+    return (np.array([p[1] for p in placed]), np.array([p[2] for p in placed]), np.array([p[3] for p in placed]))
 
 
 CORNERS = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=np.float64)
@@ -167,52 +195,57 @@ class MotionChecker:
                                 np.array([aperture]))[0]
 
     def check_batch(self, effector: EndEffector, mode: GraspMode, rotations: np.ndarray, translations: np.ndarray,
-                    contacts: np.ndarray, pads: np.ndarray, apertures: np.ndarray) -> list[GraspMotion | MotionFailure]:
+                    contacts: np.ndarray, pads: np.ndarray, apertures: np.ndarray,
+                    closed: list | None = None) -> list[GraspMotion | MotionFailure]:
         """``check`` for R grasps of one mode at once: rotations (R, 3, 3), translations (R, 3), contacts and pads
-        (R, k, 3), apertures (R,). The boxes of all R are placed together; the fcl queries go one grasp at a time."""
+        (R, k, 3), apertures (R,); ``closed``: their ``place_boxes_batch`` boxes when the caller has them. The boxes
+        and sweeps of all R are computed together; the fcl queries go one grasp at a time."""
         limits, checker, target = self.limits, self.checker, self.target
+        r = len(rotations)
         approach = rotations @ effector.approach_axis  # (R, 3)
-        retreat = np.stack([limits.retreat_direction(a) for a in approach])
+        retreat = np.tile(UP, (r, 1)) if limits.retreat == "lift" else -approach
         outcome: list[GraspMotion | MotionFailure | None] = [self._target_sweep(d) for d in retreat]
 
         # the retreat of the closed hand, the object held
-        closed = place_boxes_batch(effector, mode, rotations, translations, contacts, pads)
-        away = [swept_boxes(size, rots, centres, retreat * limits.retreat_distance)
-                for _, size, rots, centres in closed]
-        for i in range(len(rotations)):
-            shapes = [per_box[i] for per_box in away]
-            if outcome[i] is None and checker.shapes_collide(shapes, without=target.id):
-                outcome[i] = MotionFailure("retreat", tuple(shapes), target.id)
+        sizes, rots, closed_centres = _stacked(closed or place_boxes_batch(effector, mode, rotations, translations,
+                                                                           contacts, pads))
+        away = Sweeps(sizes, rots, closed_centres, np.broadcast_to(retreat * limits.retreat_distance,
+                                                                   closed_centres.shape))
+        for i in range(r):
+            if outcome[i] is None:
+                shapes = away.shapes(i)
+                if checker.shapes_collide(shapes, without=target.id):
+                    outcome[i] = MotionFailure("retreat", tuple(shapes), target.id)
 
         # the approach of the open hand, then its closing: the widest opening that is free
         fingers = [k for k, b in enumerate(effector.collision_for(mode)) if b.attached_to >= 0]
         tries = np.array([_openings(mode, float(a), effector.finger_clearance) for a in apertures])  # (R, 3)
+        mount = effector.mount_for(mode)
+        to_mount = mount.tool_in_mount.inverse()
         for attempt, opening in enumerate(tries.T):
-            todo = [i for i in range(len(rotations)) if outcome[i] is None or (
+            todo = [i for i in range(r) if outcome[i] is None or (
                 attempt > 0 and isinstance(outcome[i], MotionFailure) and outcome[i].stage == "approach"
                 and tries[i, attempt] < tries[i, attempt - 1])]
             if not todo:
                 break
             retract = np.maximum(0.0, (opening - apertures) / 2 - effector.finger_clearance)
-            opened = place_boxes_batch(effector, mode, rotations, translations,
-                                       contacts - pads * retract[:, None, None], pads)
-            sweep = [swept_boxes(size, rots, centres, -approach * limits.approach_distance)
-                     for _, size, rots, centres in opened]
-            closing = [swept_boxes(opened[k][1], opened[k][2], opened[k][3], closed[k][3] - opened[k][3])
-                       for k in fingers]
+            _, _, open_centres = _stacked(place_boxes_batch(effector, mode, rotations, translations,
+                                                            contacts - pads * retract[:, None, None], pads))
+            sweep = Sweeps(sizes, rots, open_centres,
+                           np.broadcast_to(-approach * limits.approach_distance, open_centres.shape))
+            closing = Sweeps(sizes, rots, open_centres, closed_centres - open_centres)
             for i in todo:
-                shapes = [per_box[i] for per_box in sweep]
+                shapes = sweep.shapes(i)
                 if checker.shapes_collide(shapes):
                     outcome[i] = MotionFailure("approach", tuple(shapes), None)
                     continue
-                shapes = [per_box[i] for per_box in closing]
+                shapes = closing.shapes(i, fingers)
                 if shapes and checker.shapes_collide(shapes, without=target.id):
                     outcome[i] = MotionFailure("approach", tuple(shapes), target.id)
                     continue
                 pose = RigidTransform(rotations[i], translations[i])
-                mount = effector.mount_for(mode)
                 outcome[i] = GraspMotion(
-                    mount_frame=mount.name, mount_pose=pose.compose(mount.tool_in_mount.inverse()),
+                    mount_frame=mount.name, mount_pose=pose.compose(to_mount),
                     pre_grasp_pose=RigidTransform(rotations[i],
                                                   translations[i] - approach[i] * limits.approach_distance),
                     approach_direction=approach[i], approach_distance=limits.approach_distance,
