@@ -186,7 +186,8 @@ class SceneCollisionChecker:
     def mesh_shape(self, oid: str, offset: np.ndarray) -> Shape:
         """Object ``oid``'s mesh moved by ``offset`` (scene frame) from its pose."""
         pose = self._poses[oid]
-        return Shape(mesh_bvh(self._meshes[oid]), pose.rotation, pose.translation + offset)
+        bounds = self.object_bounds[self._ids.index(oid)] + offset
+        return Shape(mesh_bvh(self._meshes[oid]), pose.rotation, pose.translation + offset, bounds)
 
     def placed_collide(self, placed: list[tuple[str, np.ndarray, np.ndarray, np.ndarray]], i: int) -> bool:
         """Whether hand ``i`` of a ``place_boxes_batch`` result collides with the scene."""

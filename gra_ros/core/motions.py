@@ -40,7 +40,7 @@ UP = np.array([0.0, 0.0, 1.0])  # scene frame: a lift
 RETREATS = ("lift", "reverse")
 
 
-@dataclass(frozen=True, kw_only=True)
+@dataclass(frozen=True, kw_only=True, eq=False)
 class MotionLimits:
     """What a request allows and asks for: approach and retreat distances (m), the retreat kind, and optionally an
     approach cone (the hand's approach direction within ``cone_half_angle`` rad of ``cone_axis``, scene frame)."""
@@ -85,7 +85,7 @@ class MotionLimits:
         return f"an approach within {np.rad2deg(self.cone_half_angle):.0f} deg of ({axis})" if axis else "any approach"
 
 
-@dataclass(frozen=True, kw_only=True)
+@dataclass(frozen=True, kw_only=True, eq=False)
 class GraspMotion:
     """How a grasp is executed (scene frame): the mount pose the arm commands, the pre-grasp pose of the tool
     frame, the straight approach and retreat that were checked collision-free, and the opening before closing."""
@@ -262,9 +262,8 @@ class MotionChecker:
         target, checker, distance = self.target, self.checker, self.limits.retreat_distance
         start = direction * LIFT_START
         travel = max(0.0, distance - LIFT_START)
-        hull = target_hull(target)
-        shape = Shape(convex(np.concatenate([hull + start, hull + start + direction * travel])), np.eye(3),
-                      np.zeros(3))
+        points = np.concatenate([target_hull(target) + start, target_hull(target) + start + direction * travel])
+        shape = Shape(convex(points), np.eye(3), np.zeros(3), np.stack([points.min(axis=0), points.max(axis=0)]))
         failure = None
         if checker.shapes_collide([shape], without=target.id):  # the hull is not free: step the mesh itself
             steps = max(1, int(np.ceil(travel / self.step)))
