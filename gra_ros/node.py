@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import SetParametersResult
@@ -86,6 +87,7 @@ class GraNode(Node):
         self._input_errors = self.create_publisher(String, "~/input_errors", qos.INPUT_ERRORS)
         self._outputs = OutputPublisher(self, lambda: self._worker.superseded)
         self._grasp_markers = self.create_publisher(MarkerArray, "~/grasp_markers", qos.OUTPUT_LATCHED)
+        self._drawing = ThreadPoolExecutor(max_workers=1, thread_name_prefix="grasp_markers")  # off the answer's path
         inputs = MutuallyExclusiveCallbackGroup()
         # a publisher that matches brings its latched objects as a burst: analyse them together, not piecemeal
         matched = SubscriptionEventCallbacks(matched=lambda info: info.current_count_change > 0
@@ -219,8 +221,8 @@ class GraNode(Node):
                                              selection_request(request, settings), latest=self._latest)
             limit = request.max_grasps or settings["max_grasps"]
             header = Header(frame_id=snapshot.frame_id, stamp=self.get_clock().now().to_msg())
-            self._grasp_markers.publish(grasp_markers(list(selection.grasps[:limit]),
-                                                      {e.name: e for e in settings.effectors}, header))
+            effectors = {e.name: e for e in settings.effectors}
+            self._drawing.submit(self._draw, list(selection.grasps[:limit]), effectors, header)  # after the answer
             return fill_response(response, selection, limit)
         except RequestError as exc:
             self.get_logger().warning(f"select_end_effector: {exc}")
@@ -230,11 +232,20 @@ class GraNode(Node):
             response.success, response.message = False, f"internal error: {type(exc).__name__}: {exc}"
         return response
 
+    def _draw(self, grasps, effectors, header) -> None:
+        """~/grasp_markers of one answer (on the drawing thread, in the answers' order)."""
+        try:
+            self._grasp_markers.publish(grasp_markers(grasps, effectors, header))
+        except Exception as exc:  # a display failure never touches the answers
+            self.get_logger().error(f"~/grasp_markers not published: {exc!r}")
+
     def stop(self, timeout: float = 1.0) -> bool:
         """Stop the analysis and request threads; False if one is still busy (it publishes nothing more)."""
         self._planner.close()  # first: an analysis waiting for its workers returns at once
         worker = self._worker.stop(timeout)
-        return self._requests.stop(timeout / 2) and worker
+        requests = self._requests.stop(timeout / 2)
+        self._drawing.shutdown(wait=False, cancel_futures=True)
+        return requests and worker
 
 
 def main(args: list[str] | None = None) -> int:
