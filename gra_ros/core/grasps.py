@@ -2,7 +2,9 @@
 pruning with its DATABASE baseline (Sec. V-B).
 
 Budget: ``n_samples`` is the number of grasp configurations evaluated (each rotation about the contact
-normal in steps of theta counts as one), the same for MCG and RAND, so their valid-grasp counts compare.
+normal in steps of theta counts as one), the same for MCG and RAND, so their valid-grasp counts compare. A valid
+grasp is collision-free at its pose and, with motion limits (the default), on its approach and retreat
+(``motions``).
 
 Ranking: by score, grasps on distinct contacts first (``diverse_order``). Score of a grasp, in [0, 1]:
 0.6 * alignment + 0.4 * centring, where alignment is the mean over contacts of max(0, -pad_normal .
@@ -244,9 +246,10 @@ def generate_grasps(
 
     The N configurations go where grasps are likely: subsurfaces are drawn by area (line contacts at
     ``LINE_WEIGHT``) times (valid points + 1) / (points tried + 1); at each point the theta rotations are ordered
-    by ``approach_order`` and the clearest quarter is tried first, the rest only if those gave a valid grasp.
-    ``limits``: the approach cone (rotations outside it are never evaluated, subsurfaces no spin of which fits it
-    never drawn) and the approach and retreat every valid grasp passes (``motions``); None: the grasp pose only."""
+    by ``approach_order`` and the clearest quarter is tried first, the rest only if those gave a grasp free at its
+    pose. ``limits``: the approach cone (rotations outside it are never evaluated, subsurfaces no spin of which fits
+    it never drawn) and the approach and retreat every valid grasp passes (``motions``; checked in batches, so the
+    weights above count grasps free at their pose); None: the grasp pose only."""
     rng = rng or np.random.default_rng(0)
     t0 = time.perf_counter()
     everything = list(result.subsurfaces)
@@ -352,6 +355,18 @@ def generate_grasps(
                                                                        key=lambda kv: (-kv[1], kv[0]))))
 
 
+class _Waiting(NamedTuple):
+    """A grasp free at its pose, waiting for its motion checks (scene frame)."""
+
+    rotation: np.ndarray  # (3, 3) hand
+    translation: np.ndarray  # (3,)
+    contacts: np.ndarray  # (k, 3)
+    pads: np.ndarray  # (k, 3)
+    normals: np.ndarray  # (k, 3)
+    aperture: float
+    boxes: list  # its closed hand's (name, size, rotation, centre) per box
+
+
 class _Executable:
     """Grasps free at their pose on their way to becoming Grasps: without motion checks at once; with them
     (``motions``), checked together per mode once ``FLUSH`` are waiting and at the end (one batch of boxes and
@@ -375,24 +390,27 @@ class _Executable:
             self._keep(mode, rotation, translation, contacts, pads, normals, aperture, None)
             return
         self.waiting.setdefault(mode.name, (mode, []))[1].append(
-            (rotation, translation, contacts, pads, normals, aperture, boxes))
+            _Waiting(rotation, translation, contacts, pads, normals, aperture, boxes))
         self.count += 1
         if self.count >= FLUSH:
             self.flush()
 
     def flush(self) -> None:
         for mode, items in self.waiting.values():
-            rotations, translations, contacts, pads = (np.array([it[j] for it in items]) for j in range(4))
-            apertures = np.array([it[5] for it in items])
-            boxes = [(name, size, np.array([it[6][b][2] for it in items]), np.array([it[6][b][3] for it in items]))
-                     for b, (name, size, _, _) in enumerate(items[0][6])]
+            rotations, translations, contacts, pads, apertures = (
+                np.array([getattr(it, f) for it in items])
+                for f in ("rotation", "translation", "contacts", "pads", "aperture"))
+            boxes = [(name, size, np.array([it.boxes[b][2] for it in items]),
+                      np.array([it.boxes[b][3] for it in items]))
+                     for b, (name, size, _, _) in enumerate(items[0].boxes)]
             moves = self.motions.check_batch(self.effector, mode, rotations, translations, contacts, pads, apertures,
                                              boxes)
             for it, motion in zip(items, moves, strict=True):
                 if isinstance(motion, MotionFailure):
                     _count_failure(motion, self.checker, self.failures, self.blocked, sample=not self.grasps)
                 else:
-                    self._keep(mode, *it[:6], motion)
+                    self._keep(mode, it.rotation, it.translation, it.contacts, it.pads, it.normals, it.aperture,
+                               motion)
         self.waiting.clear()
         self.count = 0
 
