@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import threading
 from dataclasses import dataclass
-from typing import Iterable, NamedTuple
+from typing import Iterable, NamedTuple, Sequence
 
 import fcl
 import numpy as np
@@ -189,14 +189,48 @@ class SceneCollisionChecker:
         bounds = self.object_bounds[self._ids.index(oid)] + offset
         return Shape(mesh_bvh(self._meshes[oid]), pose.rotation, pose.translation + offset, bounds)
 
-    def placed_collide(self, placed: list[tuple[str, np.ndarray, np.ndarray, np.ndarray]], i: int) -> bool:
-        """Whether hand ``i`` of a ``place_boxes_batch`` result collides with the scene."""
-        sizes = np.array([p[1] for p in placed])
-        rotations = np.array([p[2][i] for p in placed])
-        centres = np.array([p[3][i] for p in placed])
-        bounds = box_bounds(sizes, rotations, centres)
-        return self.shapes_collide(Shape(fcl.Box(*size), r, c, b)
-                                   for size, r, c, b in zip(sizes, rotations, centres, bounds, strict=True))
+    def overlaps(self, placed: list[tuple[str, np.ndarray, np.ndarray, np.ndarray]]) -> np.ndarray:
+        """(R, B, O): whether box b of hand r of a ``place_boxes_batch`` result overlaps object o's bounds."""
+        return self.near(np.stack([box_bounds(size, rotations, centres) for _, size, rotations, centres in placed],
+                                  axis=1))
+
+    def near(self, bounds: np.ndarray) -> np.ndarray:
+        """(..., O): whether bounds (..., 2, 3) overlap each object's bounds."""
+        lows, highs = self.object_bounds[:, 0], self.object_bounds[:, 1]
+        return np.all((lows <= bounds[..., None, 1, :]) & (highs >= bounds[..., None, 0, :]), axis=-1)
+
+    def near_collide(self, shapes: Sequence[Shape], near: np.ndarray, without: str | None = None) -> bool:
+        """``shapes_collide`` for shapes whose ``near`` rows (S, O) say which objects their bounds overlap."""
+        skip = self._ids.index(without) if without in self._meshes else -1
+        with self._lock:
+            for shape, row in zip(shapes, near, strict=True):
+                self.checks += 1
+                candidates = np.flatnonzero(row)
+                if not len(candidates):
+                    continue
+                query = fcl.CollisionObject(shape.geometry, fcl.Transform(shape.rotation, shape.center))
+                for j in candidates:
+                    if j != skip and fcl.collide(query, self._objects[j], REQUEST, fcl.CollisionResult()):
+                        return True
+            return False
+
+    def placed_collide(self, placed: list[tuple[str, np.ndarray, np.ndarray, np.ndarray]], i: int,
+                       near: np.ndarray | None = None) -> bool:
+        """Whether hand ``i`` of a ``place_boxes_batch`` result collides with the scene; ``near``: its
+        ``overlaps`` when the caller has them (one bounds test for a whole batch)."""
+        near = self.overlaps([(name, size, r[i:i + 1], c[i:i + 1]) for name, size, r, c in placed])[0] \
+            if near is None else near[i]
+        with self._lock:
+            for b, (_, size, rotations, centres) in enumerate(placed):
+                self.checks += 1
+                candidates = np.flatnonzero(near[b])
+                if not len(candidates):
+                    continue
+                query = fcl.CollisionObject(fcl.Box(*size), fcl.Transform(rotations[i], centres[i]))
+                for j in candidates:
+                    if fcl.collide(query, self._objects[j], REQUEST, fcl.CollisionResult()):
+                        return True
+            return False
 
     def blockers(self, placed: list[tuple[str, np.ndarray, np.ndarray, np.ndarray]], i: int) -> list[str]:
         """The ids of the objects that hand ``i`` of a ``place_boxes_batch`` result collides with (each object and

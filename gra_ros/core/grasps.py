@@ -329,8 +329,9 @@ def generate_grasps(
             translations = _translations(mode, rots_v, contacts_v, point)
             placed = place_boxes_batch(effector, mode, rots_v, translations, contacts_v, pads_v)
             free = []  # (k, i): collision-free at the grasp
+            near = checker.overlaps(placed)
             for k, i in enumerate(valid):
-                if not checker.placed_collide(placed, k):
+                if not checker.placed_collide(placed, k, near):
                     free.append((k, i))
                 elif examined < BLOCKER_SAMPLE and not pending.grasps and not pending.count:
                     examined += 1

@@ -211,10 +211,11 @@ class MotionChecker:
                                                                            contacts, pads))
         away = Sweeps(sizes, rots, closed_centres, np.broadcast_to(retreat * limits.retreat_distance,
                                                                    closed_centres.shape))
+        away_near = checker.near(away.bounds)  # (B, R, O)
         for i in range(r):
             if outcome[i] is None:
                 shapes = away.shapes(i)
-                if checker.shapes_collide(shapes, without=target.id):
+                if checker.near_collide(shapes, away_near[:, i], without=target.id):
                     outcome[i] = MotionFailure("retreat", tuple(shapes), target.id)
 
         # the approach of the open hand, then its closing: the widest opening that is free
@@ -234,13 +235,14 @@ class MotionChecker:
             sweep = Sweeps(sizes, rots, open_centres,
                            np.broadcast_to(-approach * limits.approach_distance, open_centres.shape))
             closing = Sweeps(sizes, rots, open_centres, closed_centres - open_centres)
+            sweep_near, closing_near = checker.near(sweep.bounds), checker.near(closing.bounds)
             for i in todo:
                 shapes = sweep.shapes(i)
-                if checker.shapes_collide(shapes):
+                if checker.near_collide(shapes, sweep_near[:, i]):
                     outcome[i] = MotionFailure("approach", tuple(shapes), None)
                     continue
                 shapes = closing.shapes(i, fingers)
-                if shapes and checker.shapes_collide(shapes, without=target.id):
+                if shapes and checker.near_collide(shapes, closing_near[fingers, i], without=target.id):
                     outcome[i] = MotionFailure("approach", tuple(shapes), target.id)
                     continue
                 pose = RigidTransform(rotations[i], translations[i])
