@@ -134,14 +134,14 @@ class SceneCollisionChecker:
         self._manager.registerObjects(self._objects)
         self._manager.setup()
         self._without: dict[str, fcl.DynamicAABBTreeCollisionManager] = {}  # every object but one (a target)
-        self._meshes = {oid: o.mesh for oid, o in scene.objects.items()}
-        self._poses = {oid: o.pose for oid, o in scene.objects.items()}
+        self._scene = scene.objects
+        self._index = {oid: j for j, oid in enumerate(self._ids)}
         self._lock = threading.Lock()  # fcl managers are not re-entrant
         self.checks = 0
 
     def _manager_without(self, oid: str | None) -> fcl.DynamicAABBTreeCollisionManager:
         """(lock held) The broad phase of every object, or of every object but ``oid``."""
-        if oid is None or oid not in self._meshes:
+        if oid not in self._index:
             return self._manager
         manager = self._without.get(oid)
         if manager is None:
@@ -155,21 +155,29 @@ class SceneCollisionChecker:
         """Whether any shape collides with the scene (``without``: ignoring that object); stops at the first. A
         shape with bounds is tested against the objects whose bounds overlap them, one fcl call each; others go
         through the broad phase."""
-        lows, highs = self.object_bounds[:, 0], self.object_bounds[:, 1]
+        skip = self._index.get(without, -1)
         with self._lock:
-            for geometry, rotation, center, bounds in shapes:
+            for shape in shapes:
                 self.checks += 1
-                query = fcl.CollisionObject(geometry, fcl.Transform(rotation, center))
-                if bounds is None:
-                    data = fcl.CollisionData(request=fcl.CollisionRequest())
-                    self._manager_without(without).collide(query, data, fcl.defaultCollisionCallback)
-                    if data.result.is_collision:
+                if shape.bounds is not None:
+                    if self._hits_near(shape, self.near(shape.bounds), skip):
                         return True
                     continue
-                for j in np.flatnonzero(np.all((lows <= bounds[1]) & (highs >= bounds[0]), axis=1)):
-                    if self._ids[j] != without and fcl.collide(query, self._objects[j], REQUEST, fcl.CollisionResult()):
-                        return True
+                data = fcl.CollisionData(request=fcl.CollisionRequest())
+                query = fcl.CollisionObject(shape.geometry, fcl.Transform(shape.rotation, shape.center))
+                self._manager_without(without).collide(query, data, fcl.defaultCollisionCallback)
+                if data.result.is_collision:
+                    return True
             return False
+
+    def _hits_near(self, shape: Shape, near: np.ndarray, skip: int) -> bool:
+        """(lock held) Whether ``shape`` collides with one of the objects ``near`` (O,) marks, but object ``skip``."""
+        candidates = np.flatnonzero(near)
+        if not len(candidates):
+            return False
+        query = fcl.CollisionObject(shape.geometry, fcl.Transform(shape.rotation, shape.center))
+        return any(j != skip and fcl.collide(query, self._objects[j], REQUEST, fcl.CollisionResult())
+                   for j in candidates)
 
     def shape_hits(self, shapes: Iterable[Shape], without: str | None = None) -> list[str]:
         """The ids of the objects the shapes collide with (each object on its own: for reports)."""
@@ -185,9 +193,9 @@ class SceneCollisionChecker:
 
     def mesh_shape(self, oid: str, offset: np.ndarray) -> Shape:
         """Object ``oid``'s mesh moved by ``offset`` (scene frame) from its pose."""
-        pose = self._poses[oid]
-        bounds = self.object_bounds[self._ids.index(oid)] + offset
-        return Shape(mesh_bvh(self._meshes[oid]), pose.rotation, pose.translation + offset, bounds)
+        o = self._scene[oid]
+        bounds = self.object_bounds[self._index[oid]] + offset
+        return Shape(mesh_bvh(o.mesh), o.pose.rotation, o.pose.translation + offset, bounds)
 
     def overlaps(self, placed: list[tuple[str, np.ndarray, np.ndarray, np.ndarray]]) -> np.ndarray:
         """(R, B, O): whether box b of hand r of a ``place_boxes_batch`` result overlaps object o's bounds."""
@@ -201,17 +209,12 @@ class SceneCollisionChecker:
 
     def near_collide(self, shapes: Sequence[Shape], near: np.ndarray, without: str | None = None) -> bool:
         """``shapes_collide`` for shapes whose ``near`` rows (S, O) say which objects their bounds overlap."""
-        skip = self._ids.index(without) if without in self._meshes else -1
+        skip = self._index.get(without, -1)
         with self._lock:
             for shape, row in zip(shapes, near, strict=True):
                 self.checks += 1
-                candidates = np.flatnonzero(row)
-                if not len(candidates):
-                    continue
-                query = fcl.CollisionObject(shape.geometry, fcl.Transform(shape.rotation, shape.center))
-                for j in candidates:
-                    if j != skip and fcl.collide(query, self._objects[j], REQUEST, fcl.CollisionResult()):
-                        return True
+                if self._hits_near(shape, row, skip):
+                    return True
             return False
 
     def placed_collide(self, placed: list[tuple[str, np.ndarray, np.ndarray, np.ndarray]], i: int,
@@ -220,17 +223,8 @@ class SceneCollisionChecker:
         ``overlaps`` when the caller has them (one bounds test for a whole batch)."""
         near = self.overlaps([(name, size, r[i:i + 1], c[i:i + 1]) for name, size, r, c in placed])[0] \
             if near is None else near[i]
-        with self._lock:
-            for b, (_, size, rotations, centres) in enumerate(placed):
-                self.checks += 1
-                candidates = np.flatnonzero(near[b])
-                if not len(candidates):
-                    continue
-                query = fcl.CollisionObject(fcl.Box(*size), fcl.Transform(rotations[i], centres[i]))
-                for j in candidates:
-                    if fcl.collide(query, self._objects[j], REQUEST, fcl.CollisionResult()):
-                        return True
-            return False
+        return self.near_collide([Shape(fcl.Box(*size), rotations[i], centres[i])
+                                  for _, size, rotations, centres in placed], near)
 
     def blockers(self, placed: list[tuple[str, np.ndarray, np.ndarray, np.ndarray]], i: int) -> list[str]:
         """The ids of the objects that hand ``i`` of a ``place_boxes_batch`` result collides with (each object and
