@@ -13,7 +13,7 @@ import yaml
 from scenes import box_on_table, scene
 from scipy.spatial import ConvexHull
 from scipy.spatial.transform import Rotation
-from test_core_grasps import clutter, fcl_objects, independent_boxes
+from test_core_grasps import bvh_of, clutter, fcl_objects, independent_boxes
 
 from gra_ros.core.analysis import analyze
 from gra_ros.core.clustering import ClusteringCache
@@ -22,7 +22,7 @@ from gra_ros.core.errors import EndEffectorConfigError
 from gra_ros.core.grasps import Grasp, RejectReason, generate_grasps, prune_database, random_grasps
 from gra_ros.core.mcg import end_effector_from_dict
 from gra_ros.core.mesh import load_mesh
-from gra_ros.core.motions import MotionLimits, convex, swept_boxes
+from gra_ros.core.motions import MotionLimits, Sweeps, convex
 from gra_ros.core.scene import SceneObject, SceneSnapshot
 from gra_ros.core.scene_files import primitive_mesh
 from gra_ros.core.selection import select_end_effector
@@ -92,10 +92,7 @@ def assert_executable(snapshot: SceneSnapshot, effector, grasp: Grasp, target_id
 
     # the retreat, the object held
     target = snapshot.objects[target_id]
-    bvh = fcl.BVHModel()
-    bvh.beginModel(len(target.mesh.vertices), len(target.mesh.faces))
-    bvh.addSubModel(target.mesh.vertices, target.mesh.faces.astype(np.int32))
-    bvh.endModel()
+    bvh = bvh_of(target.mesh)
     d = m.retreat_direction
     for s in np.linspace(0.0, m.retreat_distance, int(np.ceil(m.retreat_distance / step)) + 1):
         for box, r, c in independent_boxes(effector, grasp):
@@ -206,7 +203,7 @@ def test_swept_boxes_contain_every_step_of_their_motion_and_no_more_than_its_hul
     for trial in range(60):
         rotation = Rotation.random(random_state=trial).as_matrix()
         motion = rng.normal(size=3) * 0.05 if trial % 3 else rotation[:, trial % 3 // 1] * 0.08
-        shape = swept_boxes(size, rotation[None], np.zeros((1, 3)), motion[None])[0]
+        shape = Sweeps(size[None], rotation[None, None], np.zeros((1, 1, 3)), motion[None, None]).shape(0, 0)
         corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)]) * size / 2
         points = np.concatenate([corners, corners + rotation.T @ motion]) @ rotation.T
         hull = ConvexHull(points)
@@ -223,7 +220,7 @@ def test_swept_boxes_contain_every_step_of_their_motion_and_no_more_than_its_hul
                           for t in np.linspace(0.0, 1.0, 41))
             assert hit or not stepped
     # and against a mesh (the table's BVH): the same answers with placeholder faces as with the hull's
-    table = fcl.CollisionObject(_box_bvh(0.3), fcl.Transform())
+    table = fcl.CollisionObject(bvh_of(primitive_mesh({"box": [0.6, 0.6, 0.6]})), fcl.Transform())
     for _ in range(200):
         points = rng.normal(size=(16, 3)) * 0.05 + rng.normal(size=3) * 0.2
         hull = ConvexHull(points)
@@ -233,15 +230,6 @@ def test_swept_boxes_contain_every_step_of_their_motion_and_no_more_than_its_hul
         b = fcl.collide(fcl.CollisionObject(fcl.Convex(points, len(hull.simplices), faces), fcl.Transform()), table,
                         fcl.CollisionRequest(), fcl.CollisionResult())
         assert a == b
-
-
-def _box_bvh(half: float) -> fcl.BVHModel:
-    mesh = primitive_mesh({"box": [2 * half, 2 * half, 2 * half]})
-    bvh = fcl.BVHModel()
-    bvh.beginModel(len(mesh.vertices), len(mesh.faces))
-    bvh.addSubModel(mesh.vertices, mesh.faces.astype(np.int32))
-    bvh.endModel()
-    return bvh
 
 
 def _gripper_doc() -> dict:

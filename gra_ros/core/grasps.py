@@ -261,7 +261,7 @@ def generate_grasps(
                                                  s.surface.spread if s.surface is not None else 0.0)]
     if not subs:
         return GraspRun((), 0, time.perf_counter() - t0, None, outside_limit=True)
-    motions = None if limits is None else MotionChecker(checker, target, limits).for_effector(effector)
+    motions = None if limits is None else MotionChecker(checker, target, limits, effector)
     pending = _Executable(effector, motions, checker, t0)
     delta = effector.tolerance(delta)
     by_assignment: dict[tuple[str, int], dict[int, GraspableSubsurface]] = {}
@@ -404,8 +404,7 @@ class _Executable:
             boxes = [(name, size, np.array([it.boxes[b][2] for it in items]),
                       np.array([it.boxes[b][3] for it in items]))
                      for b, (name, size, _, _) in enumerate(items[0].boxes)]
-            moves = self.motions.check_batch(self.effector, mode, rotations, translations, contacts, pads, apertures,
-                                             boxes)
+            moves = self.motions.check_batch(mode, rotations, translations, contacts, pads, apertures, boxes)
             for it, motion in zip(items, moves, strict=True):
                 if isinstance(motion, MotionFailure):
                     _count_failure(motion, self.checker, self.failures, self.blocked, sample=not self.grasps)
@@ -524,14 +523,11 @@ def random_grasps(
     samples = world_samples(target.mesh, target.pose) if any(m.parallel for m in effector.modes) else None
     grasps: list[Grasp] = []
     evaluated = 0
-    motions = None if limits is None else MotionChecker(checker, target, limits).for_effector(effector)
+    motions = None if limits is None else MotionChecker(checker, target, limits, effector)
 
-    def executable(mode: GraspMode, pose: RigidTransform, cp: np.ndarray, pads: np.ndarray,
-                   aperture: float) -> tuple[bool, GraspMotion | None]:
-        if motions is None:
-            return True, None
-        motion = motions.check(effector, mode, pose.rotation, pose.translation, cp, pads, aperture)
-        return not isinstance(motion, MotionFailure), None if isinstance(motion, MotionFailure) else motion
+    def motion_of(mode: GraspMode, pose: RigidTransform, cp: np.ndarray, pads: np.ndarray,
+                  aperture: float) -> GraspMotion | MotionFailure | None:
+        return None if motions is None else motions.check(mode, pose.rotation, pose.translation, cp, pads, aperture)
 
     for _ in range(n_samples):
         if stop_at_first and grasps:
@@ -551,8 +547,8 @@ def random_grasps(
             if checker.boxes_collide(place_boxes(effector, mode, pose, cp, placed.pads)):
                 continue
             aperture = _aperture(mode, rot, cp)
-            ok, motion = executable(mode, pose, cp, placed.pads, aperture)
-            if not ok:
+            motion = motion_of(mode, pose, cp, placed.pads, aperture)
+            if isinstance(motion, MotionFailure):
                 continue
             grasps.append(Grasp(effector.name, mode.name, pose, aperture, cp,
                                 _score(mode, placed.pads, placed.normals, aperture), motion))
@@ -581,8 +577,8 @@ def random_grasps(
         pose = hand_pose(effector, mode, rot, cp)
         if checker.boxes_collide(place_boxes(effector, mode, pose, cp, np.array(pads))):
             continue
-        ok, motion = executable(mode, pose, cp, np.array(pads), aperture)
-        if not ok:
+        motion = motion_of(mode, pose, cp, np.array(pads), aperture)
+        if isinstance(motion, MotionFailure):
             continue
         grasps.append(Grasp(effector.name, mode.name, pose, aperture, cp, _score(mode, np.array(pads),
                                                                                     np.array(surf_n), aperture),
@@ -672,7 +668,7 @@ def _walk(
     kept: list[Grasp] = []
     rejected: list[tuple[int, RejectReason]] = []
     first: float | None = None
-    motions = None if limits is None else MotionChecker(checker, target, limits).for_effector(effector)
+    motions = None if limits is None else MotionChecker(checker, target, limits, effector)
     start, size = 0, 1
     while start < len(candidates) and not (stop_at_first and kept):
         ids = range(start, min(len(candidates), start + size))
@@ -713,7 +709,7 @@ def _walk(
             motion = None
             if motions is not None:
                 mode = effector.mode(g.grasp_mode)
-                motion = motions.check(effector, mode, rotations[k], translations[k], contacts[k],
+                motion = motions.check(mode, rotations[k], translations[k], contacts[k],
                                        _pads(mode, rotations[k][None])[0], g.aperture)
                 if isinstance(motion, MotionFailure):
                     rejected.append((i, RejectReason.APPROACH_BLOCKED if motion.stage == "approach"

@@ -106,17 +106,11 @@ class MotionFailure(NamedTuple):
     without: str | None  # the object that motion may touch (the target), None: none
 
 
-def swept_boxes(size: np.ndarray, rotations: np.ndarray, centres: np.ndarray, motions: np.ndarray) -> list[Shape]:
-    """The volumes R boxes of one ``size`` (full extents; rotations (R, 3, 3), centres (R, 3)) sweep when each is
-    translated by its motion (R, 3): a longer box where the motion runs along one of its axes, else the convex hull
-    of its start and end."""
-    sweeps = Sweeps(np.asarray(size)[None], rotations[None], centres[None], motions[None])
-    return [sweeps.shape(0, i) for i in range(len(rotations))]
-
-
 class Sweeps:
-    """The swept volumes of B boxes of R hands, computed together (the fcl shapes are made one at a time, when a
-    query needs them): sizes (B, 3), rotations (B, R, 3, 3), centres and motions (B, R, 3)."""
+    """The volumes B boxes of R hands sweep when each is translated by its motion, computed together (the fcl
+    shapes are made one at a time, when a query needs them): a longer box where the motion runs along one of the
+    box's axes, else the convex hull of its start and end. Sizes (B, 3), rotations (B, R, 3, 3), centres and motions
+    (B, R, 3)."""
 
     def __init__(self, sizes: np.ndarray, rotations: np.ndarray, centres: np.ndarray, motions: np.ndarray) -> None:
         self.sizes, self.rotations, self.centres, self.motions = sizes, rotations, centres, motions
@@ -172,35 +166,33 @@ PLACEHOLDER_FACE = np.array([3, 0, 1, 2], dtype=np.int64)
 
 
 class MotionChecker:
-    """The motion checks of one request on one target: ``check`` per grasp; the target's own sweep is computed
-    once per retreat direction."""
+    """The motion checks of one request for one end-effector on one target: ``check`` per grasp; the target's own
+    sweep is computed once per retreat direction."""
 
-    def __init__(self, checker: SceneCollisionChecker, target: SceneObject, limits: MotionLimits) -> None:
-        self.checker, self.target, self.limits = checker, target, limits
+    def __init__(self, checker: SceneCollisionChecker, target: SceneObject, limits: MotionLimits,
+                 effector: EndEffector) -> None:
+        self.checker, self.target, self.limits, self.effector = checker, target, limits, effector
         self._lifts: dict[bytes, MotionFailure | None] = {}
-        self.step = 0.005  # m: the target mesh's steps where its hull collides (set per effector: ``for_effector``)
 
-    def for_effector(self, effector: EndEffector) -> MotionChecker:
-        """Steps of at most half the thinnest finger of ``effector`` for the stepped target sweep."""
+        # the stepped target sweep: steps of at most half the thinnest finger (and 5 mm)
         thin = min((float(b.size.min()) for m in effector.modes for b in effector.collision_for(m)
                     if b.attached_to >= 0), default=0.01)
-        self.step = min(self.step, thin / 2)
-        return self
+        self.step = min(0.005, thin / 2)
 
-    def check(self, effector: EndEffector, mode: GraspMode, rotation: np.ndarray, translation: np.ndarray,
-              contacts: np.ndarray, pads: np.ndarray, aperture: float) -> GraspMotion | MotionFailure:
+    def check(self, mode: GraspMode, rotation: np.ndarray, translation: np.ndarray, contacts: np.ndarray,
+              pads: np.ndarray, aperture: float) -> GraspMotion | MotionFailure:
         """The motion of one grasp that is collision-free at its pose (hand ``rotation`` (3, 3), ``translation``
         (3,), ``contacts`` and ``pads`` (k, 3), scene frame), or what stopped it."""
-        return self.check_batch(effector, mode, rotation[None], translation[None], contacts[None], pads[None],
+        return self.check_batch(mode, rotation[None], translation[None], contacts[None], pads[None],
                                 np.array([aperture]))[0]
 
-    def check_batch(self, effector: EndEffector, mode: GraspMode, rotations: np.ndarray, translations: np.ndarray,
-                    contacts: np.ndarray, pads: np.ndarray, apertures: np.ndarray,
+    def check_batch(self, mode: GraspMode, rotations: np.ndarray, translations: np.ndarray, contacts: np.ndarray,
+                    pads: np.ndarray, apertures: np.ndarray,
                     closed: list | None = None) -> list[GraspMotion | MotionFailure]:
         """``check`` for R grasps of one mode at once: rotations (R, 3, 3), translations (R, 3), contacts and pads
         (R, k, 3), apertures (R,); ``closed``: their ``place_boxes_batch`` boxes when the caller has them. The boxes
         and sweeps of all R are computed together; the fcl queries go one grasp at a time."""
-        limits, checker, target = self.limits, self.checker, self.target
+        limits, checker, target, effector = self.limits, self.checker, self.target, self.effector
         r = len(rotations)
         approach = rotations @ effector.approach_axis  # (R, 3)
         retreat = np.tile(UP, (r, 1)) if limits.retreat == "lift" else -approach
