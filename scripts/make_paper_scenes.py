@@ -13,9 +13,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import fcl
 import numpy as np
 import yaml
 
+from gra_ros.core.collision import mesh_bvh
 from gra_ros.core.mesh import load_mesh
 from gra_ros.core.scene_files import load_scene, primitive_mesh
 from gra_ros.core.transforms import rpy_to_matrix
@@ -165,8 +167,6 @@ def slide_to_gap(goal_item: dict, item: dict, axis: int | np.ndarray, gap: float
     """``item`` moved towards the goal (at the origin) along a scene axis (0 = x, 1 = y) or a horizontal
     direction (2,) pointing from the goal to the item, until its mesh distance to the goal is ``gap``
     (bisection on python-fcl distances, 0.1 mm)."""
-    import fcl
-
     start = np.array(item["pose"]["position"], dtype=float)
     if isinstance(axis, int):
         towards = np.zeros(3)
@@ -178,16 +178,14 @@ def slide_to_gap(goal_item: dict, item: dict, axis: int | np.ndarray, gap: float
         position = [round(float(v), 5) for v in start + towards * offset]
         return {**item, "pose": {**item["pose"], "position": position}}
 
+    # both meshes once; the item's pose is all that changes between queries
+    scene = load_scene_from_dicts([goal_item, item])
+    goal, placed = (fcl_object(scene.objects[k]) for k in (goal_item["id"], item["id"]))
+    pose = scene.objects[item["id"]].pose
+
     def distance(offset: float) -> float:
-        scene = load_scene_from_dicts([goal_item, moved(offset)])
-        objs = []
-        for o in (scene.objects[goal_item["id"]], scene.objects[item["id"]]):
-            bvh = fcl.BVHModel()
-            bvh.beginModel(len(o.mesh.vertices), len(o.mesh.faces))
-            bvh.addSubModel(o.mesh.vertices, o.mesh.faces.astype(np.int32))
-            bvh.endModel()
-            objs.append(fcl.CollisionObject(bvh, fcl.Transform(o.pose.rotation, o.pose.translation)))
-        return fcl.distance(*objs, fcl.DistanceRequest(), fcl.DistanceResult())
+        placed.setTransform(fcl.Transform(pose.rotation, np.array(moved(offset)["pose"]["position"], dtype=float)))
+        return fcl.distance(goal, placed, fcl.DistanceRequest(), fcl.DistanceResult())
 
     hi = 0.0
     while distance(hi + 0.005) > gap and hi < 0.3:
@@ -197,6 +195,11 @@ def slide_to_gap(goal_item: dict, item: dict, axis: int | np.ndarray, gap: float
         mid = (lo + hi) / 2
         lo, hi = (mid, hi) if distance(mid) > gap else (lo, mid)
     return moved(lo)
+
+
+def fcl_object(o) -> fcl.CollisionObject:
+    """A scene object as an fcl mesh object at its pose (the package's BVH of its mesh)."""
+    return fcl.CollisionObject(mesh_bvh(o.mesh), fcl.Transform(o.pose.rotation, o.pose.translation))
 
 
 def check_no_interpenetration(objects: list[dict]) -> None:
@@ -209,17 +212,11 @@ def check_no_interpenetration(objects: list[dict]) -> None:
 
 def interpenetrating(objects: list[dict]) -> str:
     """The first problem ``check_no_interpenetration`` would report ("" if none)."""
-    import fcl
-
     scene = load_scene_from_dicts(objects)
     items = [o for o in scene.objects.values() if not o.is_obstacle]
     fcl_objects = []
     for o in items:
-        bvh = fcl.BVHModel()
-        bvh.beginModel(len(o.mesh.vertices), len(o.mesh.faces))
-        bvh.addSubModel(o.mesh.vertices, o.mesh.faces.astype(np.int32))
-        bvh.endModel()
-        fcl_objects.append(fcl.CollisionObject(bvh, fcl.Transform(o.pose.rotation, o.pose.translation)))
+        fcl_objects.append(fcl_object(o))
         if o.pose.apply(o.mesh.vertices)[:, 2].min() < -1e-5:
             return f"{o.id} sinks into the table"
     for i, a in enumerate(items):
@@ -244,9 +241,10 @@ def check_no_overlap(objects: list[dict]) -> None:
 def load_scene_from_dicts(objects: list[dict]):
     import tempfile
 
-    with tempfile.NamedTemporaryFile("w", suffix=".yaml", delete=False) as f:
+    with tempfile.NamedTemporaryFile("w", suffix=".yaml") as f:  # removed once loaded
         yaml.safe_dump({"frame_id": "world", "objects": objects}, f)
-    return load_scene(f.name, [MESHES])
+        f.flush()
+        return load_scene(f.name, [MESHES])
 
 
 YCB_DENSE = ["ycb_002_master_chef_can.obj", "ycb_003_cracker_box.obj", "ycb_004_sugar_box.obj",
