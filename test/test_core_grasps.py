@@ -56,18 +56,19 @@ def independent_boxes(effector, grasp: Grasp, retract: float = 0.0) -> list[tupl
     return out
 
 
+def bvh_of(mesh) -> fcl.BVHModel:
+    """The test's own fcl model of a mesh (not the package's cached one)."""
+    bvh = fcl.BVHModel()
+    bvh.beginModel(len(mesh.vertices), len(mesh.faces))
+    bvh.addSubModel(mesh.vertices, mesh.faces.astype(np.int32))
+    bvh.endModel()
+    return bvh
+
+
 def fcl_objects(snapshot: SceneSnapshot, skip: str | None = None) -> list[tuple[str, fcl.CollisionObject]]:
     """Every object of the scene (but ``skip``) as its own fcl mesh object."""
-    out = []
-    for o in snapshot.objects.values():
-        if o.id == skip:
-            continue
-        bvh = fcl.BVHModel()
-        bvh.beginModel(len(o.mesh.vertices), len(o.mesh.faces))
-        bvh.addSubModel(o.mesh.vertices, o.mesh.faces.astype(np.int32))
-        bvh.endModel()
-        out.append((o.id, fcl.CollisionObject(bvh, fcl.Transform(o.pose.rotation, o.pose.translation))))
-    return out
+    return [(o.id, fcl.CollisionObject(bvh_of(o.mesh), fcl.Transform(o.pose.rotation, o.pose.translation)))
+            for o in snapshot.objects.values() if o.id != skip]
 
 
 def independent_collision(snapshot: SceneSnapshot, effector, grasp: Grasp) -> bool:
