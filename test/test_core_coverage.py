@@ -161,3 +161,78 @@ def test_a_thin_walled_cup_is_pinched_at_its_rim(end_effectors) -> None:
     half_pad = 0.027 / 2
     rim = 0.004 + (0.031 - np.sqrt(0.031**2 - half_pad**2))
     assert min(abs(g.aperture - rim) for g in report.grasps) < 1.5e-3, [g.aperture for g in report.grasps[:5]]
+
+
+def assert_pads_touch_their_contacts(effector, grasps) -> None:
+    """Independent geometry: each contact lies on the inner face of its finger box (re-derived from the YAML),
+    inside that face and ``finger_clearance`` in front of it: the pad really touches where the grasp says."""
+    from test_core_grasps import independent_boxes
+
+    for g in grasps:
+        mode = effector.mode(g.grasp_mode)
+        fingers = [(b, r, c) for b, r, c in independent_boxes(effector, g) if 0 <= b.attached_to < len(mode.contacts)]
+        for box, r, centre in fingers:
+            local = r.T @ (g.contacts[box.attached_to] - centre)  # y: out of the pad's face, towards the object
+            assert abs(local[0]) <= box.size[0] / 2 + 1e-6 and abs(local[2]) <= box.size[2] / 2 + 1e-6, local
+            assert abs(local[1] + box.size[1] / 2 + effector.finger_clearance) < 1e-6, local
+
+
+def test_the_hand_pinches_a_lying_marker_with_its_fingertips_off_the_table(end_effectors) -> None:
+    """The hand's fingers reach 10 mm beyond the line they close along; a 19 mm barrel's widest line is 9.5 mm up,
+    so a pinch closing through it puts the fingertips into the table. The hand backs off along its approach (the
+    pads still touch the barrel, lower on their faces)."""
+    hand = end_effectors[1]
+    target = lying_cylinder(0.0095)
+    snap = scene(target)
+    result = analyze(snap, [hand], targets=["bar"], cache=ClusteringCache())
+    report = select_end_effector(snap, result, "bar", [hand], n_samples=500).reports[0]
+    assert report.feasible, report.reason
+    assert_valid_grasps(snap, target, hand, report.grasps)
+    assert_pads_touch_their_contacts(hand, report.grasps[:20])
+    pinch = hand.mode("pinch")
+    for g in report.grasps[:20]:
+        line = g.pose.apply(pinch.contacts[0].position)  # a point of the closing line
+        approach = g.pose.rotation @ hand.approach_axis
+        assert (g.contacts[0] - line) @ approach > 0.5e-3  # the contacts lie ahead of the line: backed off
+    assert min(abs(g.aperture - 0.019) for g in report.grasps) < 1.5e-3
+
+
+def hemispherical_bowl(radius: float = 0.06, wall: float = 0.003) -> SceneObject:
+    """A hemispherical shell, rim up, its pole on the table (a bowl with a 3 mm wall)."""
+    th = np.linspace(0.0, np.pi / 2, 40)
+    outer = np.c_[radius * np.sin(th), -radius * np.cos(th)]
+    inner = np.c_[(radius - wall) * np.sin(th), -(radius - wall) * np.cos(th)][::-1]
+    profile = np.vstack([[0.0, -radius], outer[1:], inner, [0.0, -(radius - wall)]])
+    m = trimesh.creation.revolve(profile, sections=96)
+    assert m.is_volume
+    return SceneObject("bowl", mesh_from_arrays(m.vertices, m.faces), RigidTransform(np.eye(3), [0.0, 0.0, radius]))
+
+
+def test_a_pinch_on_a_bowl_rim_is_aimed_where_both_pads_oppose_the_wall(end_effectors) -> None:
+    """A flat pad on a curved rim lands where the wall faces it, not where the sampled point's normal points:
+    closing along that normal, the far pad meets the other side of the wall at an angle (2 valid grasps of 500
+    before pinches were re-aimed, 68 after). The outer pads oppose the sphere's normal (computed here) within the
+    gripper's 15 deg."""
+    radius, wall = 0.06, 0.003
+    target = hemispherical_bowl(radius, wall)
+    snap = scene(target)
+    gripper = end_effectors[0]
+    result = analyze(snap, [gripper], targets=["bowl"], cache=ClusteringCache())
+    report = select_end_effector(snap, result, "bowl", [gripper], n_samples=500).reports[0]
+    assert report.feasible, report.reason
+    assert report.valid_grasp_count >= 30, report.valid_grasp_count
+    assert_valid_grasps(snap, target, gripper, report.grasps)
+    assert_pads_touch_their_contacts(gripper, report.grasps[:20])
+    # on the convex outer wall (away from the rim) a flat pad touches where the sphere's normal opposes it
+    centre = target.pose.translation
+    outer = 0
+    for g in report.grasps:
+        for contact, pad in zip(g.contacts, gripper.mode(g.grasp_mode).contacts, strict=True):
+            offset = contact - centre
+            r = np.linalg.norm(offset)
+            if r < radius - wall / 2 or offset[2] > -0.005:
+                continue
+            outer += 1
+            facing = float(offset / r @ -(g.pose.rotation @ pad.normal))
+            assert facing >= np.cos(np.deg2rad(15.0 + 2.0)), (np.rad2deg(np.arccos(facing)), offset)
+    assert outer >= report.valid_grasp_count / 2, outer

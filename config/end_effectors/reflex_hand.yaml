@@ -4,7 +4,7 @@
 name: reflex_hand
 description: Three-finger ReFlex-like hand; fingers 1 and 2 swivel +-30 deg, 10-130 mm between thumb and fingers.
 contact_radius: 0.01
-line_contact_radius: 0.004 # a finger on a handle or a thin side touches a strip: a disk of this radius must fit
+line_contact_radius: 0.002 # a finger on a handle or a thin side touches a strip (4 mm: a spoon handle, a marker)
 contact_width: 0.02
 normal_tolerance_deg: 20
 finger_clearance: 0.002

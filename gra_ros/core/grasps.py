@@ -40,8 +40,15 @@ from .planar import PlaneFrame, triangle_areas
 from .proximity import RayTargets, TriangleSet, first_hits
 from .scene import SceneObject
 from .surfaces import GraspableSubsurface
-from .touch import close_parallel, line_translations, openings, world_samples
-from .transforms import RigidTransform, cross3, rotation_about_axis, rotation_between, rotations_about_axis
+from .touch import Touches, close_parallel, line_translations, openings, pad_reach, world_samples
+from .transforms import (
+    RigidTransform,
+    cross3,
+    rotation_about_axis,
+    rotation_between,
+    rotations_about_axis,
+    rotations_between,
+)
 
 
 @dataclass(frozen=True, eq=False)
@@ -196,20 +203,72 @@ def _close_fingers(
     return [FingerPlacement(contacts[i], pads[i], normals[i]) if ok[i] else None for i in range(r)]
 
 
+def _standoffs(effector: EndEffector, mode: GraspMode) -> tuple[float, ...]:
+    """How far back along its approach a parallel hand that collides at a pinch is tried again (m): a third and
+    two thirds of its pads' reach beyond the closing line, so they still touch where the line met the surface (a
+    lying handle: the fingertips off the table). None for other modes: their contacts fix the hand."""
+    if not mode.parallel:
+        return ()
+    reach = pad_reach(effector, mode)
+    return (reach / 3, 2 * reach / 3) if reach > 0 else ()
+
+
+REAIM_STEPS = 2  # times a pinch whose pads land on surfaces that do not oppose them is re-aimed
+
+
 def _close_parallel(
     effector: EndEffector, mode: GraspMode, rots: np.ndarray, anchor_index: int | None, origin: np.ndarray,
     delta: float, samples: tuple[np.ndarray, np.ndarray], start: tuple[np.ndarray, np.ndarray] | None = None,
-) -> list[FingerPlacement | None]:
+    standoff: float = 0.0,
+) -> tuple[list[FingerPlacement | None], np.ndarray]:
     """``_close_fingers`` for a parallel mode: both pads close along the line through ``origin`` until they touch
-    the target (``touch.close_parallel``); valid where both touch an opposing surface and every edge holds."""
-    touched = close_parallel(effector, mode, rots, origin, *samples, start=start, anchor=anchor_index)
-    pads = _pads(mode, rots)
-    opposing = -np.einsum("rki,rki->rk", pads, touched.normals)
+    the target (``touch.close_parallel``); valid where both touch an opposing surface and every edge holds.
+
+    A pinch anchored at a sampled point whose pads touch surfaces that do not oppose them (a rounded handle, a
+    rim: the sampled normal is not the normal where a flat pad lands) is re-aimed up to ``REAIM_STEPS`` times:
+    the closing axis turns onto the bisector of the two touched normals (the direction both would oppose) and the
+    pads close again through the same point. Returns the placements and the rotations (R, 3, 3) they belong to
+    (re-aimed ones changed). ``standoff``: the hands sit this far back along their approach (``close_parallel``)."""
+    rots = np.array(rots, dtype=np.float64)
     lo, hi = mode.aperture_range
-    width = openings(mode, rots, touched.contacts)
-    ok = touched.ok & np.all(opposing >= np.cos(delta), axis=1) & (width >= lo - 1e-9) & (width <= hi + 1e-9)
-    return [FingerPlacement(touched.contacts[i], pads[i], touched.normals[i]) if ok[i] else None
-            for i in range(len(rots))]
+    pad0 = np.array(mode.contacts[0].normal, dtype=np.float64)
+
+    def close(r: np.ndarray) -> tuple[Touches, np.ndarray, np.ndarray]:
+        """Touches of hands ``r``, whether each is valid and whether its normals are what failed."""
+        touched = close_parallel(effector, mode, r, origin, *samples, start=start, anchor=anchor_index,
+                                 standoff=standoff)
+        opposing = -np.einsum("rki,rki->rk", _pads(mode, r), touched.normals)
+        width = openings(mode, r, touched.contacts)
+        in_range = (width >= lo - 1e-9) & (width <= hi + 1e-9)
+        facing = np.all(opposing >= np.cos(delta), axis=1)
+        return touched, touched.ok & facing & in_range, touched.ok & in_range & ~facing
+
+    touched, ok, turnable = close(rots)
+    for _ in range(REAIM_STEPS if anchor_index is not None else 0):
+        redo = np.flatnonzero(turnable)
+        if not len(redo):
+            break
+
+        # the axis both touched normals oppose best: pad 0 closes along +axis onto a normal near -axis
+        axis = rots[redo] @ pad0
+        wanted = touched.normals[redo, 1] - touched.normals[redo, 0]
+        length = np.linalg.norm(wanted, axis=1)
+        keep = length > 1e-9
+        redo, axis, wanted = redo[keep], axis[keep], wanted[keep] / length[keep, None]
+        aimed = rotations_between(axis, wanted) @ rots[redo]
+
+        # close the re-aimed hands; those now valid replace their first try
+        again, good, still = close(aimed)
+        better = good | still
+        rots[redo[better]] = aimed[better]
+        for field, new in zip(touched, again, strict=True):
+            field[redo[better]] = new[better]
+        ok[redo[better]] = good[better]
+        turnable[:] = False
+        turnable[redo[better]] = still[better]
+    placements = [FingerPlacement(touched.contacts[i], _pads(mode, rots[i:i + 1])[0], touched.normals[i])
+                  if ok[i] else None for i in range(len(rots))]
+    return placements, rots
 
 
 def _translations(mode: GraspMode, rots: np.ndarray, contacts: np.ndarray, origin: np.ndarray) -> np.ndarray:
@@ -315,37 +374,47 @@ def generate_grasps(
             if evaluated >= n_samples or (stage > 0 and not found):
                 break  # the other rotations of a point are tried only where the clearest gave a grasp
             rots = turns[batch[: n_samples - evaluated]]
-            count = len(rots)
-            closed = (_close_parallel(effector, mode, rots, sub.contact_index, point, delta, samples)
-                      if mode.parallel else _close_fingers(mode, rots, sub.contact_index, point, delta, targets))
-            evaluated += count
-            valid = [i for i, c in enumerate(closed) if c is not None]
-            unclosed += count - len(valid)
-            if not valid:
-                continue
-            contacts_v = np.array([closed[i].contacts for i in valid])
-            pads_v = np.array([closed[i].pads for i in valid])
-            rots_v = rots[valid]
-            translations = _translations(mode, rots_v, contacts_v, point)
-            placed = place_boxes_batch(effector, mode, rots_v, translations, contacts_v, pads_v)
-            free = []  # (k, i): collision-free at the grasp
-            near = checker.overlaps(placed)
-            for k, i in enumerate(valid):
-                if not checker.placed_collide(placed, k, near):
-                    free.append((k, i))
-                elif examined < BLOCKER_SAMPLE and not pending.grasps and not pending.count:
-                    examined += 1
-                    for oid in checker.blockers(placed, k):
-                        blocked[oid] = blocked.get(oid, 0) + 1
-            if not free:
-                continue
-            for k, i in free:
-                contacts, pads, normals = closed[i]
-                if not mode.parallel:
-                    normals[sub.contact_index] = normal
-                pending.add(mode, rots_v[k], translations[k], contacts, pads, normals,
-                            [(name, size, r[k], c[k]) for name, size, r, c in placed])
-                found += 1
+            evaluated += len(rots)
+            for standoff in (0.0, *_standoffs(effector, mode)):
+                if mode.parallel:  # re-aimed pinches may have turned: they keep to the approach cone too
+                    closed, rots = _close_parallel(effector, mode, rots, sub.contact_index, point, delta, samples,
+                                                   standoff=standoff)
+                    inside = cone.allows(rots @ effector.approach_axis)
+                    closed = [c if inside[i] else None for i, c in enumerate(closed)]
+                else:
+                    closed = _close_fingers(mode, rots, sub.contact_index, point, delta, targets)
+                valid = [i for i, c in enumerate(closed) if c is not None]
+                if not standoff:
+                    unclosed += len(rots) - len(valid)
+                if not valid:
+                    break
+                contacts_v = np.array([closed[i].contacts for i in valid])
+                pads_v = np.array([closed[i].pads for i in valid])
+                rots_v = rots[valid]
+                translations = _translations(mode, rots_v, contacts_v, point)
+                translations -= standoff * (rots_v @ effector.approach_axis)
+                placed = place_boxes_batch(effector, mode, rots_v, translations, contacts_v, pads_v)
+                near = checker.overlaps(placed)
+                free, hit = [], []  # (k, i) collision-free at the grasp; k of those tried again farther back
+                for k, i in enumerate(valid):
+                    if not checker.placed_collide(placed, k, near):
+                        free.append((k, i))
+                        continue
+                    hit.append(k)
+                    if not standoff and examined < BLOCKER_SAMPLE and not pending.grasps and not pending.count:
+                        examined += 1
+                        for oid in checker.blockers(placed, k):
+                            blocked[oid] = blocked.get(oid, 0) + 1
+                for k, i in free:
+                    contacts, pads, normals = closed[i]
+                    if not mode.parallel:
+                        normals[sub.contact_index] = normal
+                    pending.add(mode, rots_v[k], translations[k], contacts, pads, normals,
+                                [(name, size, r[k], c[k]) for name, size, r, c in placed])
+                    found += 1
+                if not hit:
+                    break
+                rots = rots_v[hit]
         tried[pick] += 1
         good[pick] += found > 0
     pending.flush()
@@ -539,7 +608,7 @@ def random_grasps(
         open_width = mode.aperture_range[1]
         if mode.parallel:  # the open pads close from both sides of the centre until they touch
             half = np.full(1, open_width / 2)
-            placed = _close_parallel(effector, mode, rot[None], None, centre, delta, samples, (-half, half))[0]
+            placed = _close_parallel(effector, mode, rot[None], None, centre, delta, samples, (-half, half))[0][0]
             if placed is None:
                 continue
             cp = placed.contacts

@@ -234,6 +234,11 @@ def pad_rects(effector: EndEffector, mode: GraspMode) -> tuple[PadRect, PadRect]
     return rects[0], rects[1]
 
 
+def pad_reach(effector: EndEffector, mode: GraspMode) -> float:
+    """How far the pads' faces reach beyond the closing line along the approach (the shorter of the two)."""
+    return min(rect.z[1] for rect in pad_rects(effector, mode))
+
+
 def finger_gap(effector: EndEffector, mode: GraspMode) -> float:
     """The free space a finger needs along the closing line to go in: its thickness and a clearance each side."""
     thick = max((b.size[1] for b in effector.collision_for(mode) if 0 <= b.attached_to < 2), default=0.0)
@@ -261,6 +266,7 @@ def _pads_of(effector: EndEffector, mode: GraspMode) -> tuple[np.ndarray, np.nda
 def close_parallel(
     effector: EndEffector, mode: GraspMode, rotations: np.ndarray, origin: np.ndarray, points: np.ndarray,
     normals: np.ndarray, start: tuple[np.ndarray, np.ndarray] | None = None, anchor: int | None = None,
+    standoff: float = 0.0,
 ) -> Touches:
     """Close both pads of R hands (rotations (R, 3, 3)) whose closing line runs through ``origin`` (3,) along
     pad 0's normal; depths are measured along it from ``origin``. Each pad moves towards the other and stops at the
@@ -270,9 +276,12 @@ def close_parallel(
     ``anchor`` k (a tight pinch at a point sampled on a surface, ``origin``): the other pad starts in the first
     free space behind the object with room for a finger (``_exit_depths``) and closes first; then pad k closes from
     just outside ``origin`` (which itself competes as a touch). ``anchor`` None: the pads start at the depths
-    ``start`` (R,) each (an open hand around a centre, as RAND places it)."""
+    ``start`` (R,) each (an open hand around a centre, as RAND places it). ``standoff``: the hands sit this far
+    back along their approach from that line (their pads' faces shifted with them), below ``pad_reach``."""
     r = len(rotations)
     pad_normals, rects, gap, travel = _pads_of(effector, mode)
+    if standoff:
+        rects = rects - np.array([0.0, 0.0, standoff, standoff])
     axis = rotations @ pad_normals[0]  # pad 0 closes along +axis, pad 1 along -axis
     frame = finger_frames(axis, rotations @ effector.approach_axis, rotations)
     x0, z = np.ascontiguousarray(frame[:, :, 0]), np.ascontiguousarray(frame[:, :, 2])

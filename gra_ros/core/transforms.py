@@ -82,6 +82,12 @@ def rotations_about_axis(axis: Sequence[float], angles: np.ndarray) -> np.ndarra
     return np.eye(3) + np.sin(angles)[:, None, None] * k + (1 - np.cos(angles))[:, None, None] * (k @ k)
 
 
+def rotations_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The smallest rotations (R, 3, 3) taking each unit vector of ``a`` (R, 3) onto the same row of ``b``;
+    ``rotation_between`` for many pairs at once (an antiparallel pair: a half turn as there)."""
+    return np.array([rotation_between(u, v) for u, v in zip(a, b, strict=True)]).reshape(-1, 3, 3)
+
+
 def rotation_between(a: Sequence[float], b: Sequence[float]) -> np.ndarray:
     """The smallest rotation taking unit vector ``a`` onto unit vector ``b`` (antiparallel: a half turn)."""
     av = np.asarray(a, dtype=np.float64) / np.linalg.norm(a)
