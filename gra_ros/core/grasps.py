@@ -204,9 +204,9 @@ def _close_fingers(
 
 
 def _standoffs(effector: EndEffector, mode: GraspMode) -> tuple[float, ...]:
-    """How far back along its approach a parallel hand that collides at a pinch is tried again (m): a third and
-    two thirds of its pads' reach beyond the closing line, so they still touch where the line met the surface (a
-    lying handle: the fingertips off the table). None for other modes: their contacts fix the hand."""
+    """How far back along its approach a parallel hand that collides pinching a line contact is tried again (m): a
+    third and two thirds of its pads' reach beyond the closing line, so they still touch where the line met the
+    surface (a lying handle: the fingertips off the table). None for other modes: their contacts fix the hand."""
     if not mode.parallel:
         return ()
     reach = pad_reach(effector, mode)
@@ -224,8 +224,9 @@ def _close_parallel(
     """``_close_fingers`` for a parallel mode: both pads close along the line through ``origin`` until they touch
     the target (``touch.close_parallel``); valid where both touch an opposing surface and every edge holds.
 
-    A pinch anchored at a sampled point whose pads touch surfaces that do not oppose them (a rounded handle, a
-    rim: the sampled normal is not the normal where a flat pad lands) is re-aimed up to ``REAIM_STEPS`` times:
+    A pinch anchored at a sampled point whose pads touch surfaces that do not oppose them by up to 3 delta (a
+    rounded handle, a rim: the sampled normal is not the normal where a flat pad lands) is re-aimed up to
+    ``REAIM_STEPS`` times:
     the closing axis turns onto the bisector of the two touched normals (the direction both would oppose) and the
     pads close again through the same point. Returns the placements and the rotations (R, 3, 3) they belong to
     (re-aimed ones changed). ``standoff``: the hands sit this far back along their approach (``close_parallel``)."""
@@ -241,7 +242,8 @@ def _close_parallel(
         width = openings(mode, r, touched.contacts)
         in_range = (width >= lo - 1e-9) & (width <= hi + 1e-9)
         facing = np.all(opposing >= np.cos(delta), axis=1)
-        return touched, touched.ok & facing & in_range, touched.ok & in_range & ~facing
+        near = np.all(opposing >= np.cos(2 * delta), axis=1)  # turning onto the bisector can bring both within
+        return touched, touched.ok & facing & in_range, touched.ok & in_range & near & ~facing
 
     touched, ok, turnable = close(rots)
     for _ in range(REAIM_STEPS if anchor_index is not None else 0):
@@ -375,7 +377,8 @@ def generate_grasps(
                 break  # the other rotations of a point are tried only where the clearest gave a grasp
             rots = turns[batch[: n_samples - evaluated]]
             evaluated += len(rots)
-            for standoff in (0.0, *_standoffs(effector, mode)):
+            backs = _standoffs(effector, mode) if _is_line(sub, effector) else ()  # handles, rims, thin sides
+            for standoff in (0.0, *backs):
                 if mode.parallel:  # re-aimed pinches may have turned: they keep to the approach cone too
                     closed, rots = _close_parallel(effector, mode, rots, sub.contact_index, point, delta, samples,
                                                    standoff=standoff)

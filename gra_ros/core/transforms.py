@@ -83,9 +83,28 @@ def rotations_about_axis(axis: Sequence[float], angles: np.ndarray) -> np.ndarra
 
 
 def rotations_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """The smallest rotations (R, 3, 3) taking each unit vector of ``a`` (R, 3) onto the same row of ``b``;
-    ``rotation_between`` for many pairs at once (an antiparallel pair: a half turn as there)."""
-    return np.array([rotation_between(u, v) for u, v in zip(a, b, strict=True)]).reshape(-1, 3, 3)
+    """The smallest rotations (R, 3, 3) taking each unit vector of ``a`` (R, 3) onto the same row of ``b``:
+    ``rotation_between`` for many pairs at once (an antiparallel pair: a half turn, as there)."""
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    a = a / np.linalg.norm(a, axis=1, keepdims=True)
+    b = b / np.linalg.norm(b, axis=1, keepdims=True)
+
+    # the axis (a x b) and angle of each turn; a (near) antiparallel pair turns about any axis normal to a
+    axis = cross3(a, b)
+    s = np.linalg.norm(axis, axis=1)
+    c = np.einsum("ri,ri->r", a, b)
+    flat = s < 1e-12
+    helper = np.where((np.abs(a[:, 0]) < 0.9)[:, None], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
+    axis = np.where(flat[:, None], cross3(a, helper), axis)
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    angle = np.where(flat, np.where(c > 0, 0.0, np.pi), np.arctan2(s, c))
+
+    # Rodrigues: I + sin(t) K + (1 - cos(t)) K^2
+    k = np.zeros((len(a), 3, 3))
+    k[:, 0, 1], k[:, 0, 2], k[:, 1, 2] = -axis[:, 2], axis[:, 1], -axis[:, 0]
+    k[:, 1, 0], k[:, 2, 0], k[:, 2, 1] = axis[:, 2], -axis[:, 1], axis[:, 0]
+    return np.eye(3) + np.sin(angle)[:, None, None] * k + (1 - np.cos(angle))[:, None, None] * (k @ k)
 
 
 def rotation_between(a: Sequence[float], b: Sequence[float]) -> np.ndarray:
