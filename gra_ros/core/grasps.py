@@ -224,12 +224,12 @@ def _close_parallel(
     """``_close_fingers`` for a parallel mode: both pads close along the line through ``origin`` until they touch
     the target (``touch.close_parallel``); valid where both touch an opposing surface and every edge holds.
 
-    A pinch anchored at a sampled point whose pads touch surfaces that do not oppose them by up to 3 delta (a
+    A pinch anchored at a sampled point whose pads touch surfaces that miss opposing them by at most 2 delta (a
     rounded handle, a rim: the sampled normal is not the normal where a flat pad lands) is re-aimed up to
-    ``REAIM_STEPS`` times:
-    the closing axis turns onto the bisector of the two touched normals (the direction both would oppose) and the
-    pads close again through the same point. Returns the placements and the rotations (R, 3, 3) they belong to
-    (re-aimed ones changed). ``standoff``: the hands sit this far back along their approach (``close_parallel``)."""
+    ``REAIM_STEPS`` times: the closing axis turns onto the bisector of the two touched normals (the direction both
+    would oppose) and the pads close again through the same point. Returns the placements and the rotations
+    (R, 3, 3) they belong to (re-aimed ones changed). ``standoff``: the hands sit this far back along their
+    approach (``close_parallel``)."""
     rots = np.array(rots, dtype=np.float64)
     lo, hi = mode.aperture_range
     pad0 = np.array(mode.contacts[0].normal, dtype=np.float64)
