@@ -10,7 +10,9 @@ pose and end-effector: graspable subsurfaces, feasible (some collision-free gras
 what ``select_end_effector`` does), the valid grasps found, the time (GRA of the object cold + generation), and a
 reference where MCG finds nothing: RAND with 60x the budget (30 000 configurations, stopped at its first valid
 grasp) -- where RAND finds one and MCG none, MCG is incomplete there (``rand60_feasible`` is null where MCG is
-feasible: it cannot be incomplete there).
+feasible: it cannot be incomplete there). ``narrowest_width_m`` (the object's narrowest width across the table,
+its hull's smallest caliper) against ``opening_m`` (the end-effector's widest MCG edge) says where a grasp is
+expected: the summary lists the end-effectors that open wider than the object and still find nothing.
 """
 
 from __future__ import annotations
@@ -90,10 +92,32 @@ def clutter(meshes: dict[str, TriangleMesh], poses: dict[str, RigidTransform]) -
     return SceneSnapshot.of(objects)
 
 
+def narrowest_width(obj: SceneObject) -> float:
+    """The object's narrowest width across the table (m): the smallest caliper width of its convex hull seen from
+    above. No horizontal pinch can be narrower, so a hand opening wider than this may find one (a bound, not a
+    promise: a mug's rim is narrower than its hull)."""
+    import shapely
+
+    xy = obj.mesh.transformed(obj.pose).vertices[:, :2]
+    ring = np.asarray(shapely.MultiPoint(xy).convex_hull.exterior.coords)[:-1]
+
+    # for each hull edge, how far the hull reaches from its line; the smallest is the caliper width
+    edges = np.roll(ring, -1, axis=0) - ring
+    normals = np.stack([-edges[:, 1], edges[:, 0]], axis=1) / np.linalg.norm(edges, axis=1, keepdims=True)
+    reach = np.abs((ring[None, :, :] - ring[:, None, :]) @ normals[..., None])[..., 0]
+    return float(reach.max(axis=1).min())
+
+
+def widest_opening(effector: EndEffector) -> float:
+    """The widest any two contacts of the end-effector get apart (m): its MCG's largest distance edge."""
+    return max(e.max_distance for m in effector.modes for e in m.edges)
+
+
 def evaluate(scene: SceneSnapshot, target: str, effectors: tuple[EndEffector, ...], rand: bool,
              pose_label: str) -> list[dict]:
     """One row per end-effector for ``target`` in ``scene``: GRA cold, selection with N grasps, RAND x60."""
     checker = SceneCollisionChecker(scene)
+    width = narrowest_width(scene.objects[target])
     rows = []
     for effector in effectors:
         t0 = time.perf_counter()
@@ -110,7 +134,7 @@ def evaluate(scene: SceneSnapshot, target: str, effectors: tuple[EndEffector, ..
             "object": target, "pose": pose_label, "end_effector": effector.name,
             "subsurfaces": report.surface_count, "feasible": report.feasible,
             "valid_grasps": report.valid_grasp_count, "time_s": round(elapsed, 3), "rand60_feasible": rand60,
-            "reason": report.reason,
+            "reason": report.reason, "narrowest_width_m": round(width, 4), "opening_m": widest_opening(effector),
         })
     return rows
 
@@ -128,8 +152,15 @@ def summary(rows: list[dict]) -> dict:
                  for ee in sorted({r["end_effector"] for r in mine})}
         incomplete = [f"{r['object']}/{r['pose']}/{r['end_effector']}" for r in mine
                       if r["rand60_feasible"] and not r["feasible"]]
+        # the end-effector opens wider than the object's narrowest width, and still finds nothing
+        fits = [f"{r['object']}/{r['pose']}/{r['end_effector']}" for r in mine
+                if r["narrowest_width_m"] <= r["opening_m"] and not r["feasible"]]
+        fitting = {(r["object"], r["pose"]) for r in mine if r["narrowest_width_m"] <= r["opening_m"]}
         out[series] = {"object_poses": len(poses), "some_end_effector_feasible": len(feasible),
+                       "object_poses_fitting_some_opening": len(fitting),
+                       "some_end_effector_feasible_where_it_fits": len(fitting & feasible),
                        "feasible_by_end_effector": by_ee, "mcg_infeasible_where_rand60_feasible": incomplete,
+                       "infeasible_where_the_object_fits_the_opening": fits,
                        "time_s_total": round(sum(r["time_s"] for r in mine), 2)}
     return out
 
