@@ -36,7 +36,7 @@ from .collision import (
 from .constraints import align_contact
 from .mcg import EndEffector, GraspMode
 from .motions import GraspMotion, MotionChecker, MotionFailure, MotionLimits
-from .planar import PlaneFrame, triangle_areas
+from .planar import PlaneFrame
 from .proximity import RayTargets, TriangleSet, first_hits
 from .scene import SceneObject
 from .surfaces import GraspableSubsurface
@@ -120,12 +120,10 @@ def _aperture(mode: GraspMode, rotation: np.ndarray, contacts: np.ndarray) -> fl
     return float(d.max())
 
 
-def _sample_on(sub: GraspableSubsurface, rng: np.random.Generator, tries: int = 8,
-               areas: np.ndarray | None = None) -> np.ndarray | None:
+def _sample_on(sub: GraspableSubsurface, rng: np.random.Generator, tries: int = 8) -> np.ndarray | None:
     """A point on the subsurface where the whole contact disk fits (uniform by area, rejection on the eroded
-    region). ``areas``: its triangles' areas, when the caller keeps them."""
-    if areas is None:
-        areas = triangle_areas(sub.triangles)
+    region)."""
+    areas = sub.face_areas
     if sub.contact_region.is_empty or areas.sum() <= 0:
         return None
     for _ in range(tries):
@@ -342,7 +340,6 @@ def generate_grasps(
     weights = np.array([s.area * (LINE_WEIGHT if _is_line(s, effector) else 1.0) for s in subs])
     tried = np.zeros(len(subs))
     good = np.zeros(len(subs))
-    triangle_weights = [triangle_areas(s.triangles) for s in subs]
     steps = max(1, round(2 * np.pi / theta))
     probe = max(1, steps // 4)  # rotations tried first at a new point: the clearest approaches
     misses = unclosed = 0
@@ -354,7 +351,7 @@ def generate_grasps(
         pick = rng.choice(len(subs), p=w / w.sum())
         sub = subs[pick]
         mode = effector.mode(sub.grasp_mode)
-        point = _sample_on(sub, rng, areas=triangle_weights[pick])
+        point = _sample_on(sub, rng)
         if point is None:
             misses += 1
             continue

@@ -9,7 +9,7 @@ from functools import cached_property
 import numpy as np
 from shapely.geometry.base import BaseGeometry
 
-from .planar import PlaneFrame
+from .planar import PlaneFrame, triangle_areas
 from .transforms import RigidTransform
 
 
@@ -97,6 +97,11 @@ class GraspableSubsurface:
     contact_region: BaseGeometry  # 2-D: where the contact centre may go (region eroded by the contact radius)
     surface: Surface | None = None  # the parent surface (object frame)
     frame_triangles: np.ndarray | None = None  # the parent surface's triangles in the scene frame
+
+    @cached_property
+    def face_areas(self) -> np.ndarray:
+        """(K,) m^2 of each of ``triangles``, once per subsurface (grasp sampling draws points by it)."""
+        return read_only(triangle_areas(self.triangles))
 
     def moved(self, motion: RigidTransform, cache: dict[int, np.ndarray] | None = None) -> GraspableSubsurface:
         """The same subsurface after its object moved rigidly by ``motion`` (scene frame): 2-D regions are in the
