@@ -109,8 +109,8 @@ def narrowest_width(obj: SceneObject) -> float:
 
 
 def widest_opening(effector: EndEffector) -> float:
-    """The widest any two contacts of the end-effector get apart (m): its MCG's largest distance edge."""
-    return max(e.max_distance for m in effector.modes for e in m.edges)
+    """The widest any two contacts of the end-effector get apart (m): its modes' largest distance edge."""
+    return max(m.aperture_range[1] for m in effector.modes)
 
 
 def evaluate(scene: SceneSnapshot, target: str, effectors: tuple[EndEffector, ...], rand: bool,

@@ -7,7 +7,7 @@ import shapely
 import trimesh
 import trimesh.creation as tc
 from scenes import box_on_table, scene
-from test_core_grasps import assert_edges_hold, independent_collision, on_mesh_distance
+from test_core_grasps import assert_edges_hold, independent_boxes, independent_collision, on_mesh_distance
 
 from gra_ros.core.analysis import analyze
 from gra_ros.core.clustering import ClusteringCache
@@ -166,8 +166,6 @@ def test_a_thin_walled_cup_is_pinched_at_its_rim(end_effectors) -> None:
 def assert_pads_touch_their_contacts(effector, grasps) -> None:
     """Independent geometry: each contact lies on the inner face of its finger box (re-derived from the YAML),
     inside that face and ``finger_clearance`` in front of it: the pad really touches where the grasp says."""
-    from test_core_grasps import independent_boxes
-
     for g in grasps:
         mode = effector.mode(g.grasp_mode)
         fingers = [(b, r, c) for b, r, c in independent_boxes(effector, g) if 0 <= b.attached_to < len(mode.contacts)]

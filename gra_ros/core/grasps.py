@@ -266,8 +266,9 @@ def _close_parallel(
         ok[redo[better]] = good[better]
         turnable[:] = False
         turnable[redo[better]] = still[better]
-    placements = [FingerPlacement(touched.contacts[i], _pads(mode, rots[i:i + 1])[0], touched.normals[i])
-                  if ok[i] else None for i in range(len(rots))]
+    pads = _pads(mode, rots)
+    placements = [FingerPlacement(touched.contacts[i], pads[i], touched.normals[i]) if ok[i] else None
+                  for i in range(len(rots))]
     return placements, rots
 
 
@@ -342,6 +343,7 @@ def generate_grasps(
     good = np.zeros(len(subs))
     steps = max(1, round(2 * np.pi / theta))
     probe = max(1, steps // 4)  # rotations tried first at a new point: the clearest approaches
+    backs = {m.name: _standoffs(effector, m) for m in effector.modes}  # where a colliding pinch is tried again
     misses = unclosed = 0
     blocked: dict[str, int] = {}
     examined = 0  # colliding configurations whose blockers were looked up (a sample, for the report)
@@ -374,8 +376,7 @@ def generate_grasps(
                 break  # the other rotations of a point are tried only where the clearest gave a grasp
             rots = turns[batch[: n_samples - evaluated]]
             evaluated += len(rots)
-            backs = _standoffs(effector, mode) if _is_line(sub, effector) else ()  # handles, rims, thin sides
-            for standoff in (0.0, *backs):
+            for standoff in (0.0, *(backs[mode.name] if _is_line(sub, effector) else ())):  # handles, rims
                 if mode.parallel:  # re-aimed pinches may have turned: they keep to the approach cone too
                     closed, rots = _close_parallel(effector, mode, rots, sub.contact_index, point, delta, samples,
                                                    standoff=standoff)

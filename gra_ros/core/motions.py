@@ -256,7 +256,8 @@ class MotionChecker:
         target, checker, distance = self.target, self.checker, self.limits.retreat_distance
         start = direction * LIFT_START
         travel = max(0.0, distance - LIFT_START)
-        points = np.concatenate([target_hull(target) + start, target_hull(target) + start + direction * travel])
+        hull = target_hull(target)
+        points = np.concatenate([hull + start, hull + start + direction * travel])
         shape = Shape(convex(points), np.eye(3), np.zeros(3), np.stack([points.min(axis=0), points.max(axis=0)]))
         failure = None
         if checker.shapes_collide([shape], without=target.id):  # the hull is not free: step the mesh itself
