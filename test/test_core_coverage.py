@@ -2,16 +2,20 @@
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
+import fcl
 import numpy as np
 import shapely
 import trimesh
 import trimesh.creation as tc
 from scenes import box_on_table, scene
-from test_core_grasps import assert_edges_hold, independent_boxes, independent_collision, on_mesh_distance
+from test_core_grasps import assert_edges_hold, fcl_objects, independent_boxes, independent_collision, on_mesh_distance
 
 from gra_ros.core.analysis import analyze
 from gra_ros.core.clustering import ClusteringCache
-from gra_ros.core.grasps import diverse_order
+from gra_ros.core.collision import SceneCollisionChecker
+from gra_ros.core.grasps import anchor_in_solids, diverse_order
 from gra_ros.core.mesh import mesh_from_arrays
 from gra_ros.core.planar import difference, intersection, union
 from gra_ros.core.scene import SceneObject
@@ -253,3 +257,56 @@ def test_rotations_between_turn_each_vector_onto_its_pair() -> None:
     # the smallest turn: its angle is the angle between the vectors
     angles = np.arccos(np.clip((np.trace(rots, axis1=1, axis2=2) - 1) / 2, -1, 1))
     assert np.allclose(angles, np.arccos(np.clip(np.einsum("ri,ri->r", unit_a, unit_b), -1, 1)), atol=1e-6)
+
+
+def _hand_turned(normal: np.ndarray, approach: np.ndarray, pad_to: np.ndarray, approach_to: np.ndarray) -> np.ndarray:
+    """The rotation taking the orthonormal hand-frame pair (normal, approach) onto (pad_to, approach_to)."""
+    hand = np.stack([normal, approach, np.cross(normal, approach)], axis=1)
+    scene_ = np.stack([pad_to, approach_to, np.cross(pad_to, approach_to)], axis=1)
+    return scene_ @ hand.T
+
+
+def test_configurations_the_sampler_skips_collide_with_the_table_at_every_opening(end_effectors) -> None:
+    """The sampler spends none of N on a hand whose anchor finger, or a parallel hand's palm at both ends of its
+    opening, lies inside a solid box (the table under a 12 mm bar). Re-derived from the YAML and checked with plain
+    fcl, every hand it skips collides with the table at every opening and back-off; and it skips some, not all."""
+    target = box_on_table("bar", (0.15, 0.03, 0.012))
+    snap = scene(target)
+    checker = SceneCollisionChecker(snap)
+    assert set(checker.solid_ids) == {"table", "bar"}  # both axis-aligned boxes; the target is never counted
+    table_fcl = [m for oid, m in fcl_objects(snap) if oid == "table"]
+    point = np.array([0.0, -0.015, 0.006])  # on the bar's side facing -y, 6 mm above the table
+    angles = np.deg2rad(np.arange(0.0, 360.0, 7.5))
+    approaches = np.stack([np.cos(angles), np.zeros_like(angles), np.sin(angles)], axis=1)  # every spin about y
+    skipped = kept = 0
+    for effector in end_effectors:
+        for mode in effector.modes:
+            for anchor, contact in enumerate(mode.contacts):
+                if contact.rotation is not None:
+                    continue
+                rotations = np.array([_hand_turned(contact.normal, effector.approach_axis, np.array([0.0, 1.0, 0.0]),
+                                                   a) for a in approaches])
+                for standoff in (0.0, 0.003):
+                    flags = anchor_in_solids(effector, mode, rotations, anchor, point, standoff, checker, "bar")
+                    skipped += int(flags.sum())
+                    kept += int((~flags).sum())
+                    if effector.name == GRIPPER and mode.name == "fingertip":  # the pinch that fits is not skipped
+                        assert not flags[np.argmin(approaches[:, 2])], standoff
+                    for r in rotations[flags]:
+                        pad = r @ contact.normal
+                        for opening in np.linspace(*mode.aperture_range, 3):
+                            contacts = np.repeat(point[None], len(mode.contacts), axis=0)
+                            contacts[1 - anchor if len(mode.contacts) == 2 else anchor] = point + opening * pad
+                            contacts[anchor] = point
+                            local = np.mean([c.position for c in mode.contacts], axis=0)
+                            centre = contacts.mean(axis=0) if len(mode.contacts) == 2 else point
+                            translation = centre - r @ local - standoff * (r @ effector.approach_axis)
+                            grasp = SimpleNamespace(grasp_mode=mode.name, pose=RigidTransform(r, translation),
+                                                    contacts=contacts)
+                            boxes = independent_boxes(effector, grasp)
+                            if len(mode.contacts) != 2:  # only the anchor's finger is placed without the others
+                                boxes = [b for b in boxes if b[0].attached_to == anchor]
+                            assert any(fcl.collide(fcl.CollisionObject(fcl.Box(*box.size), fcl.Transform(rot, c)),
+                                                   m, fcl.CollisionRequest(), fcl.CollisionResult())
+                                       for box, rot, c in boxes for m in table_fcl), (mode.name, anchor, opening)
+    assert skipped > 100 and kept > 10, (skipped, kept)

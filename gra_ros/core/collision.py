@@ -17,12 +17,15 @@ import numpy as np
 from .cache import BoundedCache
 from .mcg import EndEffector, GraspMode
 from .mesh import TriangleMesh
-from .scene import SceneSnapshot
+from .proximity import winding_numbers
+from .scene import SceneObject, SceneSnapshot
 from .transforms import RigidTransform, cross3
 
 BVH_BYTES_PER_FACE = 600  # an FCL OBBRSS BVH with its copy of the mesh (~550 measured)
 BVH_CACHE: BoundedCache[fcl.BVHModel] = BoundedCache(512, 512 << 20, "bvh")
 REQUEST = fcl.CollisionRequest()  # a yes/no query: one contact is enough
+SOLID_MAX_FACES = 2000  # closed meshes up to this size are solids a box corner can be found inside (tables, boxes)
+CORNERS = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=np.float64)
 
 
 def mesh_bvh(mesh: TriangleMesh) -> fcl.BVHModel:
@@ -48,6 +51,18 @@ class Shape(NamedTuple):
     rotation: np.ndarray  # (3, 3)
     center: np.ndarray  # (3,)
     bounds: np.ndarray | None = None
+
+
+def box_corners(sizes: np.ndarray, rotations: np.ndarray, centres: np.ndarray) -> np.ndarray:
+    """The 8 corners (..., 8, 3) of boxes of full extents ``sizes`` (3,) at ``rotations`` (..., 3, 3), ``centres``
+    (..., 3)."""
+    return centres[..., None, :] + np.einsum("...ij,cj->...ci", rotations, CORNERS * (np.asarray(sizes) / 2))
+
+
+def is_solid(obj: SceneObject) -> bool:
+    """Whether ``inside_solids`` tests points against ``obj``: a closed mesh small enough for a winding-number
+    test per point (a table with its legs, a box, a shelf; not a 16k-triangle scan)."""
+    return obj.mesh.face_count <= SOLID_MAX_FACES and obj.mesh.encloses
 
 
 def box_bounds(sizes: np.ndarray, rotations: np.ndarray, centres: np.ndarray) -> np.ndarray:
@@ -138,6 +153,25 @@ class SceneCollisionChecker:
         self._index = {oid: j for j, oid in enumerate(self._ids)}
         self._lock = threading.Lock()  # fcl managers are not re-entrant
         self.checks = 0
+        solid = [oid for oid, o in scene.objects.items() if is_solid(o)]
+        self.solid_ids = tuple(solid)
+        self.solid_bounds = np.array([scene.objects[oid].bounds for oid in solid]).reshape(-1, 2, 3)  # (S, 2, 3)
+
+    def inside_solids(self, points: np.ndarray, without: str | None = None, margin: float = 1e-4) -> np.ndarray:
+        """(...,): whether any of the points (..., P, 3) lies inside a solid object (``is_solid``; but
+        ``without``), more than ``margin`` inside its bounding box: a box with such a corner certainly collides."""
+        flat = points.reshape(-1, 3)
+        hit = np.zeros(len(flat), dtype=bool)
+
+        # which points lie inside which solid's bounding box (all solids at once), then the winding number there
+        near = np.all((flat[:, None] > self.solid_bounds[:, 0] + margin)
+                      & (flat[:, None] < self.solid_bounds[:, 1] - margin), axis=-1)  # (N, S)
+        for s in np.flatnonzero(near.any(axis=0)):
+            if self.solid_ids[s] == without:
+                continue
+            at = np.flatnonzero(near[:, s] & ~hit)
+            hit[at] = np.abs(winding_numbers(self._scene[self.solid_ids[s]].world_triangles, flat[at])) > 0.5
+        return hit.reshape(points.shape[:-1]).any(axis=-1)
 
     def _manager_without(self, oid: str | None) -> fcl.DynamicAABBTreeCollisionManager:
         """(lock held) The broad phase of every object, or of every object but ``oid``."""

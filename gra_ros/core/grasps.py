@@ -28,6 +28,8 @@ from .analysis import ObjectResult
 from .collision import (
     PlacedBox,
     SceneCollisionChecker,
+    box_corners,
+    finger_frames,
     hand_pose,
     hand_translations,
     place_boxes,
@@ -211,6 +213,49 @@ def _standoffs(effector: EndEffector, mode: GraspMode) -> tuple[float, ...]:
     return (reach / 3, 2 * reach / 3) if reach > 0 else ()
 
 
+def anchor_in_solids(effector: EndEffector, mode: GraspMode, rotations: np.ndarray, anchor: int, point: np.ndarray,
+                      standoff: float, checker: SceneCollisionChecker, target: str) -> np.ndarray:
+    """(R,): whether R hands at ``rotations`` with contact ``anchor`` at ``point``, backed off ``standoff`` along
+    their approach, certainly put a box into a solid box other than the target (``inside_solids``: the table
+    under a lying wrench), whatever the opening: the anchor's finger, and for a parallel hand its palm at both
+    ends of the opening (a box is convex: a corner inside at both is inside in between). Such a configuration is
+    not worth one of the N."""
+    boxes = effector.collision_for(mode)
+    if not len(checker.solid_ids) or mode.contacts[anchor].rotation is not None:
+        return np.zeros(len(rotations), dtype=bool)  # a swivelling finger's pad turns with its joint
+    pad = rotations @ mode.contacts[anchor].normal  # (R, 3) the anchor pad's normal, facing the object
+    approach = rotations @ effector.approach_axis
+    frames = finger_frames(pad, approach, rotations)
+    back = standoff * approach  # (R, 3)
+
+    # the anchor finger's boxes where place_boxes_batch puts them: behind the pad, the clearance off the point
+    origin = point - pad * effector.finger_clearance - back
+    corners = [box_corners(b.size, frames, origin + frames @ b.center) for b in boxes if b.attached_to == anchor]
+    hit = checker.inside_solids(np.concatenate(corners, axis=1), without=target) if corners \
+        else np.zeros(len(rotations), dtype=bool)
+    if not mode.parallel:
+        return hit
+
+    # a parallel hand's fixed boxes, its pads' midpoint on the closing line from the point (opening 0) to max;
+    # only for the hands still free, and at the widest opening only the corners inside at the narrowest
+    local_mean = np.mean([c.position for c in mode.contacts], axis=0)
+    for b in boxes:
+        todo = np.flatnonzero(~hit)
+        if b.attached_to >= 0 or not len(todo):
+            continue
+        r = rotations[todo]
+        centre = point + rotations[todo] @ (b.center - local_mean) - back[todo]
+        narrow = box_corners(b.size, r, centre + mode.aperture_range[0] / 2 * pad[todo])  # (n, 8, 3)
+        inside = checker.inside_solids(narrow[:, :, None, :], without=target)  # (n, 8)
+        some = np.flatnonzero(inside.any(axis=1))
+        if not len(some):
+            continue
+        wide = box_corners(b.size, r[some], centre[some] + mode.aperture_range[1] / 2 * pad[todo][some])
+        both = inside[some] & checker.inside_solids(wide[:, :, None, :], without=target)
+        hit[todo[some]] = both.any(axis=1)
+    return hit
+
+
 REAIM_STEPS = 2  # times a pinch whose pads land on surfaces that do not oppose them is re-aimed
 
 
@@ -369,14 +414,25 @@ def generate_grasps(
         if not len(turns):
             misses += 1
             continue
+        line = _is_line(sub, effector)
+        farthest = max(backs[mode.name]) if backs[mode.name] and line else 0.0
+        turns = turns[~anchor_in_solids(effector, mode, turns, sub.contact_index, point, farthest, checker,
+                                         target.id)]  # nor on a finger inside the table
+        if not len(turns):
+            misses += 1
+            tried[pick] += 1
+            continue
         order = approach_order(effector, mode, sub.contact_index, point, turns, checker.object_bounds)
-        found = 0
-        for stage, batch in enumerate((order[:probe], order[probe:])):
-            if evaluated >= n_samples or (stage > 0 and not found):
-                break  # the other rotations of a point are tried only where the clearest gave a grasp
+        found = closes = 0
+        first = 1 if line else probe  # on a strip, whether the pads close at all hardly depends on the spin
+        for stage, batch in enumerate((order[:first], order[first:probe], order[probe:])):
+            if evaluated >= n_samples or (stage == 1 and not closes) or (stage == 2 and not found):
+                break  # the next clearest only where the clearest closed, the rest only where they gave a grasp
             rots = turns[batch[: n_samples - evaluated]]
+            if not len(rots):
+                continue
             evaluated += len(rots)
-            for standoff in (0.0, *(backs[mode.name] if _is_line(sub, effector) else ())):  # handles, rims
+            for standoff in (0.0, *(backs[mode.name] if line else ())):  # handles, rims
                 if mode.parallel:  # re-aimed pinches may have turned: they keep to the approach cone too
                     closed, rots = _close_parallel(effector, mode, rots, sub.contact_index, point, delta, samples,
                                                    standoff=standoff)
@@ -387,6 +443,7 @@ def generate_grasps(
                 valid = [i for i, c in enumerate(closed) if c is not None]
                 if not standoff:
                     unclosed += len(rots) - len(valid)
+                    closes += len(valid)
                 if not valid:
                     break
                 contacts_v = np.array([closed[i].contacts for i in valid])

@@ -80,6 +80,24 @@ class TriangleMesh:
     def face_count(self) -> int:
         return int(self.faces.shape[0])
 
+    @cached_property
+    def is_closed(self) -> bool:
+        """Whether every edge is shared by exactly two faces (it encloses a volume: a box, a scanned can; not a
+        table top made of one plane, nor a bowl without its thickness)."""
+        f = self.faces
+        edges = np.sort(np.stack([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]], axis=1).reshape(-1, 2), axis=1)
+        _, counts = np.unique(edges, axis=0, return_counts=True)
+        return bool(np.all(counts == 2))
+
+    @cached_property
+    def encloses(self) -> bool:
+        """Closed and wound consistently (each directed edge once, and once reversed): inside and outside are
+        defined, a winding number tells them apart."""
+        f = self.faces
+        directed = np.stack([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]], axis=1).reshape(-1, 2)
+        forward = np.unique(directed, axis=0)
+        return len(forward) == len(directed) and self.is_closed
+
     def transformed(self, transform: RigidTransform) -> TriangleMesh:
         """The same mesh with its vertices moved by ``transform`` (validation is preserved by rigid motions)."""
         v = transform.apply(self.vertices)
@@ -167,9 +185,7 @@ def outward(mesh: TriangleMesh) -> tuple[TriangleMesh, float]:
     negative when flipped). Open meshes (a table top, a bowl) are returned as they are: their winding cannot be
     judged from a volume."""
     f = mesh.faces
-    edges = np.sort(np.stack([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]], axis=1).reshape(-1, 2), axis=1)
-    _, counts = np.unique(edges, axis=0, return_counts=True)
-    if not np.all(counts == 2):
+    if not mesh.is_closed:
         return mesh, 0.0
     t = mesh.triangles - mesh.vertices[np.unique(f)].mean(axis=0)
     volume = float(np.einsum("ij,ij->i", t[:, 0], cross3(t[:, 1], t[:, 2])).sum() / 6.0)
@@ -178,3 +194,4 @@ def outward(mesh: TriangleMesh) -> tuple[TriangleMesh, float]:
     flipped = np.ascontiguousarray(f[:, ::-1])
     flipped.setflags(write=False)
     return TriangleMesh(mesh.vertices, flipped, mesh.dropped_degenerate), volume
+

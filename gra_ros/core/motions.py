@@ -29,7 +29,7 @@ import numpy as np
 from scipy.spatial import ConvexHull
 
 from .cache import BoundedCache
-from .collision import SceneCollisionChecker, Shape, box_bounds, place_boxes_batch
+from .collision import CORNERS, SceneCollisionChecker, Shape, box_bounds, place_boxes_batch
 from .mcg import EndEffector, GraspMode
 from .scene import SceneObject
 from .transforms import RigidTransform
@@ -151,7 +151,6 @@ def _stacked(placed: list[tuple[str, np.ndarray, np.ndarray, np.ndarray]]) -> tu
     return (np.array([p[1] for p in placed]), np.array([p[2] for p in placed]), np.array([p[3] for p in placed]))
 
 
-CORNERS = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=np.float64)
 
 
 def convex(points: np.ndarray) -> fcl.Convex:

@@ -1,5 +1,6 @@
-"""Exact point-to-triangle distances for small point batches (database pruning's nearest-neighbour test), and the
-first hits of rays on triangles (grasp generation closes fingers, RAND casts them).
+"""Exact point-to-triangle distances for small point batches (database pruning's nearest-neighbour test), the
+first hits of rays on triangles (grasp generation closes fingers, RAND casts them), and winding numbers (whether a
+point is inside a closed mesh: the sampler's solid prior).
 
 Numba kernels: per point, every triangle whose bounding sphere can still beat the best distance so far gets the
 exact closest-point test (Ericson, Real-Time Collision Detection, 5.1.5). A few points against thousands of
@@ -150,7 +151,39 @@ class TriangleSet:
         return _nearest(pts, self.triangles, self.centroids, self.radii, float(cap))
 
 
+@njit(cache=True, nogil=True, error_model="numpy")
+def _winding(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    out = np.zeros(len(points))
+    for p in range(len(points)):
+        total = 0.0
+        for t in range(len(triangles)):
+            ax, ay, az = triangles[t, 0, 0] - points[p, 0], triangles[t, 0, 1] - points[p, 1], \
+                triangles[t, 0, 2] - points[p, 2]
+            bx, by, bz = triangles[t, 1, 0] - points[p, 0], triangles[t, 1, 1] - points[p, 1], \
+                triangles[t, 1, 2] - points[p, 2]
+            cx, cy, cz = triangles[t, 2, 0] - points[p, 0], triangles[t, 2, 1] - points[p, 1], \
+                triangles[t, 2, 2] - points[p, 2]
+            la = np.sqrt(ax * ax + ay * ay + az * az)
+            lb = np.sqrt(bx * bx + by * by + bz * bz)
+            lc = np.sqrt(cx * cx + cy * cy + cz * cz)
+            numerator = ax * (by * cz - bz * cy) + ay * (bz * cx - bx * cz) + az * (bx * cy - by * cx)
+            denominator = (la * lb * lc + (ax * bx + ay * by + az * bz) * lc + (ax * cx + ay * cy + az * cz) * lb
+                           + (bx * cx + by * cy + bz * cz) * la)
+            total += np.arctan2(numerator, denominator)
+        out[p] = total / (2.0 * np.pi)
+    return out
+
+
+def winding_numbers(triangles: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """The winding number (P,) of a closed triangle surface (T, 3, 3) around each of ``points`` (P, 3): +-1 inside
+    (by its orientation), 0 outside: the triangles' solid angles seen from each point summed (van Oosterom and
+    Strackee, 1983). P x T work: for small meshes (a table, a box)."""
+    return _winding(np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3),
+                    np.ascontiguousarray(triangles, dtype=np.float64))
+
+
 def compile_kernels() -> None:
     """JIT-compile (or load from numba's cache) the kernel now, so the first pruning query does not pay ~1 s."""
     TriangleSet(np.eye(3)[None]).distances(np.zeros((1, 3)), 0.01)
     first_hits(np.zeros(3), np.ones((1, 3)), np.eye(3)[None])
+    winding_numbers(np.eye(3)[None], np.zeros((1, 3)))
