@@ -14,6 +14,7 @@ from gra_ros.core.errors import (
     TooManyFacesError,
 )
 from gra_ros.core.mesh import mesh_from_arrays
+from gra_ros.core.proximity import winding_numbers
 from gra_ros.core.transforms import RigidTransform, matrix_to_quaternion, quaternion_to_matrix
 
 V = [[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]]
@@ -77,3 +78,33 @@ def test_quaternion_normalised_and_roundtrip() -> None:
     t = RigidTransform.from_pose([0, 0, 0], [0, 0, 2, 2])
     assert np.allclose(t.rotation @ [1, 0, 0], [0, 1, 0])
     assert np.allclose(matrix_to_quaternion(t.rotation), [0, 0, np.sqrt(0.5), np.sqrt(0.5)])
+
+
+def test_winding_numbers_tell_inside_from_outside_of_a_closed_mesh() -> None:
+    """Against trimesh's own containment (ray tests) on a sphere and a torus-like ring: +-1 inside, 0 outside;
+    the reference is independent of the kernel (solid angles)."""
+    import trimesh.creation as tc
+
+    rng = np.random.default_rng(5)
+    for shape in (tc.icosphere(subdivisions=2, radius=0.05), tc.annulus(r_min=0.02, r_max=0.04, height=0.03)):
+        mesh = mesh_from_arrays(shape.vertices, shape.faces)
+        assert mesh.is_closed and mesh.encloses
+        points = rng.uniform(shape.bounds[0] * 1.2, shape.bounds[1] * 1.2, (400, 3))
+        inside = shape.contains(points)
+        w = winding_numbers(mesh.triangles, points)
+        assert 40 < inside.sum() < 360
+        np.testing.assert_allclose(np.abs(w), inside.astype(float), atol=1e-6)
+        flipped = mesh_from_arrays(shape.vertices, shape.faces[:, ::-1])
+        np.testing.assert_allclose(winding_numbers(flipped.triangles, points), -w, atol=1e-9)
+
+
+def test_open_or_inconsistently_wound_meshes_do_not_enclose() -> None:
+    import trimesh.creation as tc
+
+    box = tc.box([0.1, 0.1, 0.1])
+    assert mesh_from_arrays(box.vertices, box.faces).encloses
+    assert not mesh_from_arrays(box.vertices, box.faces[1:]).is_closed  # one face missing: open
+    faces = box.faces.copy()
+    faces[0] = faces[0, ::-1]  # one face turned: closed, but no inside
+    mixed = mesh_from_arrays(box.vertices, faces)
+    assert mixed.is_closed and not mixed.encloses
