@@ -351,8 +351,10 @@ def generate_grasps(
 
     The N configurations go where grasps are likely: subsurfaces are drawn by area (line contacts at
     ``LINE_WEIGHT``) times (valid points + 1) / (points tried + 1); at each point the theta rotations are ordered
-    by ``approach_order`` and the clearest quarter is tried first, the rest only if those gave a grasp free at its
-    pose. ``limits``: the approach cone (rotations outside it are never evaluated, subsurfaces no spin of which fits
+    by ``approach_order`` and the clearest quarter is tried first (on a strip: the clearest alone, the quarter
+    only if its pads closed), the rest only if those gave a grasp free at its pose; rotations ``anchor_in_solids``
+    (certain collisions with a solid: the table) are not evaluated. ``limits``: the approach cone (rotations
+    outside it are never evaluated, subsurfaces no spin of which fits
     it never drawn) and the approach and retreat every valid grasp passes (``motions``; checked in batches, so the
     weights above count grasps free at their pose); None: the grasp pose only."""
     rng = rng or np.random.default_rng(0)
