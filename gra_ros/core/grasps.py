@@ -354,9 +354,9 @@ def generate_grasps(
     by ``approach_order`` and the clearest quarter is tried first (on a strip: the clearest alone, the quarter
     only if its pads closed), the rest only if those gave a grasp free at its pose; rotations ``anchor_in_solids``
     (certain collisions with a solid: the table) are not evaluated. ``limits``: the approach cone (rotations
-    outside it are never evaluated, subsurfaces no spin of which fits
-    it never drawn) and the approach and retreat every valid grasp passes (``motions``; checked in batches, so the
-    weights above count grasps free at their pose); None: the grasp pose only."""
+    outside it are never evaluated, subsurfaces no spin of which fits it never drawn) and the approach and retreat
+    every valid grasp passes (``motions``; checked in batches, so the weights above count grasps free at their
+    pose); None: the grasp pose only."""
     rng = rng or np.random.default_rng(0)
     t0 = time.perf_counter()
     everything = list(result.subsurfaces)
