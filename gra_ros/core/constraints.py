@@ -97,18 +97,63 @@ def _turned(candidates: list[_Candidate], rotation: np.ndarray) -> list[_Candida
     return [replace(c, rotation=rotation @ c.rotation) for c in candidates]
 
 
+class SweepMap(NamedTuple):
+    """How a point (x, y) of a source plane lands on a destination plane when moved along one direction:
+    travelling t = alpha + beta . (x, y), arriving at the affine image ``matrix`` . (x, y) + ``offset``."""
+
+    alpha: float
+    beta: np.ndarray  # (2,)
+    matrix: np.ndarray  # (2, 2)
+    offset: np.ndarray  # (2,)
+
+    @property
+    def coefficients(self) -> list[float]:
+        """As shapely's ``affine_transform`` takes them: [a, b, d, e, xoff, yoff]."""
+        (a, b), (d, e) = self.matrix
+        return [a, b, d, e, self.offset[0], self.offset[1]]
+
+
+def sweep_map(src_frame: PlaneFrame, dst_frame: PlaneFrame, direction: np.ndarray) -> SweepMap | None:
+    """The ``SweepMap`` from ``src_frame``'s plane to ``dst_frame``'s along ``direction``; None where the
+    direction runs along the destination plane or sees the source plane edge-on."""
+    n = dst_frame.normal
+    denom = float(n @ direction)
+    if abs(denom) < 1e-9:
+        return None
+    u, v = src_frame.axes[0], src_frame.axes[1]
+    alpha = float(n @ (dst_frame.origin - src_frame.origin)) / denom
+    beta = np.array([-(n @ u), -(n @ v)]) / denom
+
+    def image(xy: np.ndarray) -> np.ndarray:
+        q = src_frame.origin + xy[0] * u + xy[1] * v
+        t = alpha + beta @ xy
+        return dst_frame.to_local(q + t * direction)[:2]
+
+    o, ex, ey = image(np.zeros(2)), image(np.array([1.0, 0.0])), image(np.array([0.0, 1.0]))
+    a, d = ex - o
+    b, e = ey - o
+    if abs(a * e - b * d) < 1e-12:
+        return None
+    return SweepMap(alpha, beta, np.array([[a, b], [d, e]]), o)
+
+
+def swept_bounds(mapping: SweepMap, bounds: tuple[float, float, float, float]) -> np.ndarray:
+    """(2, 2) min / max corner enclosing the image of a source box (x0, y0, x1, y1) under ``mapping``: it encloses
+    every ``sweep_onto`` of a region inside that box (whatever its distance limits)."""
+    x0, y0, x1, y1 = bounds
+    corners = np.array([[x0, y0], [x1, y0], [x0, y1], [x1, y1]]) @ mapping.matrix.T + mapping.offset
+    return np.stack([corners.min(axis=0), corners.max(axis=0)])
+
+
 def sweep_onto(
     src_frame: PlaneFrame, src_region: BaseGeometry, dst_frame: PlaneFrame, direction: np.ndarray,
     t_min: float, t_max: float,
 ) -> BaseGeometry:
     """{p in dst plane : p = q + t * direction, q in src region, t in [t_min, t_max]}, as 2-D in ``dst_frame``."""
-    n = dst_frame.normal
-    denom = float(n @ direction)
-    if abs(denom) < 1e-9 or src_region.is_empty:
+    mapping = None if src_region.is_empty else sweep_map(src_frame, dst_frame, direction)
+    if mapping is None:
         return EMPTY
-    u, v = src_frame.axes[0], src_frame.axes[1]
-    alpha = float(n @ (dst_frame.origin - src_frame.origin)) / denom
-    beta = np.array([-(n @ u), -(n @ v)]) / denom
+    alpha, beta = mapping.alpha, mapping.beta
     # the strip alpha + beta.(x, y) in [t_min, t_max], as a polygon covering the source region
     x0, y0, x1, y1 = src_region.bounds
     reach = 2.0 * (abs(x0) + abs(x1) + abs(y0) + abs(y1)) + 1.0
@@ -125,18 +170,7 @@ def sweep_onto(
     part = src_region if strip is None else intersection(src_region, strip)
     if part.is_empty:
         return EMPTY
-
-    def image(xy: np.ndarray) -> np.ndarray:
-        q = src_frame.origin + xy[0] * u + xy[1] * v
-        t = alpha + beta @ xy
-        return dst_frame.to_local(q + t * direction)[:2]
-
-    o, ex, ey = image(np.zeros(2)), image(np.array([1.0, 0.0])), image(np.array([0.0, 1.0]))
-    a, d = ex - o
-    b, e = ey - o
-    if abs(a * e - b * d) < 1e-12:
-        return EMPTY  # the source plane is seen edge-on along the sweep
-    return snap(affinity.affine_transform(part, [a, b, d, e, o[0], o[1]]))
+    return snap(affinity.affine_transform(part, mapping.coefficients))
 
 
 def _perpendicular(v: np.ndarray) -> np.ndarray:
@@ -316,6 +350,8 @@ def _refine(mode: GraspMode, cand: _Candidate, pruned: Sequence[PrunedSurface], 
             untouched = pass_index == 0 and regions[j] is surf[j].region
             key = (cand.mapping[j], cand.mapping[i], tuple(np.round(sd, 9)), edge.min_distance, edge.max_distance)
             swept = sweeps.get(key) if (sweeps is not None and untouched) else None
+            if swept is None and _misses(surf[j].frame, regions[j], surf[i].frame, sd, regions[i], slack):
+                return None  # the sweep's bounding box misses contact i's region: nothing is left of it
             if swept is None:
                 swept = sweep_onto(surf[j].frame, regions[j], surf[i].frame, sd, edge.min_distance,
                                    edge.max_distance)
@@ -333,6 +369,24 @@ def _refine(mode: GraspMode, cand: _Candidate, pruned: Sequence[PrunedSurface], 
         if all(abs(r.area - b) <= 1e-12 for r, b in zip(regions, before, strict=False)):
             break
     return regions
+
+
+BOUNDS_MARGIN = 1e-6  # m added around a sweep's bounding box (snapping to the precision grid moves vertices)
+
+
+def _misses(src_frame: PlaneFrame, src_region: BaseGeometry, dst_frame: PlaneFrame, direction: np.ndarray,
+            dst_region: BaseGeometry, slack: float) -> bool:
+    """Whether every ``sweep_onto`` of ``src_region`` (widened by ``slack``) certainly misses ``dst_region``:
+    their bounding boxes are apart. A cheap test before the polygon sweep, which most MATCH candidates fail."""
+    if src_region.is_empty or dst_region.is_empty:
+        return False  # left to the exact path
+    mapping = sweep_map(src_frame, dst_frame, direction)
+    if mapping is None:
+        return False
+    box = swept_bounds(mapping, src_region.bounds)
+    x0, y0, x1, y1 = dst_region.bounds
+    grow = slack + BOUNDS_MARGIN
+    return bool(box[0, 0] - grow > x1 or box[1, 0] + grow < x0 or box[0, 1] - grow > y1 or box[1, 1] + grow < y0)
 
 
 def _mcg_signature(mode: GraspMode) -> tuple:
