@@ -350,7 +350,8 @@ def _refine(mode: GraspMode, cand: _Candidate, pruned: Sequence[PrunedSurface], 
             untouched = pass_index == 0 and regions[j] is surf[j].region
             key = (cand.mapping[j], cand.mapping[i], tuple(np.round(sd, 9)), edge.min_distance, edge.max_distance)
             swept = sweeps.get(key) if (sweeps is not None and untouched) else None
-            if swept is None and _misses(surf[j].frame, regions[j], surf[i].frame, sd, regions[i], slack):
+            if swept is None and _misses(surf[j].frame, regions[j], surf[i].frame, sd, regions[i], slack,
+                                         (edge.min_distance, edge.max_distance)):
                 return None  # the sweep's bounding box misses contact i's region: nothing is left of it
             if swept is None:
                 swept = sweep_onto(surf[j].frame, regions[j], surf[i].frame, sd, edge.min_distance,
@@ -375,14 +376,23 @@ BOUNDS_MARGIN = 1e-6  # m added around a sweep's bounding box (snapping to the p
 
 
 def _misses(src_frame: PlaneFrame, src_region: BaseGeometry, dst_frame: PlaneFrame, direction: np.ndarray,
-            dst_region: BaseGeometry, slack: float) -> bool:
-    """Whether every ``sweep_onto`` of ``src_region`` (widened by ``slack``) certainly misses ``dst_region``:
-    their bounding boxes are apart. A cheap test before the polygon sweep, which most MATCH candidates fail."""
+            dst_region: BaseGeometry, slack: float, distances: tuple[float, float]) -> bool:
+    """Whether the ``sweep_onto`` of ``src_region`` over ``distances`` (widened by ``slack``) certainly misses
+    ``dst_region``: no point of the source's bounding box travels a distance in range, or the image of that box is
+    apart from the destination's. A cheap test before the polygon sweep, which most MATCH candidates fail."""
     if src_region.is_empty or dst_region.is_empty:
         return False  # left to the exact path
     mapping = sweep_map(src_frame, dst_frame, direction)
     if mapping is None:
         return False
+
+    # how far the source box's corners travel (t is affine: its range over the box is that over its corners)
+    x0, y0, x1, y1 = src_region.bounds
+    travel = mapping.alpha + np.array([[x0, y0], [x1, y0], [x0, y1], [x1, y1]]) @ mapping.beta
+    if travel.max() < distances[0] - BOUNDS_MARGIN or travel.min() > distances[1] + BOUNDS_MARGIN:
+        return True  # the sweep is empty (widening an empty sweep leaves it empty)
+
+    # where the source box lands, against the destination region's box
     box = swept_bounds(mapping, src_region.bounds)
     x0, y0, x1, y1 = dst_region.bounds
     grow = slack + BOUNDS_MARGIN
