@@ -17,7 +17,7 @@ import numpy as np
 from .cache import BoundedCache
 from .mcg import EndEffector, GraspMode
 from .mesh import TriangleMesh
-from .proximity import winding_numbers
+from .proximity import ClosedMeshes
 from .scene import SceneObject, SceneSnapshot
 from .transforms import RigidTransform, cross3
 
@@ -25,6 +25,7 @@ BVH_BYTES_PER_FACE = 600  # an FCL OBBRSS BVH with its copy of the mesh (~550 me
 BVH_CACHE: BoundedCache[fcl.BVHModel] = BoundedCache(512, 512 << 20, "bvh")
 REQUEST = fcl.CollisionRequest()  # a yes/no query: one contact is enough
 SOLID_MAX_FACES = 2000  # closed meshes up to this size are solids a box corner can be found inside (tables, boxes)
+SOLID_MARGIN = 1e-4  # m: a point this close to a solid's bounding box is not taken as inside it
 CORNERS = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=np.float64)
 
 
@@ -155,22 +156,16 @@ class SceneCollisionChecker:
         self.checks = 0
         solid = [oid for oid, o in scene.objects.items() if is_solid(o)]
         self.solid_ids = tuple(solid)
-        self.solid_bounds = np.array([scene.objects[oid].bounds for oid in solid]).reshape(-1, 2, 3)  # (S, 2, 3)
+        self._solids = ClosedMeshes([scene.objects[oid].world_triangles for oid in solid],
+                                    np.array([scene.objects[oid].bounds for oid in solid]).reshape(-1, 2, 3),
+                                    SOLID_MARGIN)
 
-    def inside_solids(self, points: np.ndarray, without: str | None = None, margin: float = 1e-4) -> np.ndarray:
+    def inside_solids(self, points: np.ndarray, without: str | None = None) -> np.ndarray:
         """(...,): whether any of the points (..., P, 3) lies inside a solid object (``is_solid``; but
-        ``without``), more than ``margin`` inside its bounding box: a box with such a corner certainly collides."""
-        flat = points.reshape(-1, 3)
-        hit = np.zeros(len(flat), dtype=bool)
-
-        # which points lie inside which solid's bounding box (all solids at once), then the winding number there
-        near = np.all((flat[:, None] > self.solid_bounds[:, 0] + margin)
-                      & (flat[:, None] < self.solid_bounds[:, 1] - margin), axis=-1)  # (N, S)
-        for s in np.flatnonzero(near.any(axis=0)):
-            if self.solid_ids[s] == without:
-                continue
-            at = np.flatnonzero(near[:, s] & ~hit)
-            hit[at] = np.abs(winding_numbers(self._scene[self.solid_ids[s]].world_triangles, flat[at])) > 0.5
+        ``without``), more than ``SOLID_MARGIN`` inside its bounding box: a box with such a corner certainly
+        collides with it."""
+        skip = self.solid_ids.index(without) if without in self.solid_ids else -1
+        hit = self._solids.inside(points.reshape(-1, 3), skip)
         return hit.reshape(points.shape[:-1]).any(axis=-1)
 
     def _manager_without(self, oid: str | None) -> fcl.DynamicAABBTreeCollisionManager:

@@ -152,26 +152,66 @@ class TriangleSet:
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
+def _winding_at(px: float, py: float, pz: float, triangles: np.ndarray, start: int, stop: int) -> float:
+    """The winding number of triangles[start:stop] around one point: their solid angles summed / 4 pi."""
+    total = 0.0
+    for t in range(start, stop):
+        ax, ay, az = triangles[t, 0, 0] - px, triangles[t, 0, 1] - py, triangles[t, 0, 2] - pz
+        bx, by, bz = triangles[t, 1, 0] - px, triangles[t, 1, 1] - py, triangles[t, 1, 2] - pz
+        cx, cy, cz = triangles[t, 2, 0] - px, triangles[t, 2, 1] - py, triangles[t, 2, 2] - pz
+        la = np.sqrt(ax * ax + ay * ay + az * az)
+        lb = np.sqrt(bx * bx + by * by + bz * bz)
+        lc = np.sqrt(cx * cx + cy * cy + cz * cz)
+        numerator = ax * (by * cz - bz * cy) + ay * (bz * cx - bx * cz) + az * (bx * cy - by * cx)
+        denominator = (la * lb * lc + (ax * bx + ay * by + az * bz) * lc + (ax * cx + ay * cy + az * cz) * lb
+                       + (bx * cx + by * cy + bz * cz) * la)
+        total += np.arctan2(numerator, denominator)
+    return total / (2.0 * np.pi)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def _winding(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
     out = np.zeros(len(points))
     for p in range(len(points)):
-        total = 0.0
-        for t in range(len(triangles)):
-            ax, ay, az = triangles[t, 0, 0] - points[p, 0], triangles[t, 0, 1] - points[p, 1], \
-                triangles[t, 0, 2] - points[p, 2]
-            bx, by, bz = triangles[t, 1, 0] - points[p, 0], triangles[t, 1, 1] - points[p, 1], \
-                triangles[t, 1, 2] - points[p, 2]
-            cx, cy, cz = triangles[t, 2, 0] - points[p, 0], triangles[t, 2, 1] - points[p, 1], \
-                triangles[t, 2, 2] - points[p, 2]
-            la = np.sqrt(ax * ax + ay * ay + az * az)
-            lb = np.sqrt(bx * bx + by * by + bz * bz)
-            lc = np.sqrt(cx * cx + cy * cy + cz * cz)
-            numerator = ax * (by * cz - bz * cy) + ay * (bz * cx - bx * cz) + az * (bx * cy - by * cx)
-            denominator = (la * lb * lc + (ax * bx + ay * by + az * bz) * lc + (ax * cx + ay * cy + az * cz) * lb
-                           + (bx * cx + by * cy + bz * cz) * la)
-            total += np.arctan2(numerator, denominator)
-        out[p] = total / (2.0 * np.pi)
+        out[p] = _winding_at(points[p, 0], points[p, 1], points[p, 2], triangles, 0, len(triangles))
     return out
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _inside_any(points: np.ndarray, lows: np.ndarray, highs: np.ndarray, starts: np.ndarray,
+                triangles: np.ndarray, skip: int) -> np.ndarray:
+    out = np.zeros(len(points), dtype=np.bool_)
+    for p in range(len(points)):
+        x, y, z = points[p, 0], points[p, 1], points[p, 2]
+        for s in range(len(lows)):
+            if s == skip or not (lows[s, 0] < x < highs[s, 0] and lows[s, 1] < y < highs[s, 1]
+                                 and lows[s, 2] < z < highs[s, 2]):
+                continue
+            if abs(_winding_at(x, y, z, triangles, starts[s], starts[s + 1])) > 0.5:
+                out[p] = True
+                break
+    return out
+
+
+class ClosedMeshes:
+    """Closed triangle surfaces (scene frame) to tell points inside them from points outside: a bounding-box test,
+    then the winding number, in one kernel call for many points and meshes."""
+
+    def __init__(self, meshes: list[np.ndarray], bounds: np.ndarray, margin: float) -> None:
+        """``meshes``: (T_s, 3, 3) triangles each; ``bounds`` (S, 2, 3) theirs; a point counts as inside only more
+        than ``margin`` inside its mesh's bounding box."""
+        self.starts = np.cumsum([0] + [len(m) for m in meshes]).astype(np.int64)
+        self.triangles = np.ascontiguousarray(np.concatenate(meshes) if meshes else np.zeros((0, 3, 3)),
+                                              dtype=np.float64)
+        self.lows = np.ascontiguousarray(bounds[:, 0] + margin, dtype=np.float64).reshape(-1, 3)
+        self.highs = np.ascontiguousarray(bounds[:, 1] - margin, dtype=np.float64).reshape(-1, 3)
+
+    def inside(self, points: np.ndarray, skip: int = -1) -> np.ndarray:
+        """(N,): whether each point (N, 3) lies inside one of the meshes (but number ``skip``)."""
+        pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
+        if not len(self.lows):
+            return np.zeros(len(pts), dtype=bool)
+        return _inside_any(pts, self.lows, self.highs, self.starts, self.triangles, skip)
 
 
 def winding_numbers(triangles: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -187,3 +227,4 @@ def compile_kernels() -> None:
     TriangleSet(np.eye(3)[None]).distances(np.zeros((1, 3)), 0.01)
     first_hits(np.zeros(3), np.ones((1, 3)), np.eye(3)[None])
     winding_numbers(np.eye(3)[None], np.zeros((1, 3)))
+    ClosedMeshes([np.eye(3)[None]], np.array([[[-1.0] * 3, [1.0] * 3]]), 0.0).inside(np.zeros((1, 3)))
