@@ -108,3 +108,19 @@ def test_open_or_inconsistently_wound_meshes_do_not_enclose() -> None:
     faces[0] = faces[0, ::-1]  # one face turned: closed, but no inside
     mixed = mesh_from_arrays(box.vertices, faces)
     assert mixed.is_closed and not mixed.encloses
+
+
+def test_closed_meshes_tell_which_points_are_inside_any_but_the_skipped_one() -> None:
+    import trimesh.creation as tc
+
+    from gra_ros.core.proximity import ClosedMeshes
+
+    shapes = [tc.box([0.2, 0.2, 0.2]), tc.icosphere(subdivisions=2, radius=0.05)]
+    shapes[1].apply_translation([0.5, 0.0, 0.0])
+    meshes = [mesh_from_arrays(s.vertices, s.faces) for s in shapes]
+    solids = ClosedMeshes([m.triangles for m in meshes], np.array([m.bounds for m in meshes]), margin=1e-4)
+    points = np.array([[0.0, 0.0, 0.0], [0.5, 0.0, 0.0], [0.5, 0.04, 0.0], [0.5, 0.045, 0.045], [0.3, 0.0, 0.0],
+                       [0.0, 0.0, 0.09995]])  # box centre, sphere centre, inside it, in its box only, between, skin
+    np.testing.assert_array_equal(solids.inside(points), [True, True, True, False, False, False])
+    np.testing.assert_array_equal(solids.inside(points, skip=1), [True, False, False, False, False, False])
+    assert not ClosedMeshes([], np.zeros((0, 2, 3)), 0.0).inside(points).any()
