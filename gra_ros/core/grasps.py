@@ -243,14 +243,14 @@ def anchor_in_solids(effector: EndEffector, mode: GraspMode, rotations: np.ndarr
         todo = np.flatnonzero(~hit)
         if b.attached_to >= 0 or not len(todo):
             continue
-        r = rotations[todo]
-        centre = point + rotations[todo] @ (b.center - local_mean) - back[todo]
-        narrow = box_corners(b.size, r, centre + mode.aperture_range[0] / 2 * pad[todo])  # (n, 8, 3)
+        r, along = rotations[todo], pad[todo]
+        centre = point + r @ (b.center - local_mean) - back[todo]
+        narrow = box_corners(b.size, r, centre + mode.aperture_range[0] / 2 * along)  # (n, 8, 3)
         inside = checker.inside_solids(narrow[:, :, None, :], without=target)  # (n, 8)
         some = np.flatnonzero(inside.any(axis=1))
         if not len(some):
             continue
-        wide = box_corners(b.size, r[some], centre[some] + mode.aperture_range[1] / 2 * pad[todo][some])
+        wide = box_corners(b.size, r[some], centre[some] + mode.aperture_range[1] / 2 * along[some])
         both = inside[some] & checker.inside_solids(wide[:, :, None, :], without=target)
         hit[todo[some]] = both.any(axis=1)
     return hit
