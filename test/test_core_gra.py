@@ -319,3 +319,42 @@ def test_display_triangles_cover_the_region_just_above_the_mesh(end_effectors) -
         if s.object_id == "can":  # 1 mm outside the side (or above the top), never inside
             radial = np.linalg.norm(pts[:, :2], axis=1)
             assert np.all((radial > 0.0325) & (radial < 0.0345)) or np.all(pts[:, 2] > 0.06), obj.object_id
+
+
+def test_the_sweep_pre_test_bounds_every_sweep_it_lets_through_and_only_drops_empty_ones() -> None:
+    """Alg. 2's pre-test drops a candidate without the polygon sweep when the sweep's box misses the other region
+    or no source point travels a distance in range. Checked against the exact ``sweep_onto`` on random planes,
+    regions (triangles and boxes), directions and ranges: the exact sweep lies inside ``swept_bounds``, and it is
+    empty whenever the corners' travel misses the range."""
+    import shapely
+
+    from gra_ros.core.constraints import sweep_map, sweep_onto, swept_bounds
+    from gra_ros.core.planar import PlaneFrame
+
+    rng = np.random.default_rng(11)
+    checked = empty = 0
+    for _ in range(300):
+        src = PlaneFrame.from_normal(rng.normal(0, 0.05, 3), rng.normal(size=3))
+        dst = PlaneFrame.from_normal(rng.normal(0, 0.05, 3), rng.normal(size=3))
+        direction = rng.normal(size=3)
+        direction /= np.linalg.norm(direction)
+        corners = rng.uniform(-0.04, 0.04, (3, 2))
+        region = shapely.Polygon(corners) if rng.random() < 0.5 else shapely.box(*corners[0], *(corners[0] + 0.01))
+        lo = rng.uniform(-0.1, 0.1)
+        hi = lo + rng.uniform(0.0, 0.08)
+        mapping = sweep_map(src, dst, direction)
+        swept = sweep_onto(src, region, dst, direction, lo, hi)
+        if mapping is None:
+            assert swept.is_empty
+            continue
+        box = swept_bounds(mapping, region.bounds)
+        if not swept.is_empty:
+            lows, highs = np.array(swept.bounds[:2]), np.array(swept.bounds[2:])
+            assert np.all(box[0] - 1e-6 <= lows) and np.all(highs <= box[1] + 1e-6)
+            checked += 1
+        b = region.bounds
+        travel = mapping.alpha + np.array([[b[0], b[1]], [b[2], b[1]], [b[0], b[3]], [b[2], b[3]]]) @ mapping.beta
+        if travel.max() < lo - 1e-6 or travel.min() > hi + 1e-6:
+            assert swept.is_empty
+            empty += 1
+    assert checked > 30 and empty > 30, (checked, empty)
