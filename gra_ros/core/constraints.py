@@ -137,11 +137,16 @@ def sweep_map(src_frame: PlaneFrame, dst_frame: PlaneFrame, direction: np.ndarra
     return SweepMap(alpha, beta, np.array([[a, b], [d, e]]), o)
 
 
+def _corners(bounds: tuple[float, float, float, float]) -> np.ndarray:
+    """(4, 2) corners of a 2-D box (x0, y0, x1, y1), as shapely's ``bounds`` gives it."""
+    x0, y0, x1, y1 = bounds
+    return np.array([[x0, y0], [x1, y0], [x0, y1], [x1, y1]])
+
+
 def swept_bounds(mapping: SweepMap, bounds: tuple[float, float, float, float]) -> np.ndarray:
     """(2, 2) min / max corner enclosing the image of a source box (x0, y0, x1, y1) under ``mapping``: it encloses
     every ``sweep_onto`` of a region inside that box (whatever its distance limits)."""
-    x0, y0, x1, y1 = bounds
-    corners = np.array([[x0, y0], [x1, y0], [x0, y1], [x1, y1]]) @ mapping.matrix.T + mapping.offset
+    corners = _corners(bounds) @ mapping.matrix.T + mapping.offset
     return np.stack([corners.min(axis=0), corners.max(axis=0)])
 
 
@@ -151,7 +156,12 @@ def sweep_onto(
 ) -> BaseGeometry:
     """{p in dst plane : p = q + t * direction, q in src region, t in [t_min, t_max]}, as 2-D in ``dst_frame``."""
     mapping = None if src_region.is_empty else sweep_map(src_frame, dst_frame, direction)
-    if mapping is None:
+    return sweep_along(mapping, src_region, t_min, t_max)
+
+
+def sweep_along(mapping: SweepMap | None, src_region: BaseGeometry, t_min: float, t_max: float) -> BaseGeometry:
+    """``sweep_onto`` with its plane-to-plane ``mapping`` computed already (None: the direction is degenerate)."""
+    if mapping is None or src_region.is_empty:
         return EMPTY
     alpha, beta = mapping.alpha, mapping.beta
     # the strip alpha + beta.(x, y) in [t_min, t_max], as a polygon covering the source region
@@ -350,12 +360,11 @@ def _refine(mode: GraspMode, cand: _Candidate, pruned: Sequence[PrunedSurface], 
             untouched = pass_index == 0 and regions[j] is surf[j].region
             key = (cand.mapping[j], cand.mapping[i], tuple(np.round(sd, 9)), edge.min_distance, edge.max_distance)
             swept = sweeps.get(key) if (sweeps is not None and untouched) else None
-            if swept is None and _misses(surf[j].frame, regions[j], surf[i].frame, sd, regions[i], slack,
-                                         (edge.min_distance, edge.max_distance)):
-                return None  # the sweep's bounding box misses contact i's region: nothing is left of it
             if swept is None:
-                swept = sweep_onto(surf[j].frame, regions[j], surf[i].frame, sd, edge.min_distance,
-                                   edge.max_distance)
+                mapping = sweep_map(surf[j].frame, surf[i].frame, sd)
+                if _misses(mapping, regions[j], regions[i], slack, (edge.min_distance, edge.max_distance)):
+                    return None  # the sweep's bounding box misses contact i's region: nothing is left of it
+                swept = sweep_along(mapping, regions[j], edge.min_distance, edge.max_distance)
                 if slack > 0.0 and not swept.is_empty:
                     swept = swept.buffer(slack, quad_segs=2)
                 if sweeps is not None and untouched:
@@ -375,20 +384,16 @@ def _refine(mode: GraspMode, cand: _Candidate, pruned: Sequence[PrunedSurface], 
 BOUNDS_MARGIN = 1e-6  # m added around a sweep's bounding box (snapping to the precision grid moves vertices)
 
 
-def _misses(src_frame: PlaneFrame, src_region: BaseGeometry, dst_frame: PlaneFrame, direction: np.ndarray,
-            dst_region: BaseGeometry, slack: float, distances: tuple[float, float]) -> bool:
-    """Whether the ``sweep_onto`` of ``src_region`` over ``distances`` (widened by ``slack``) certainly misses
-    ``dst_region``: no point of the source's bounding box travels a distance in range, or the image of that box is
-    apart from the destination's. A cheap test before the polygon sweep, which most MATCH candidates fail."""
-    if src_region.is_empty or dst_region.is_empty:
+def _misses(mapping: SweepMap | None, src_region: BaseGeometry, dst_region: BaseGeometry, slack: float,
+            distances: tuple[float, float]) -> bool:
+    """Whether the sweep of ``src_region`` by ``mapping`` over ``distances`` (widened by ``slack``) certainly
+    misses ``dst_region``: no point of the source's bounding box travels a distance in range, or the image of that
+    box is apart from the destination's. A cheap test before the polygon sweep, which most MATCH candidates fail."""
+    if mapping is None or src_region.is_empty or dst_region.is_empty:
         return False  # left to the exact path
-    mapping = sweep_map(src_frame, dst_frame, direction)
-    if mapping is None:
-        return False
 
     # how far the source box's corners travel (t is affine: its range over the box is that over its corners)
-    x0, y0, x1, y1 = src_region.bounds
-    travel = mapping.alpha + np.array([[x0, y0], [x1, y0], [x0, y1], [x1, y1]]) @ mapping.beta
+    travel = mapping.alpha + _corners(src_region.bounds) @ mapping.beta
     if travel.max() < distances[0] - BOUNDS_MARGIN or travel.min() > distances[1] + BOUNDS_MARGIN:
         return True  # the sweep is empty (widening an empty sweep leaves it empty)
 
