@@ -152,10 +152,10 @@ def summary(rows: list[dict]) -> dict:
                  for ee in sorted({r["end_effector"] for r in mine})}
         incomplete = [f"{r['object']}/{r['pose']}/{r['end_effector']}" for r in mine
                       if r["rand60_feasible"] and not r["feasible"]]
-        # the end-effector opens wider than the object's narrowest width, and still finds nothing
-        fits = [f"{r['object']}/{r['pose']}/{r['end_effector']}" for r in mine
-                if r["narrowest_width_m"] <= r["opening_m"] and not r["feasible"]]
-        fitting = {(r["object"], r["pose"]) for r in mine if r["narrowest_width_m"] <= r["opening_m"]}
+        # the end-effector opens wider than the object's narrowest width (and, in ``fits``, still finds nothing)
+        opening_wider = [r for r in mine if r["narrowest_width_m"] <= r["opening_m"]]
+        fits = [f"{r['object']}/{r['pose']}/{r['end_effector']}" for r in opening_wider if not r["feasible"]]
+        fitting = {(r["object"], r["pose"]) for r in opening_wider}
         out[series] = {"object_poses": len(poses), "some_end_effector_feasible": len(feasible),
                        "object_poses_fitting_some_opening": len(fitting),
                        "some_end_effector_feasible_where_it_fits": len(fitting & feasible),

@@ -88,8 +88,7 @@ def hand_pose(effector: EndEffector, mode: GraspMode, rotation: np.ndarray, cont
 
 def hand_translations(mode: GraspMode, rotations: np.ndarray, contacts: np.ndarray) -> np.ndarray:
     """``hand_pose``'s translation for R hands at once: rotations (R, 3, 3), contacts (R, k, 3) -> (R, 3)."""
-    local_mean = np.mean([c.position for c in mode.contacts], axis=0)
-    return contacts.mean(axis=1) - rotations @ local_mean
+    return contacts.mean(axis=1) - rotations @ mode.contact_centre
 
 
 def place_boxes(

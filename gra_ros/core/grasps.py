@@ -238,13 +238,12 @@ def anchor_in_solids(effector: EndEffector, mode: GraspMode, rotations: np.ndarr
 
     # a parallel hand's fixed boxes, its pads' midpoint on the closing line from the point (opening 0) to max;
     # only for the hands still free, and at the widest opening only the corners inside at the narrowest
-    local_mean = np.mean([c.position for c in mode.contacts], axis=0)
     for b in boxes:
         todo = np.flatnonzero(~hit)
         if b.attached_to >= 0 or not len(todo):
             continue
         r, along = rotations[todo], pad[todo]
-        centre = point + r @ (b.center - local_mean) - back[todo]
+        centre = point + r @ (b.center - mode.contact_centre) - back[todo]
         narrow = box_corners(b.size, r, centre + mode.aperture_range[0] / 2 * along)  # (n, 8, 3)
         inside = checker.inside_solids(narrow[:, :, None, :], without=target)  # (n, 8)
         some = np.flatnonzero(inside.any(axis=1))
@@ -417,9 +416,9 @@ def generate_grasps(
             misses += 1
             continue
         line = _is_line(sub, effector)
-        farthest = max(backs[mode.name]) if backs[mode.name] and line else 0.0
-        turns = turns[~anchor_in_solids(effector, mode, turns, sub.contact_index, point, farthest, checker,
-                                         target.id)]  # nor on a finger inside the table
+        standoffs = backs[mode.name] if line else ()  # handles, rims: a colliding pinch is tried farther back
+        turns = turns[~anchor_in_solids(effector, mode, turns, sub.contact_index, point, max(standoffs, default=0.0),
+                                         checker, target.id)]  # nor on a finger inside the table
         if not len(turns):
             misses += 1
             tried[pick] += 1
@@ -434,7 +433,7 @@ def generate_grasps(
             if not len(rots):
                 continue
             evaluated += len(rots)
-            for standoff in (0.0, *(backs[mode.name] if line else ())):  # handles, rims
+            for standoff in (0.0, *standoffs):
                 if mode.parallel:  # re-aimed pinches may have turned: they keep to the approach cone too
                     closed, rots = _close_parallel(effector, mode, rots, sub.contact_index, point, delta, samples,
                                                    standoff=standoff)

@@ -111,6 +111,14 @@ class GraspMode:
         length = float(np.linalg.norm(offset))
         return bool(a.normal @ b.normal < -0.9999 and length > 1e-9 and offset @ a.normal > 0.9999 * length)
 
+    @cached_property
+    def contact_centre(self) -> np.ndarray:
+        """(3,) the mean of the contacts' positions (hand frame): a hand's pose puts it on the actual contacts'
+        mean."""
+        centre = np.mean([c.position for c in self.contacts], axis=0)
+        centre.setflags(write=False)
+        return centre
+
     @property
     def aperture_range(self) -> tuple[float, float]:
         """Smallest edge minimum and largest edge maximum: the opening a grasp of this mode can have."""

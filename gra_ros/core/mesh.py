@@ -81,22 +81,24 @@ class TriangleMesh:
         return int(self.faces.shape[0])
 
     @cached_property
+    def _directed_edges(self) -> np.ndarray:
+        """(3F, 2) vertex pairs of every face's edges in its winding order."""
+        f = self.faces
+        return np.stack([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]], axis=1).reshape(-1, 2)
+
+    @cached_property
     def is_closed(self) -> bool:
         """Whether every edge is shared by exactly two faces (it encloses a volume: a box, a scanned can; not a
         table top made of one plane, nor a bowl without its thickness)."""
-        f = self.faces
-        edges = np.sort(np.stack([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]], axis=1).reshape(-1, 2), axis=1)
-        _, counts = np.unique(edges, axis=0, return_counts=True)
+        _, counts = np.unique(np.sort(self._directed_edges, axis=1), axis=0, return_counts=True)
         return bool(np.all(counts == 2))
 
     @cached_property
     def encloses(self) -> bool:
         """Closed and wound consistently (each directed edge once, and once reversed): inside and outside are
         defined, a winding number tells them apart."""
-        f = self.faces
-        directed = np.stack([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]], axis=1).reshape(-1, 2)
-        forward = np.unique(directed, axis=0)
-        return len(forward) == len(directed) and self.is_closed
+        directed = self._directed_edges
+        return len(np.unique(directed, axis=0)) == len(directed) and self.is_closed
 
     def transformed(self, transform: RigidTransform) -> TriangleMesh:
         """The same mesh with its vertices moved by ``transform`` (validation is preserved by rigid motions)."""
@@ -194,4 +196,3 @@ def outward(mesh: TriangleMesh) -> tuple[TriangleMesh, float]:
     flipped = np.ascontiguousarray(f[:, ::-1])
     flipped.setflags(write=False)
     return TriangleMesh(mesh.vertices, flipped, mesh.dropped_degenerate), volume
-

@@ -151,8 +151,6 @@ def _stacked(placed: list[tuple[str, np.ndarray, np.ndarray, np.ndarray]]) -> tu
     return (np.array([p[1] for p in placed]), np.array([p[2] for p in placed]), np.array([p[3] for p in placed]))
 
 
-
-
 def convex(points: np.ndarray) -> fcl.Convex:
     """The convex hull of ``points`` (P, 3) as an fcl shape. fcl's GJK uses only a convex's vertices (its support
     function); the points are given as they are, with one placeholder face, so no hull is computed per query

@@ -226,5 +226,4 @@ def compile_kernels() -> None:
     """JIT-compile (or load from numba's cache) the kernel now, so the first pruning query does not pay ~1 s."""
     TriangleSet(np.eye(3)[None]).distances(np.zeros((1, 3)), 0.01)
     first_hits(np.zeros(3), np.ones((1, 3)), np.eye(3)[None])
-    winding_numbers(np.eye(3)[None], np.zeros((1, 3)))
     ClosedMeshes([np.eye(3)[None]], np.array([[[-1.0] * 3, [1.0] * 3]]), 0.0).inside(np.zeros((1, 3)))

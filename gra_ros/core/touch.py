@@ -330,8 +330,7 @@ def line_translations(mode: GraspMode, rotations: np.ndarray, origin: np.ndarray
     axis = rotations @ mode.contacts[0].normal  # (R, 3)
     depth = np.einsum("rki,ri->rk", contacts - origin, axis)
     on_line = origin + depth[:, :, None] * axis[:, None, :]
-    local_mean = np.mean([c.position for c in mode.contacts], axis=0)
-    return on_line.mean(axis=1) - rotations @ local_mean
+    return on_line.mean(axis=1) - rotations @ mode.contact_centre
 
 
 def openings(mode: GraspMode, rotations: np.ndarray, contacts: np.ndarray) -> np.ndarray:
