@@ -358,3 +358,28 @@ def test_the_sweep_pre_test_bounds_every_sweep_it_lets_through_and_only_drops_em
             assert swept.is_empty
             empty += 1
     assert checked > 30 and empty > 30, (checked, empty)
+
+
+def test_candidates_dropped_by_the_batched_sweep_test_are_rejected_by_the_exact_refinement(end_effectors) -> None:
+    """Alg. 2 drops, in one array pass, the MATCH candidates whose sweeps certainly miss (``sweeps_miss``), and
+    refines only the rest with polygons. Every candidate it drops must also fail the exact refinement, for both
+    hands on a torus (curved strips all round); and it must drop most of those that fail (it is what keeps curved
+    objects cheap)."""
+    from gra_ros.core.constraints import ConstraintParameters, match_surfaces, refine_assignment, sweeps_miss
+
+    torus = SceneObject("torus", primitive_mesh({"torus": {"major": 0.05, "minor": 0.015}}),
+                        RigidTransform(np.eye(3), [0, 0, 0.015]))
+    params = ConstraintParameters()
+    r = analyze(scene(torus), end_effectors)
+    dropped = failed = 0
+    for ee in end_effectors:
+        delta = ee.tolerance(params.normal_tolerance)
+        pruned = r.result(ee.name, "torus").pruned
+        for mode in ee.modes:
+            cands = match_surfaces(mode, pruned, delta, params)
+            dead = sweeps_miss(mode, cands, pruned, params)
+            exact = np.array([refine_assignment(mode, c, pruned, params) is None for c in cands], dtype=bool)
+            assert not (dead & ~exact).any(), (ee.name, mode.name)
+            dropped += int(dead.sum())
+            failed += int(exact.sum())
+    assert dropped > 0.5 * failed > 200, (dropped, failed)

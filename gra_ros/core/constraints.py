@@ -92,7 +92,7 @@ def _context(pruned: Sequence[PrunedSurface], delta: float, radius: float, param
     return tuple(p.surface for p in pruned), delta, radius, params
 
 
-def _turned(candidates: list[_Candidate], rotation: np.ndarray) -> list[_Candidate]:
+def _turned(candidates: list[Candidate], rotation: np.ndarray) -> list[Candidate]:
     """MATCH candidates of an object that turned by ``rotation`` (scene frame) since they were found."""
     return [replace(c, rotation=rotation @ c.rotation) for c in candidates]
 
@@ -164,8 +164,11 @@ def sweep_along(mapping: SweepMap | None, src_region: BaseGeometry, t_min: float
     if mapping is None or src_region.is_empty:
         return EMPTY
     alpha, beta = mapping.alpha, mapping.beta
-    # the strip alpha + beta.(x, y) in [t_min, t_max], as a polygon covering the source region
     x0, y0, x1, y1 = src_region.bounds
+    travel = alpha + _corners((x0, y0, x1, y1)) @ beta
+    if t_min <= travel.min() and travel.max() <= t_max:  # the whole region travels a distance in range
+        return snap(affinity.affine_transform(src_region, mapping.coefficients))
+    # the strip alpha + beta.(x, y) in [t_min, t_max], as a polygon covering the source region
     reach = 2.0 * (abs(x0) + abs(x1) + abs(y0) + abs(y1)) + 1.0
     bb = float(beta @ beta)
     if bb < 1e-18:  # parallel planes: every point travels alpha
@@ -217,7 +220,9 @@ def _box_distance_range(b1: np.ndarray, b2: np.ndarray) -> tuple[np.ndarray, np.
 
 
 @dataclass(frozen=True)
-class _Candidate:
+class Candidate:
+    """A MATCH SURFACE hit: one surface per contact and a hand rotation under which every pad meets its normal."""
+
     mapping: tuple[int, ...]  # surface index (into the pruned list) per contact
     rotation: np.ndarray  # hand rotation (scene frame)
     angles: tuple[float, ...]  # each contact's own rotation
@@ -256,8 +261,85 @@ def _best_fits(option: tuple[np.ndarray, np.ndarray], rots: list[np.ndarray], no
     return BestFits(thetas, best, best_err, best_err <= delta)
 
 
-def _match(mode: GraspMode, pruned: Sequence[PrunedSurface], delta: float,
-           params: ConstraintParameters) -> list[_Candidate]:
+class _MatchBlock(NamedTuple):
+    """The MATCH hits of one surface ``a`` as the first contact's: per hit, its turn, each contact's surface and
+    own rotation, the normal mismatch summed over the contacts, and the dedupe key (surfaces, rotations and the
+    hand's rotation rounded)."""
+
+    first: int
+    surface: int
+    turns: list  # (spin index, tilt index, turn) per turn
+    rots: list  # hand rotation per turn
+    turn: np.ndarray  # (H,) turn index per hit
+    mapping: np.ndarray  # (H, k) int
+    angles: np.ndarray  # (H, k)
+    error: np.ndarray  # (H,)
+    key: np.ndarray  # (H, 2k + 3 or 2k + 6)
+
+
+def _match_block(mode: GraspMode, a: int, first: int, turns: list, rots: list, fits: dict[int, BestFits],
+                 any_rotation: bool) -> _MatchBlock | None:
+    """Every combination of surfaces that meets all the other contacts under each turn of the hand, listed as a
+    nested loop would (turn, then each other contact's surface in order)."""
+    k = len(mode.contacts)
+    others = [j for j in range(k) if j != first]
+
+    # the hits: a boolean grid over (turn, surface of each other contact), restricted to surfaces met at all
+    columns = [np.flatnonzero(fits[j].ok.any(axis=0)) for j in others]
+    grid = np.ones((len(turns),) + (1,) * len(others), dtype=bool)
+    for axis, (j, cols) in enumerate(zip(others, columns, strict=True)):
+        shape = [len(turns)] + [1] * len(others)
+        shape[1 + axis] = len(cols)
+        grid = grid & fits[j].ok[:, cols].reshape(shape)
+    hits = np.nonzero(grid)
+    turn = hits[0]
+    if turn.size == 0:
+        return None
+
+    # per hit, each contact's surface, own rotation and mismatch (the first contact: surface a, exactly)
+    mapping = np.full((turn.size, k), a, dtype=np.intp)
+    angles = np.zeros((turn.size, k))
+    error = np.zeros(turn.size)
+    for axis, (j, cols) in enumerate(zip(others, columns, strict=True)):
+        s = cols[hits[1 + axis]]
+        thetas, best = fits[j].thetas, fits[j].best
+        mapping[:, j] = s
+        angles[:, j] = thetas[best[turn, s]]
+    for j in range(k):  # summed in contact order, as the scalar sum did
+        if j != first:
+            error = error + fits[j].error[turn, mapping[:, j]]
+
+    # the dedupe key: the surfaces, the contacts' rotations and the hand rotation (pad normal, x axis) rounded
+    rot_key = np.round(np.array([rot @ mode.contacts[0].normal for rot in rots]), 6)
+    if any_rotation:
+        rot_key = np.concatenate([rot_key, np.round(np.array([rot[:, 0] for rot in rots]), 6)], axis=1)
+    key = np.concatenate([mapping, angles, rot_key[turn]], axis=1) + 0.0  # + 0.0: -0.0 and 0.0 are one key
+    return _MatchBlock(first, a, turns, rots, turn, mapping, angles, error, key)
+
+
+def _unique_candidates(blocks: list[_MatchBlock], cap: int) -> list[Candidate]:
+    """The blocks' hits as candidates, in order, each key only at its first occurrence, at most ``cap``."""
+    if not blocks:
+        return []
+    keys = np.concatenate([b.key for b in blocks])
+    _, first_at = np.unique(keys, axis=0, return_index=True)
+    keep = np.zeros(len(keys), dtype=bool)
+    keep[np.sort(first_at)[:cap]] = True
+    out: list[Candidate] = []
+    at = 0
+    for b in blocks:
+        for h in np.flatnonzero(keep[at:at + len(b.turn)]):
+            t = int(b.turn[h])
+            spin_i, tilt_i, _ = b.turns[t]
+            out.append(Candidate(tuple(int(s) for s in b.mapping[h]), b.rots[t],
+                                  tuple(float(x) for x in b.angles[h]), float(b.error[h]),
+                                  (b.first, b.surface, spin_i, tilt_i)))
+        at += len(b.turn)
+    return out
+
+
+def match_surfaces(mode: GraspMode, pruned: Sequence[PrunedSurface], delta: float,
+           params: ConstraintParameters) -> list[Candidate]:
     """MATCH SURFACE for every first contact and surface: the assignments whose normals can all be met."""
     normals = np.array([p.normal for p in pruned])
     # a curved line-contact surface holds every normal of its strip: it matches a pad within delta + its spread
@@ -267,9 +349,8 @@ def _match(mode: GraspMode, pruned: Sequence[PrunedSurface], delta: float,
     spins = np.arange(0.0, 2 * np.pi - 1e-9, params.spin_step)
     normal_options = _contact_normal_options(mode, params)
     any_rotation = k > 2 or any(c.rotation for c in mode.contacts)
-    seen: set[tuple] = set()
-    out: list[_Candidate] = []
     tilt = params.tilt_fraction * delta
+    blocks: list[_MatchBlock] = []
     for a in range(len(pruned)):
         frame_a = pruned[a].frame
         dmin_a, dmax_a = _box_distance_range(bounds[a], bounds)
@@ -294,33 +375,12 @@ def _match(mode: GraspMode, pruned: Sequence[PrunedSurface], delta: float,
                 edge = mode.edge(first, j)
                 if edge is not None:
                     fits[j].ok[...] &= ((dmin_a <= edge.max_distance) & (dmax_a >= edge.min_distance))[None]
-            for turn_i, (spin_i, tilt_i, _) in enumerate(turns):
-                rot = rots[turn_i]
-                options: list[list[tuple[int, float, float]]] = []
-                for j in range(k):
-                    if j == first:
-                        options.append([(a, 0.0, 0.0)])
-                        continue
-                    thetas, best, best_err, ok = fits[j]
-                    options.append([(int(s), float(thetas[best[turn_i, s]]), float(best_err[turn_i, s]))
-                                    for s in np.flatnonzero(ok[turn_i])])
-                if any(not o for o in options):
-                    continue
-                rot_key = (tuple(np.round(rot @ mode.contacts[0].normal, 6)),
-                           tuple(np.round(rot[:, 0], 6)) if any_rotation else ())
-                for combo in itertools.product(*options):
-                    mapping = tuple(s for s, _, _ in combo)
-                    angles = tuple(theta for _, theta, _ in combo)
-                    key = (mapping, angles, *rot_key)
-                    if key in seen:
-                        continue
-                    seen.add(key)
-                    out.append(_Candidate(mapping, rot, angles, float(sum(e for _, _, e in combo)),
-                                          (first, a, spin_i, tilt_i)))
-                    if len(out) >= params.max_assignments * params.rotations_per_assignment:
-                        break
+            block = _match_block(mode, a, first, turns, rots, fits, any_rotation)
+            if block is not None:
+                blocks.append(block)
+    out = _unique_candidates(blocks, params.max_assignments * params.rotations_per_assignment)
     # per assignment, refine only the best-aligned few rotations (their union is the assignment's region)
-    by_mapping: dict[tuple[int, ...], list[_Candidate]] = {}
+    by_mapping: dict[tuple[int, ...], list[Candidate]] = {}
     for c in sorted(out, key=lambda c: (round(c.error, 6), c.order)):  # rounding: ties must not depend on pose
         group = by_mapping.setdefault(c.mapping, [])
         curved = spreads[list(c.mapping)].any()
@@ -329,8 +389,8 @@ def _match(mode: GraspMode, pruned: Sequence[PrunedSurface], delta: float,
     return [c for m in sorted(by_mapping)[: params.max_assignments] for c in by_mapping[m]]
 
 
-def _refine(mode: GraspMode, cand: _Candidate, pruned: Sequence[PrunedSurface], params: ConstraintParameters,
-            sweeps: dict | None = None) -> list[BaseGeometry] | None:
+def refine_assignment(mode: GraspMode, cand: Candidate, pruned: Sequence[PrunedSurface],
+                      params: ConstraintParameters, sweeps: dict | None = None) -> list[BaseGeometry] | None:
     """Pairwise SWEEP + INTERSECT until stable; None when some contact has nowhere left to go.
 
     ``sweeps`` caches first-pass sweeps of whole pruned surfaces, which many assignments share.
@@ -404,6 +464,78 @@ def _misses(mapping: SweepMap | None, src_region: BaseGeometry, dst_region: Base
     return bool(box[0, 0] - grow > x1 or box[1, 0] + grow < x0 or box[0, 1] - grow > y1 or box[1, 1] + grow < y0)
 
 
+def sweeps_miss(mode: GraspMode, candidates: Sequence[Candidate], pruned: Sequence[PrunedSurface],
+                params: ConstraintParameters) -> np.ndarray:
+    """(C,) bool: the candidates that ``refine_assignment`` certainly rejects, found for all at once with
+    ``_misses``'s test on the whole pruned regions. Regions only shrink while refining, so a sweep that misses
+    with the whole regions misses at whatever point the refinement reaches it; the polygon path then runs only for
+    the rest."""
+    dead = np.zeros(len(candidates), dtype=bool)
+    if not candidates:
+        return dead
+    k = len(mode.contacts)
+
+    # every candidate's contact positions (scene frame), (C, k, 3)
+    local = {}
+    for c in candidates:
+        for j, angle in enumerate(c.angles):
+            if (j, angle) not in local:
+                local[j, angle] = mode.contact_pose(j, angle).position
+    hand = np.array([[local[j, angle] for j, angle in enumerate(c.angles)] for c in candidates])
+    pos = np.einsum("cab,ckb->cka", np.array([c.rotation for c in candidates]), hand)
+    mapping = np.array([c.mapping for c in candidates], dtype=np.intp).reshape(-1, k)
+
+    # per pruned surface: frame, normal, region box (NaN when empty: left to the exact path), widening terms
+    origins = np.array([p.frame.origin for p in pruned])
+    axes = np.array([p.frame.axes for p in pruned])
+    normals = np.array([p.normal for p in pruned])
+    boxes = np.array([p.region.bounds if not p.region.is_empty else (np.nan,) * 4 for p in pruned])
+    curved = np.array([p.surface.curved for p in pruned])
+    deviation = np.array([p.surface.deviation for p in pruned])
+    footprint = np.array([p.surface.footprint for p in pruned])
+    corners = np.stack([boxes[:, [0, 1]], boxes[:, [2, 1]], boxes[:, [0, 3]], boxes[:, [2, 3]]], axis=1)  # (S, 4, 2)
+
+    for i, j in itertools.permutations(range(k), 2):
+        edge = mode.edge(i, j)
+        if edge is None:
+            continue
+        si, sj = mapping[:, i], mapping[:, j]
+
+        # the sweep direction from contact j to contact i; skipped where refine_assignment skips it
+        d = pos[:, i] - pos[:, j]
+        norm = np.linalg.norm(d, axis=1)
+        sd = d / np.maximum(norm, 1e-300)[:, None]
+        live = (norm >= 1e-9) & (np.abs(np.einsum("cx,cx->c", normals[si], sd)) >= params.min_sweep_cosine)
+
+        # sweep_map from j's plane onto i's, for all candidates (None where the direction is degenerate)
+        n = axes[si, 2]
+        denom = np.einsum("cx,cx->c", n, sd)
+        live &= np.abs(denom) >= 1e-9
+        denom = np.where(live, denom, 1.0)
+        alpha = np.einsum("cx,cx->c", n, origins[si] - origins[sj]) / denom
+        beta = -np.einsum("cx,cax->ca", n, axes[sj, :2]) / denom[:, None]  # (C, 2)
+        to_i = axes[si, :2]  # (C, 2, 3) rows of i's in-plane axes
+        offset = np.einsum("cax,cx->ca", to_i, origins[sj] + alpha[:, None] * sd - origins[si])
+        columns = axes[sj, :2] + beta[:, :, None] * sd[:, None, :]  # (C, 2, 3): the images of j's unit axes
+        matrix = np.einsum("cax,cbx->cab", to_i, columns)  # (C, 2, 2), column b = image of j's axis b
+        live &= np.abs(np.linalg.det(matrix)) >= 1e-12
+
+        # how far the source box's corners travel, and where that box lands against the destination's box
+        src = corners[sj]  # (C, 4, 2)
+        travel = alpha[:, None] + np.einsum("cqa,ca->cq", src, beta)
+        empty = (travel.max(axis=1) < edge.min_distance - BOUNDS_MARGIN) | (
+            travel.min(axis=1) > edge.max_distance + BOUNDS_MARGIN)
+        landed = np.einsum("cab,cqb->cqa", matrix, src) + offset[:, None, :]
+        low, high = landed.min(axis=1), landed.max(axis=1)
+        slack = np.where(curved[si] | curved[sj], deviation[si] + deviation[sj] + footprint[si], 0.0)
+        grow = (slack + BOUNDS_MARGIN)[:, None]
+        dst = boxes[si]
+        apart = ((low - grow > dst[:, 2:]) | (high + grow < dst[:, :2])).any(axis=1)
+        with np.errstate(invalid="ignore"):
+            dead |= live & (empty | apart) & ~np.isnan(src).any(axis=(1, 2)) & ~np.isnan(dst).any(axis=1)
+    return dead
+
+
 def _mcg_signature(mode: GraspMode) -> tuple:
     """Everything about a mode that constraint satisfaction depends on (not its name or collision model)."""
     contacts = tuple(
@@ -422,14 +554,15 @@ def _solve_mode(mode: GraspMode, pruned: Sequence[PrunedSurface], delta: float,
     signature = _mcg_signature(mode)
     candidates = old.match.get(signature) if old is not None else None
     if candidates is None:
-        candidates = _match(mode, pruned, delta, params)
+        candidates = match_surfaces(mode, pruned, delta, params)
     elif turn is not None:
         candidates = _turned(candidates, turn)
     if new is not None:
         new.match[signature] = candidates
-    by_mapping: dict[tuple[int, ...], list[_Candidate]] = {}
+    by_mapping: dict[tuple[int, ...], list[Candidate]] = {}
     for cand in candidates:
         by_mapping.setdefault(cand.mapping, []).append(cand)
+    dead = {id(c) for c, miss in zip(candidates, sweeps_miss(mode, candidates, pruned, params), strict=True) if miss}
     merged: dict[tuple[int, ...], list[BaseGeometry]] = {}
     sweeps: dict = {}
     for mapping, cands in by_mapping.items():
@@ -439,7 +572,9 @@ def _solve_mode(mode: GraspMode, pruned: Sequence[PrunedSurface], delta: float,
         else:
             regions_or_none = None
             for cand in cands:
-                regions = _refine(mode, cand, pruned, params, sweeps)
+                if id(cand) in dead:
+                    continue
+                regions = refine_assignment(mode, cand, pruned, params, sweeps)
                 if regions is None:
                     continue
                 if regions_or_none is not None:
@@ -582,7 +717,7 @@ def import_memo(portable: PortableSolve, pruned: Sequence[PrunedSurface], pose: 
     for index, mapping, rotation, angles, error, order in portable.candidates:
         turned = pose.rotation @ rotation
         memo.match[sigs[index]] = [
-            _Candidate(tuple(int(s) for s in mapping[c]), turned[c], tuple(float(a) for a in angles[c]),
+            Candidate(tuple(int(s) for s in mapping[c]), turned[c], tuple(float(a) for a in angles[c]),
                        float(error[c]), tuple(int(o) for o in order[c]))
             for c in range(len(error))]
     for index, mapping, regions in portable.mappings:
