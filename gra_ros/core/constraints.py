@@ -317,29 +317,49 @@ def _match_block(mode: GraspMode, a: int, first: int, turns: list, rots: list, f
     return _MatchBlock(first, a, turns, rots, turn, mapping, angles, error, key)
 
 
-def _unique_candidates(blocks: list[_MatchBlock], cap: int) -> list[Candidate]:
-    """The blocks' hits as candidates, in order, each key only at its first occurrence, at most ``cap``."""
+def _best_candidates(blocks: list[_MatchBlock], spreads: np.ndarray, params: ConstraintParameters) -> list[Candidate]:
+    """The blocks' hits, each dedupe key at its first occurrence (at most ``max_assignments`` x
+    ``rotations_per_assignment`` of them), then per assignment (the surfaces' tuple) the best-aligned few
+    (``rotations_per_assignment``, or ``curved_rotations_per_assignment`` with a curved strip): sorted by the
+    mismatch rounded to 1e-6 rad (ties must not depend on the pose), then the pose-free sample order. Listed by
+    assignment, at most ``max_assignments`` of them."""
     if not blocks:
         return []
-    keys = np.concatenate([b.key for b in blocks])
-    _, first_at = np.unique(keys, axis=0, return_index=True)
-    keep = np.zeros(len(keys), dtype=bool)
-    keep[np.sort(first_at)[:cap]] = True
-    out: list[Candidate] = []
-    at = 0
-    for b in blocks:
-        for h in np.flatnonzero(keep[at:at + len(b.turn)]):
-            t = int(b.turn[h])
-            spin_i, tilt_i, _ = b.turns[t]
-            out.append(Candidate(tuple(int(s) for s in b.mapping[h]), b.rots[t],
-                                  tuple(float(x) for x in b.angles[h]), float(b.error[h]),
-                                  (b.first, b.surface, spin_i, tilt_i)))
-        at += len(b.turn)
-    return out
+
+    # first occurrences of the keys, in listing order (rows compared as bytes: the keys carry no -0.0)
+    keys = np.ascontiguousarray(np.concatenate([b.key for b in blocks]))
+    rows = keys.view(np.dtype((np.void, keys.dtype.itemsize * keys.shape[1]))).ravel()
+    _, first_at = np.unique(rows, return_index=True)
+    hit = np.sort(first_at)[: params.max_assignments * params.rotations_per_assignment]
+
+    # the hits' fields, flattened over the blocks
+    block_of = np.concatenate([np.full(len(b.turn), i) for i, b in enumerate(blocks)])[hit]
+    turn = np.concatenate([b.turn for b in blocks])[hit]
+    mapping = np.concatenate([b.mapping for b in blocks])[hit]
+    angles = np.concatenate([b.angles for b in blocks])[hit]
+    error = np.concatenate([b.error for b in blocks])[hit]
+    order = np.array([(blocks[bi].first, blocks[bi].surface, *blocks[bi].turns[t][:2])
+                      for bi, t in zip(block_of.tolist(), turn.tolist(), strict=True)], dtype=np.int64)
+
+    # best-aligned first (rounded as Python's round does), then the sample order; stable, so ties keep listing order
+    rounded = np.array([round(e, 6) for e in error.tolist()])
+    ranked = np.lexsort((order[:, 3], order[:, 2], order[:, 1], order[:, 0], rounded))
+
+    # per assignment its first few in that ranking; assignments in the order of their surfaces' tuples
+    groups, group_of = np.unique(mapping, axis=0, return_inverse=True)
+    group_of = group_of.ravel()
+    by_group = ranked[np.argsort(group_of[ranked], kind="stable")]
+    starts = np.searchsorted(group_of[by_group], np.arange(len(groups)))
+    rank = np.arange(len(by_group)) - starts[group_of[by_group]]
+    limit = np.where(spreads[groups].any(axis=1), params.curved_rotations_per_assignment,
+                     params.rotations_per_assignment)
+    chosen = by_group[(rank < limit[group_of[by_group]]) & (group_of[by_group] < params.max_assignments)]
+    return [Candidate(tuple(mapping[h].tolist()), blocks[block_of[h]].rots[turn[h]], tuple(angles[h].tolist()),
+                      float(error[h]), tuple(order[h].tolist())) for h in chosen.tolist()]
 
 
 def match_surfaces(mode: GraspMode, pruned: Sequence[PrunedSurface], delta: float,
-           params: ConstraintParameters) -> list[Candidate]:
+                   params: ConstraintParameters) -> list[Candidate]:
     """MATCH SURFACE for every first contact and surface: the assignments whose normals can all be met."""
     normals = np.array([p.normal for p in pruned])
     # a curved line-contact surface holds every normal of its strip: it matches a pad within delta + its spread
@@ -378,15 +398,7 @@ def match_surfaces(mode: GraspMode, pruned: Sequence[PrunedSurface], delta: floa
             block = _match_block(mode, a, first, turns, rots, fits, any_rotation)
             if block is not None:
                 blocks.append(block)
-    out = _unique_candidates(blocks, params.max_assignments * params.rotations_per_assignment)
-    # per assignment, refine only the best-aligned few rotations (their union is the assignment's region)
-    by_mapping: dict[tuple[int, ...], list[Candidate]] = {}
-    for c in sorted(out, key=lambda c: (round(c.error, 6), c.order)):  # rounding: ties must not depend on pose
-        group = by_mapping.setdefault(c.mapping, [])
-        curved = spreads[list(c.mapping)].any()
-        if len(group) < (params.curved_rotations_per_assignment if curved else params.rotations_per_assignment):
-            group.append(c)
-    return [c for m in sorted(by_mapping)[: params.max_assignments] for c in by_mapping[m]]
+    return _best_candidates(blocks, spreads, params)
 
 
 def refine_assignment(mode: GraspMode, cand: Candidate, pruned: Sequence[PrunedSurface],
