@@ -26,6 +26,10 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from gra_ros_interfaces.msg import GraspableSurface, GraspableSurfaceArray
 
+_FIELDS = list(GraspableSurfaceArray.get_fields_and_field_types())
+_SEQUENCES_AFTER_SURFACES = len(_FIELDS) - _FIELDS.index("surfaces") - 1  # object_ids, pending_ids (string[])
+_TAIL = 4 * _SEQUENCES_AFTER_SURFACES  # bytes of those sequences' counts when they are empty
+
 
 class ElementBytes:
     """One GraspableSurface serialised for both start alignments. ``release()`` drops the message (hundreds of
@@ -36,7 +40,7 @@ class ElementBytes:
         self.msg: GraspableSurface | None = msg
         self.aligned = serialize_message(msg)[4:]  # a message alone starts 8-aligned after the encapsulation
         one = serialize_message(GraspableSurfaceArray(surfaces=[msg]))
-        self.unaligned = one[_EMPTY_ARRAY_LENGTH - 4:-4]  # the first element of an array starts at 4 mod 8
+        self.unaligned = one[_EMPTY_ARRAY_LENGTH - _TAIL:-_TAIL]  # an array's first element starts at 4 mod 8
 
     def release(self) -> None:
         self.msg = None
@@ -101,14 +105,15 @@ class SurfaceEncoder:
         return element
 
 
-_EMPTY_ARRAY_LENGTH = len(serialize_message(GraspableSurfaceArray()))  # prefix + count + empty object_ids
+_EMPTY_ARRAY_LENGTH = len(serialize_message(GraspableSurfaceArray()))  # prefix + count + the empty tail
 
 
 def assemble_surface_array(shell: GraspableSurfaceArray, elements: list[ElementBytes]) -> bytes:
     """The CDR bytes of ``shell`` with ``elements`` as its surfaces (``shell.surfaces`` must be empty)."""
     without_ids = GraspableSurfaceArray(header=shell.header, scene_version=shell.scene_version,
                                         computation_time=shell.computation_time)
-    prefix_end = len(serialize_message(without_ids)) - 8  # where the surfaces count starts
+    # where the surfaces count starts: before its own count and those of the (empty) sequences after it
+    prefix_end = len(serialize_message(without_ids)) - 4 - _TAIL
     full = serialize_message(shell)
     if not elements:
         return full
@@ -162,7 +167,7 @@ def _decoded(data: bytes, msg_type: type) -> object | None:
 def _full(shell: GraspableSurfaceArray, elements: list[ElementBytes]) -> GraspableSurfaceArray:
     return GraspableSurfaceArray(header=shell.header, scene_version=shell.scene_version,
                                  computation_time=shell.computation_time, object_ids=shell.object_ids,
-                                 surfaces=[e.msg for e in elements])
+                                 pending_ids=shell.pending_ids, surfaces=[e.msg for e in elements])
 
 
 # ---------------------------------------------------------------------------------------------- MarkerArray

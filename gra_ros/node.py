@@ -81,6 +81,8 @@ class GraNode(Node):
         self._worker = AnalysisWorker(self._analyse_once, lambda: self._settings["debounce_s"],
                                       lambda exc: self.get_logger().error(
                                           f"analysis failed, last good result kept: {exc!r}"))
+        # a new object's cold work goes to the worker processes; the moves of the others are published meanwhile
+        self._planner.work_behind(lambda: self._worker.request(settle=False))
 
         self._health = Health(f"gra_ros: {self.get_fully_qualified_name()}")
         self._diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", qos.INPUT_ERRORS)
@@ -88,6 +90,7 @@ class GraNode(Node):
         self._outputs = OutputPublisher(self, lambda: self._worker.superseded)
         self._grasp_markers = self.create_publisher(MarkerArray, "~/grasp_markers", qos.OUTPUT_LATCHED)
         self._drawing = ThreadPoolExecutor(max_workers=1, thread_name_prefix="grasp_markers")  # off the answer's path
+        self._answered = False  # (drawing thread) whether an answer was drawn yet
         inputs = MutuallyExclusiveCallbackGroup()
         # a publisher that matches brings its latched objects as a burst: analyse them together, not piecemeal
         matched = SubscriptionEventCallbacks(matched=lambda info: info.current_count_change > 0
@@ -191,8 +194,10 @@ class GraNode(Node):
         proximity.compile_kernels()  # pruning's and the fingers' kernels: here, not in the first service call
         touch.compile_kernels()
         counts = {e: len(result.subsurfaces(e)) for e in result.end_effectors}
+        waiting = f", still analysed in the background {sorted(result.pending)}" if result.pending else ""
         self._run_log.record(f"scene_version {snapshot.version}: {len(snapshot.objects)} objects, surfaces {counts}, "
-                             f"recomputed {sorted(result.recomputed)}, {result.timings['total'] * 1000:.0f} ms"
+                             f"recomputed {sorted(result.recomputed)}{waiting}, "
+                             f"{result.timings['total'] * 1000:.0f} ms"
                              + (f"; persistent cache: {read} read, {written} written" if read or written else ""),
                              structural)
 
@@ -238,6 +243,9 @@ class GraNode(Node):
             self._grasp_markers.publish(grasp_markers(grasps, effectors, header))
         except Exception as exc:  # a display failure never touches the answers
             self.get_logger().error(f"~/grasp_markers not published: {exc!r}")
+        if not self._answered:  # after the first answer: what it imported and built lives as long as the node
+            self._answered = True
+            runtime.freeze_long_lived()
 
     def stop(self, timeout: float = 1.0) -> bool:
         """Stop the analysis and request threads; False if one is still busy (it publishes nothing more)."""

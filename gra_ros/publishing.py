@@ -27,6 +27,7 @@ from .core.surfaces import GraspableSubsurface
 from .core.transforms import RigidTransform
 from .markers import marker_triangles, result_to_markers, subsurface_marker
 from .qos import OUTPUT_LATCHED
+from .runtime import freeze_long_lived
 
 
 @dataclass(eq=False)
@@ -160,7 +161,7 @@ class OutputBuilder:
         index = {ee: i for i, ee in enumerate(result.end_effectors)}
         shell = GraspableSurfaceArray(header=header, scene_version=result.scene_version,
                                       computation_time=float(result.timings["total"]),
-                                      object_ids=sorted(result.object_states))
+                                      object_ids=sorted(result.object_states), pending_ids=sorted(result.pending))
         subsurfaces = result.subsurfaces()
         warning = None
         if self._surfaces.trusted is None and len(subsurfaces) > CHECK_SAMPLE:
@@ -196,11 +197,8 @@ class OutputPublisher:
         if self._superseded():
             return
         self._send(self._surfaces, self._builder.surfaces(result, header, simplify))
-        if gc.isenabled() and not gc.get_freeze_count():
-            # what exists after the first full publish (modules, numba, the start-up scene's caches) lives as long
-            # as the node: keep the garbage collector from traversing it again on every full collection
-            gc.collect()
-            gc.freeze()
+        if not gc.get_freeze_count():  # the first full publish: what exists now lives as long as the node
+            freeze_long_lived()
 
     def _send(self, publisher, out: Serialised) -> None:
         if out.warning:

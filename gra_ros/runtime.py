@@ -10,6 +10,7 @@ ROS down itself, and the process exits 0. A second signal while stopping exits a
 from __future__ import annotations
 
 import contextlib
+import gc
 import os
 import signal
 import sys
@@ -51,6 +52,16 @@ def spin(executor, stop: StopRequest, step: float = 0.1, until: Callable[[], boo
     """Spin in ``step``-second slices until a signal, ROS shutdown or ``until()``."""
     while not stop.is_set() and rclpy.ok() and not (until and until()):
         executor.spin_once(timeout_sec=step)
+
+
+def freeze_long_lived() -> None:
+    """Collect, then move every object alive now into the garbage collector's permanent generation: what a node has
+    built by this point (modules imported on first use, compiled kernels, its start-up scene's caches) lives as
+    long as the node, and a full collection that traverses it again holds the GIL for 0.1-0.2 s, which delays
+    pose intake and everything else. Call it at a few milestones (after the first publish, the first answer)."""
+    if gc.isenabled():
+        gc.collect()
+        gc.freeze()
 
 
 def shutdown(*nodes) -> None:

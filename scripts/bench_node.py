@@ -31,6 +31,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections import deque
 from pathlib import Path
 
 import numpy as np
@@ -167,10 +168,13 @@ def main() -> int:
     marker_bytes: list[bytes] = []
     surfaces: list[tuple[float, LazySurfaces]] = []
 
+    marker_log: deque[tuple[float, bytes]] = deque(maxlen=64)  # the latest MarkerArrays with their arrival times
+
     def on_markers(raw: bytes) -> None:
         with lock:
             marker_times.append(time.monotonic())
             marker_bytes[:] = [raw]
+            marker_log.append((marker_times[-1], raw))
 
     def on_surfaces(raw: bytes) -> None:
         with lock:
@@ -339,7 +343,16 @@ def main() -> int:
             objects_pub.publish(msg)
             if not wait(lambda n=n_before: len(marker_times) > n, 120):
                 raise SystemExit(f"no MarkerArray after {oid} was added")
-            out[key] = marker_times[-1] - t_pub
+            out[key.replace("_s", "_first_output_s")] = marker_times[n_before] - t_pub  # the scene, oid maybe pending
+            text = f"{oid} ".encode()  # its markers' text starts with its id
+
+            def shown(t0=t_pub, text=text) -> bool:
+                return any(t >= t0 and text in raw for t, raw in marker_log)
+
+            if not wait(shown, 120):
+                raise SystemExit(f"no MarkerArray showed {oid}")
+            with lock:
+                out[key] = next(t for t, raw in marker_log if t >= t_pub and text in raw) - t_pub
             objects_pub.publish(ObjectMesh(id=oid, operation=ObjectMesh.REMOVE))
             with lock:
                 n_before = len(marker_times)
@@ -398,6 +411,8 @@ def main() -> int:
           f"(a restart on the same scene; its analysis {out['warm_analysis_s']:.2f} s)")
     print(f"{'new object, known mesh s':28} {out['new_object_known_s']:>10.3f}  <= 0.05 (ADD -> markers)")
     print(f"{'new object, unseen mesh s':28} {out['new_object_unseen_s']:>10.3f}  <= 0.2")
+    print(f"{'  the rest of the scene out s':28} {out['new_object_unseen_first_output_s']:>10.3f}  "
+          "(the first MarkerArray after the ADD; the new object still analysed in the background)")
     print(f"{'re-cut p50 / p95 s':28} {out['recut_p50_s']:>10.3f}  {out['recut_p95_s']:.3f} (<= 0.2 p95)")
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)

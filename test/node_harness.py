@@ -140,8 +140,9 @@ class GraHarness:
         return future.result()
 
     def wait_version_covering(self, ids: set[str], timeout: float = 60.0) -> GraspableSurfaceArray:
-        self.wait_for(lambda: bool(self.surfaces) and set(self.surfaces[-1].object_ids) == ids, timeout,
-                      f"an analysis covering exactly {sorted(ids)}")
+        self.wait_for(lambda: bool(self.surfaces) and set(self.surfaces[-1].object_ids) == ids
+                      and not self.surfaces[-1].pending_ids, timeout,
+                      f"an analysis covering exactly {sorted(ids)}, none of them still pending")
         return self.latest_surfaces()
 
     def close(self, sig: int = signal.SIGINT) -> int:

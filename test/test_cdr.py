@@ -27,10 +27,11 @@ def test_assembled_array_decodes_to_the_ordinary_message(frame: str, count: int)
     rng = np.random.default_rng(count)
     surfaces = [_surface(i, rng) for i in range(count)]
     shell = GraspableSurfaceArray(header=Header(frame_id=frame), scene_version=7 + count, computation_time=0.25,
-                                  object_ids=["a", "bb", "ccc"][: count % 4])
+                                  object_ids=["a", "bb", "ccc"][: count % 4], pending_ids=["dddd", "e"][: count % 3])
     fast = assemble_surface_array(shell, [ElementBytes(s) for s in surfaces])
     ordinary = GraspableSurfaceArray(header=shell.header, scene_version=shell.scene_version,
-                                     computation_time=0.25, object_ids=shell.object_ids, surfaces=surfaces)
+                                     computation_time=0.25, object_ids=shell.object_ids,
+                                     pending_ids=shell.pending_ids, surfaces=surfaces)
     assert deserialize_message(fast, GraspableSurfaceArray) == ordinary
     assert len(fast) == len(serialize_message(ordinary))
     assembler = SurfaceArrayAssembler()

@@ -20,7 +20,7 @@ from scenes import box_on_table, scene
 from gra_ros.core.analysis import analyze
 from gra_ros.core.clustering import ClusteringCache
 from gra_ros.core.mesh import load_mesh
-from gra_ros.core.parallel import AnalysisPool
+from gra_ros.core.parallel import AnalysisPool, Background
 from gra_ros.core.scene import SceneObject, SceneSnapshot
 from gra_ros.core.selection import select_end_effector
 from gra_ros.core.store import FILE_NAME, DiskStore, digest
@@ -163,6 +163,45 @@ def test_worker_processes_and_a_restart_give_the_in_process_result_and_so_does_w
     assert picks[0].selected == picks[1].selected
     for a, b in zip(picks[0].reports, picks[1].reports, strict=True):
         assert [g.pose.matrix.tobytes() for g in a.grasps] == [g.pose.matrix.tobytes() for g in b.grasps]
+
+
+def test_a_new_object_is_analysed_in_the_background_and_comes_out_as_in_process(end_effectors, mug_scene,
+                                                                                mug_reference) -> None:
+    """An incremental run with a ``Background`` leaves a new object with an unseen mesh to the worker processes:
+    it returns without that object (``pending``, no results for it) and with every other object as the
+    in-process run has it; each job that comes back wakes the caller, and once the jobs are back (per
+    end-effector surfaces, then Alg. 2 on the cut pruned in a run) a run restores the object: the in-process
+    result, byte for byte."""
+    import threading
+
+    reference = mug_reference[0]
+    grown = SceneSnapshot({**mug_scene.objects, "block": box_on_table("block", (0.031, 0.047, 0.052), x=-0.3)},
+                          version=1)
+    expected = analyze(grown, end_effectors, previous=reference, cache=ClusteringCache())
+    woken = threading.Event()
+    pool = AnalysisPool(2)
+    background = Background(pool, woken.set)
+    cache = ClusteringCache()
+    try:
+        run = analyze(grown, end_effectors, previous=reference, cache=cache, pool=pool, background=background)
+        assert run.pending == {"block"} and not run.subsurfaces(object_id="block")
+        assert not any(oid == "block" for _, oid in run.objects)
+        for ee in (e.name for e in end_effectors):
+            for oid in ("mug", "box"):
+                assert _same(expected.subsurfaces(ee, oid), run.subsurfaces(ee, oid)), (ee, oid)
+        rounds = 0
+        while run.pending and rounds < 8:  # bounded: per end-effector a surfaces job, then a solve job
+            assert woken.wait(120), "no job came back"
+            woken.clear()
+            run = analyze(grown, end_effectors, previous=run, cache=cache, pool=pool, background=background)
+            rounds += 1
+    finally:
+        pool.shutdown()
+    assert not run.pending and rounds >= 1 and "block" in run.resolved
+    for ee in (e.name for e in end_effectors):
+        assert run.subsurfaces(ee, "block")
+        for oid in grown.targets:
+            assert _same(expected.subsurfaces(ee, oid), run.subsurfaces(ee, oid)), (ee, oid)
 
 
 def test_a_foreign_entry_under_a_key_is_dropped_and_recomputed(tmp_path, end_effectors) -> None:

@@ -7,6 +7,7 @@ from __future__ import annotations
 import statistics
 import threading
 import time
+from pathlib import Path
 
 import pytest
 from geometry_msgs.msg import Point
@@ -198,3 +199,32 @@ def test_expiry_follows_pending_pose_timeout_set_at_run_time(gra: GraHarness) ->
     gra.add("ghost", box_mesh([0.06, 0.06, 0.1]))  # its mesh after the expiry: not placed at the stale pose
     time.sleep(1.0)
     assert not gra.surfaces or "ghost" not in gra.latest_surfaces().object_ids
+
+
+def test_a_new_mesh_is_analysed_in_the_background_while_the_rest_of_the_scene_goes_on(gra: GraHarness) -> None:
+    """An object with an unseen mesh (a 1 %-larger mug, a few seconds of cold work with the worker processes'
+    start) joins an analysed scene: the node publishes the scene with it placed but in ``pending_ids`` (no
+    surfaces for it yet); a neighbour's move made meanwhile is published before the mug's surfaces are; then
+    an array has the mug's surfaces and nothing pending."""
+    from gra_ros.conversions import mesh_to_msg
+    from gra_ros.core.mesh import load_mesh, mesh_from_arrays
+
+    table_and_boxes(gra, {"a": (0.0, 0.0)})
+    gra.wait_version_covering({"table", "a"})
+    mug = load_mesh(Path(__file__).resolve().parents[1] / "data" / "meshes" / "ycb_025_mug.obj")
+    mug = mesh_from_arrays(mug.vertices * 1.01, mug.faces)
+    gra.add("mug", mesh_to_msg(mug), pose(0.3, 0.0, -float(mug.bounds[0, 2])))
+    gra.wait_for(lambda: any("mug" in m.pending_ids for m in gra.surfaces), 30, "the mug listed as pending")
+    with gra.lock:
+        waiting = next(m for m in gra.surfaces if "mug" in m.pending_ids)
+    assert "mug" in waiting.object_ids and not any(s.object_id == "mug" for s in waiting.surfaces)
+    assert any(s.object_id == "a" for s in waiting.surfaces)
+
+    gra.move({"a": pose(-0.2, 0.0, 0.05)})
+    moved_first = gra.wait_for(lambda: any(m.surfaces and abs(vertices_of(m, "a")[:, 0].mean() + 0.2) < 0.02
+                                           for m in gra.surfaces), 30, "the move of 'a'")
+    done = gra.wait_version_covering({"table", "a", "mug"}, 120)
+    assert any(s.object_id == "mug" for s in done.surfaces) and not done.pending_ids
+    with gra.lock:
+        order = [("mug" in m.pending_ids, abs(vertices_of(m, "a")[:, 0].mean() + 0.2) < 0.02) for m in gra.surfaces]
+    assert (True, True) in order, (order, moved_first)  # the move was out while the mug was still being analysed

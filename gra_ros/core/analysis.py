@@ -26,7 +26,7 @@ from .clustering import ClusteringCache, ClusteringParameters
 from .constraints import ConstraintParameters, SolveMemo, export_memo, import_memo, satisfy_constraints
 from .errors import UnknownObjectError
 from .mcg import EndEffector
-from .parallel import AnalysisPool, ChainedStore, prefetch
+from .parallel import AnalysisPool, Background, ChainedStore, prefetch
 from .pruning import PrunedSurface, prune_object
 from .scene import SceneObject, SceneSnapshot, boxes_overlap
 from .store import DiskStore, RecordStore
@@ -84,6 +84,7 @@ class AnalysisResult:
     params: GraParameters | None = None
     resolved: frozenset[str] = frozenset()  # object ids whose constraints were solved again (not reused)
     failures: Mapping[str, str] = MappingProxyType({})  # object id -> why its analysis failed (no surfaces)
+    pending: frozenset[str] = frozenset()  # object ids still analysed in the background (no results here yet)
 
     def subsurfaces(self, end_effector: str | None = None, object_id: str | None = None) -> list[GraspableSubsurface]:
         out: list[GraspableSubsurface] = []
@@ -169,11 +170,14 @@ def analyze(
     cache: ClusteringCache = DEFAULT_CACHE,
     disk: DiskStore | None = None,
     pool: AnalysisPool | None = None,
+    background: Background | None = None,
 ) -> AnalysisResult:
     """GRA of ``targets`` (default: every non-obstacle object) for every end-effector. ``disk``: the persistent
     cache; what it holds (clustering, self-pruned regions, Alg. 2 solutions of exactly these pruned surfaces) is
     read instead of computed, what it lacks is computed and stored. ``pool``: worker processes that compute what
-    this run would compute from scratch (new meshes, objects with nothing to start from) on every core first."""
+    this run would compute from scratch (new meshes, objects with nothing to start from) on every core first.
+    ``background`` (with ``pool``, in an incremental run): that work goes to the pool without waiting for it; the
+    objects it is for are left out of this result (``pending``) and analysed by a run after it came back."""
     t_start = time.perf_counter()
     if targets is None:
         target_ids = scene.targets
@@ -186,14 +190,21 @@ def analyze(
     if not _reusable(previous, end_effectors, params):
         previous = None
     dirty = _dirty_objects(scene, previous, margin)
+    if previous is not None:  # what was left to the background last time is analysed now (or deferred again)
+        dirty |= previous.pending & set(scene.objects)
     t_prefetch = 0.0
     pruned_ahead: Mapping[tuple[str, str], tuple[PrunedSurface, ...]] = {}  # pruned while sending work to workers
+    deferred: frozenset[str] = frozenset()
     if pool is not None and pool.enabled:
         t0 = time.perf_counter()
         fresh = _fresh(scene, target_ids, dirty, previous)
-        prefetched = prefetch(pool, scene, end_effectors, params, fresh, cache, disk) if fresh else None
-        if prefetched is not None:
-            disk, pruned_ahead = ChainedStore(prefetched, disk), prefetched.pruned
+        if background is not None and previous is not None:
+            later = background.defer(scene, end_effectors, params, fresh, cache, disk)  # (also: drops stale jobs)
+            deferred, disk, pruned_ahead = later.waiting, ChainedStore(later.store, disk), later.pruned
+        else:
+            prefetched = prefetch(pool, scene, end_effectors, params, fresh, cache, disk) if fresh else None
+            if prefetched is not None:
+                disk, pruned_ahead = ChainedStore(prefetched, disk), prefetched.pruned
         t_prefetch = time.perf_counter() - t0
     t_cluster = 0.0
     timing = {"pruning": 0.0, "constraints": 0.0}
@@ -209,7 +220,7 @@ def analyze(
         t0 = time.perf_counter()
         surface_sets = {}
         for o in movable:
-            if o.id in failures or not (o.id in target_ids or previous is None):
+            if o.id in failures or o.id in deferred or not (o.id in target_ids or previous is None):
                 continue
             try:
                 surface_sets[o.id] = cache.get(o.mesh, effector.contact_radius, params.clustering,
@@ -219,7 +230,7 @@ def analyze(
         t_cluster += time.perf_counter() - t0
         for oid in target_ids:
             obj = scene.objects[oid]
-            if obj.is_obstacle:
+            if obj.is_obstacle or oid in deferred:
                 continue
             key = (effector.name, oid)
             if oid in failures:
@@ -255,7 +266,7 @@ def analyze(
         timings=MappingProxyType(timings), recomputed=frozenset(recomputed),
         object_poses=MappingProxyType({oid: o.pose for oid, o in scene.objects.items()}),
         effectors=tuple(end_effectors), params=params, resolved=frozenset(resolved),
-        failures=MappingProxyType(failures),
+        failures=MappingProxyType(failures), pending=deferred,
     )
 
 

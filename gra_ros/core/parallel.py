@@ -10,6 +10,12 @@ the calling process; it is cheap once the self-pruned regions are known). Only w
 scratch is sent: meshes not in memory or on disk, objects without a result to start from (no previous result,
 no other instance of their mesh); the first instance of a mesh is solved, the others start from it as usual.
 
+In an incremental run (a scene that was analysed before) the cold work need not hold the run up: ``Background``
+sends it to the pool and the run goes on without those objects (``AnalysisResult.pending``), so the moves of
+every other object are published at once; when a job comes back the caller is woken and its next run restores the
+records (the same bytes as computing them in process). An object whose Alg. 2 comes back for pruned surfaces that
+changed meanwhile is solved in process by the run after, so a neighbour that keeps moving cannot starve it.
+
 Workers are spawned, never forked (a ROS node's DDS threads must not be copied into a child), started when a run
 first has work for them (a restart that finds everything in the persistent cache starts none), and kept; a pool
 that breaks is rebuilt on the next run and that run computes in process.
@@ -18,6 +24,7 @@ that breaks is rebuilt on the next run and that run computes in process.
 from __future__ import annotations
 
 import concurrent.futures as futures
+import contextlib
 import multiprocessing
 import os
 import signal
@@ -25,7 +32,7 @@ import threading
 import time
 from collections import OrderedDict
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Mapping, Sequence
+from typing import TYPE_CHECKING, Callable, Mapping, NamedTuple, Sequence
 
 import numpy as np
 
@@ -49,20 +56,36 @@ OBJECT_COST = 1_000
 
 
 class MemoryStore:
-    """A ``store.RecordStore`` in memory, for one run; plus the objects it pruned on the way (reused by the run)."""
+    """A ``store.RecordStore`` in memory (at most ``capacity`` records, the oldest go first; None: unbounded),
+    safe to fill from a pool's callback thread; plus the objects it pruned on the way (reused by the run)."""
 
-    def __init__(self) -> None:
-        self._items: dict[str, dict[str, np.ndarray]] = {}
+    def __init__(self, capacity: int | None = None) -> None:
+        self._items: OrderedDict[str, dict[str, np.ndarray]] = OrderedDict()
+        self._capacity = capacity
+        self._lock = threading.Lock()
         self.pruned: dict[tuple[str, str], tuple] = {}  # (end-effector, object id) -> its pruned surfaces
 
     def get(self, key: str) -> dict[str, np.ndarray] | None:
-        return self._items.get(key)
+        with self._lock:
+            found = self._items.get(key)
+            if found is not None:
+                self._items.move_to_end(key)
+            return found
 
     def put(self, key: str, kind: str, arrays: Mapping[str, np.ndarray]) -> None:
-        self._items[key] = dict(arrays)
+        with self._lock:
+            self._items[key] = dict(arrays)
+            self._items.move_to_end(key)
+            while self._capacity is not None and len(self._items) > self._capacity:
+                self._items.popitem(last=False)
 
     def drop(self, key: str, why: str) -> None:
-        self._items.pop(key, None)
+        with self._lock:
+            self._items.pop(key, None)
+
+    def __len__(self) -> int:
+        with self._lock:
+            return len(self._items)
 
 
 class ChainedStore:
@@ -93,10 +116,16 @@ class ChainedStore:
 _WORKER_SETS: OrderedDict[str, SurfaceSet] = OrderedDict()  # surfaces key -> the last few a worker used
 
 
+WORKER_NICENESS = 10  # workers yield the cores to the node's own threads (pose intake, publishing, requests)
+
+
 def worker_init(parent: int) -> None:
     """A worker leaves Ctrl-C to its parent (which stops it), and ends when its parent (pid ``parent``) is gone: a
-    node killed with SIGKILL cannot stop its workers, which would live on, orphaned, holding their memory."""
+    node killed with SIGKILL cannot stop its workers, which would live on, orphaned, holding their memory. It runs
+    at a lower priority than its parent: cold work in the background must not take the CPU from pose intake."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    with contextlib.suppress(OSError):
+        os.nice(WORKER_NICENESS)
 
     def watch() -> None:
         while os.getppid() == parent:
@@ -306,3 +335,156 @@ class _Prefetch:
                                           encoded, obj.id, np.asarray(pose.rotation), np.asarray(pose.translation),
                                           records.encode_cuts(pruned), effector, p.constraints)
         self.pending[job] = ("solve", effector, obj, solve_key)
+
+
+class Deferred(NamedTuple):
+    """What ``Background.defer`` leaves to the pool and hands to the run."""
+
+    waiting: frozenset[str]  # object ids whose records are still being computed: the run skips them
+    store: MemoryStore  # the records that came back (the run reads them before the persistent cache)
+    pruned: dict[tuple[str, str], tuple]  # (end-effector, object id) -> pruned here on the way (reused by the run)
+
+
+class Background:
+    """The cold work of incremental runs, computed in ``pool`` while runs go on (see the module docstring).
+
+    ``defer`` is called by a run for its fresh objects (no earlier result, no analysed instance of their mesh):
+    per (end-effector, mesh) the first such object carries the jobs (clustering and self-pruning, then Alg. 2 on
+    the surfaces it prunes here), later instances wait for it and then start from it as usual. ``on_done`` is
+    called (from the pool's thread) whenever a job came back, so the caller runs again. A job that fails, or a
+    pool that breaks, leaves that work to the run (in process, where a failure is reported as usual)."""
+
+    def __init__(self, pool: AnalysisPool, on_done: Callable[[], None], capacity: int = 256) -> None:
+        self.pool, self.on_done = pool, on_done
+        self.store = MemoryStore(capacity)
+        self._lock = threading.Lock()
+        self._flight: dict[str, futures.Future] = {}  # record key -> its job
+        self._failed: OrderedDict[str, None] = OrderedDict()  # record keys whose job failed: computed in process
+        self._solved: OrderedDict[tuple[str, str, str], None] = OrderedDict()  # (ee, object, mesh) sent to Alg. 2
+
+    @property
+    def busy(self) -> bool:
+        """Whether a job is out."""
+        with self._lock:
+            return bool(self._flight)
+
+    def defer(self, scene: SceneSnapshot, effectors: Sequence[EndEffector], params: GraParameters,
+              fresh: Sequence[str], cache: ClusteringCache, disk: DiskStore | None) -> Deferred:
+        """Send what the ``fresh`` objects still lack to the pool; which of them the run must skip for now."""
+        chain = ChainedStore(self.store, disk)
+        waiting: set[str] = set()
+        pruned: dict[tuple[str, str], tuple] = {}
+        objects = list(scene.objects.values())
+        carriers: dict[tuple[str, str], str] = {}  # (end-effector, mesh) -> the fresh object carrying its jobs
+        wanted: set[str] = set()  # the records this run waits for
+        for effector in effectors:
+            for oid in fresh:
+                obj = scene.objects[oid]
+                if obj.is_obstacle:
+                    continue
+                carrier = carriers.setdefault((effector.name, obj.mesh.content_hash), oid)
+                if carrier != oid:
+                    if carrier in waiting:
+                        waiting.add(oid)
+                elif self._lacks(effector, obj, params, cache, chain, disk, objects, pruned, wanted):
+                    waiting.add(oid)
+        self._cancel_unwanted(wanted)
+        return Deferred(frozenset(waiting), self.store, pruned)
+
+    def _cancel_unwanted(self, wanted: set[str]) -> None:
+        """Jobs not started yet whose objects left (or changed) are not computed at all: under churn (a tracker
+        adding and removing objects) the workers would otherwise compute what nobody waits for."""
+        with self._lock:
+            stale = [(key, job) for key, job in self._flight.items() if key not in wanted]
+        for _, job in stale:
+            job.cancel()  # only if it has not started; its callback then forgets it
+
+    def _lacks(self, effector: EndEffector, obj: SceneObject, params: GraParameters, cache: ClusteringCache,
+               chain: ChainedStore, disk: DiskStore | None, objects: list[SceneObject],
+               pruned_out: dict[tuple[str, str], tuple], wanted: set[str]) -> bool:
+        """Whether ``obj``'s records for ``effector`` are still being computed (sent now or before); the key of
+        the record it waits for goes into ``wanted``."""
+        p, mesh = params, obj.mesh
+        skey = records.surfaces_key(mesh.content_hash, effector.contact_radius, p.clustering,
+                                    effector.line_contact_radius)
+        if not cache.contains(mesh, effector.contact_radius, p.clustering, effector.line_contact_radius) \
+                and not self._holds(skey, disk):
+            self_key = records.self_pruned_key(skey, effector.contact_width, p.pruning_tolerance)
+            wanted.add(skey)
+            return self._send(skey, self_key, disk, surfaces_job, np.asarray(mesh.vertices), np.asarray(mesh.faces),
+                              effector.contact_radius, p.clustering, effector.line_contact_radius,
+                              effector.contact_width, p.pruning_tolerance)
+
+        # the surfaces are here: prune against the neighbours (cheap) and look for this cut's Alg. 2
+        surface_set = cache.get(mesh, effector.contact_radius, p.clustering, effector.line_contact_radius, chain)
+        records.load_self_pruned(chain, skey, surface_set, effector.contact_width, p.pruning_tolerance)
+        pruned = prune_object(obj, surface_set, objects, effector.contact_width, p.pruning_tolerance)
+        pruned_out[(effector.name, obj.id)] = pruned
+        solve_key = records.solve_key(skey, pruned, effector, p.constraints)
+        if not pruned or self._holds(solve_key, disk):
+            return False
+        sent = (effector.name, obj.id, mesh.content_hash)
+        with self._lock:
+            again = sent in self._solved and solve_key not in self._flight
+            self._solved[sent] = None
+            while len(self._solved) > 4096:
+                self._solved.popitem(last=False)
+        if again:  # its Alg. 2 came back for another cut (a neighbour moved meanwhile): the run solves it now
+            return False
+        wanted.add(solve_key)
+        return self._send(solve_key, None, disk, solve_job, np.asarray(mesh.vertices), np.asarray(mesh.faces),
+                          skey, records.encode_surfaces(surface_set), obj.id, np.asarray(obj.pose.rotation),
+                          np.asarray(obj.pose.translation), records.encode_cuts(pruned), effector, p.constraints)
+
+    def _holds(self, key: str, disk: DiskStore | None) -> bool:
+        """Whether a record is here already (came back) or in the persistent cache."""
+        return self.store.get(key) is not None or (disk is not None and disk.contains(key))
+
+    def _send(self, key: str, self_key: str | None, disk: DiskStore | None, fn: Callable, *args) -> bool:
+        """Submit ``fn(*args)`` for record ``key`` (a surfaces job: and the self-pruned regions' ``self_key``;
+        None: a solve job) unless it is out already; False when the run must compute it itself (its job failed
+        before, or the pool is off or broken)."""
+        with self._lock:
+            if key in self._flight:
+                return True
+            if key in self._failed or not self.pool.enabled:
+                return False
+        try:
+            job = self.pool.executor().submit(fn, *args)
+        except (futures.process.BrokenProcessPool, RuntimeError):  # broken or shut down: this run computes it
+            self.pool.discard()
+            return False
+        with self._lock:
+            self._flight[key] = job
+        job.add_done_callback(lambda done: self._back(key, self_key, disk, done))
+        return True
+
+    def _back(self, key: str, self_key: str | None, disk: DiskStore | None, job: futures.Future) -> None:
+        """(the pool's thread) A job came back: keep its records (here and in ``disk``) and wake the caller."""
+        if job.cancelled():  # not wanted any more, or the pool was dropped: a run that needs it sends it again
+            with self._lock:
+                self._flight.pop(key, None)
+            return
+        try:
+            result = job.result() if job.exception() is None else None
+            if result is None:  # failed: the next run computes it in process (and reports what went wrong)
+                with self._lock:
+                    self._failed[key] = None
+                    while len(self._failed) > 4096:
+                        self._failed.popitem(last=False)
+            elif self_key is not None:
+                surfaces, self_pruned = result
+                self._keep(key, "surfaces", surfaces, disk)
+                if self_pruned is not None:
+                    self._keep(self_key, "self_pruned", self_pruned, disk)
+            else:
+                self._keep(key, "solve", result, disk)
+        finally:
+            with self._lock:
+                self._flight.pop(key, None)
+            self.on_done()
+
+    def _keep(self, key: str, kind: str, arrays: dict[str, np.ndarray], disk: DiskStore | None) -> None:
+        self.store.put(key, kind, arrays)
+        if disk is not None:
+            disk.put(key, kind, arrays)

@@ -67,7 +67,9 @@ class PlaneFrame:
 def polygon_areas(coords: np.ndarray) -> np.ndarray:
     """Signed shoelace areas of polygons given as (N, M, 2) vertex arrays (padding by repeating a vertex is fine)."""
     x, y = coords[..., 0], coords[..., 1]
-    return 0.5 * np.sum(x * np.roll(y, -1, axis=-1) - np.roll(x, -1, axis=-1) * y, axis=-1)
+    x_next = np.concatenate([x[..., 1:], x[..., :1]], axis=-1)  # np.roll(x, -1, axis=-1), without its overhead
+    y_next = np.concatenate([y[..., 1:], y[..., :1]], axis=-1)
+    return 0.5 * np.sum(x * y_next - x_next * y, axis=-1)
 
 
 def polygons_from_coords(coords: np.ndarray) -> np.ndarray:

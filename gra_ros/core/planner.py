@@ -21,7 +21,7 @@ from .errors import GraError
 from .grasps import Grasp, candidate_problem
 from .mcg import EndEffector
 from .motions import MotionLimits
-from .parallel import AnalysisPool
+from .parallel import AnalysisPool, Background
 from .scene import SceneSnapshot
 from .selection import Selection, select_end_effector
 from .store import DiskStore
@@ -51,12 +51,19 @@ class GraspPlanner:
         self.cache = cache or ClusteringCache()
         self.disk: DiskStore | None = None  # the persistent cache (``use_disk``)
         self.pool = AnalysisPool(0)  # worker processes for cold work (``use_processes``)
+        self.background: Background | None = None  # incremental runs leave cold work to the pool (``work_behind``)
         self._checker: tuple[int, SceneCollisionChecker] | None = None
         self._lock = threading.Lock()
 
     def use_processes(self, processes: int) -> None:
         """Compute cold work (new meshes, objects with nothing to start from) in this many worker processes."""
         self.pool.resize(processes)
+
+    def work_behind(self, on_done: Callable[[], None]) -> None:
+        """From now on an incremental ``analyse`` leaves its cold work to the pool (when there is one) and returns
+        without those objects (``AnalysisResult.pending``); ``on_done`` is called when a job came back (then
+        analyse again)."""
+        self.background = Background(self.pool, on_done)
 
     def close(self) -> None:
         """Stop the worker processes (a job in progress is abandoned)."""
@@ -80,7 +87,7 @@ class GraspPlanner:
         self.cache.store.keep(live)
         BVH_CACHE.keep(live)
         return analyze(snapshot, effectors, params, previous=previous, cache=self.cache, disk=self.disk,
-                       pool=self.pool)
+                       pool=self.pool, background=self.background)
 
     def disk_counts(self) -> tuple[int, int]:
         """(entries read, entries written) by the persistent cache so far; (0, 0) without one."""
