@@ -55,12 +55,13 @@ def spin(executor, stop: StopRequest, step: float = 0.1, until: Callable[[], boo
 
 
 def freeze_long_lived() -> None:
-    """Collect, then move every object alive now into the garbage collector's permanent generation: what a node has
-    built by this point (modules imported on first use, compiled kernels, its start-up scene's caches) lives as
-    long as the node, and a full collection that traverses it again holds the GIL for 0.1-0.2 s, which delays
-    pose intake and everything else. Call it at a few milestones (after the first publish, the first answer)."""
+    """Move every object alive now into the garbage collector's permanent generation: what a node has built by
+    this point (modules imported on first use, compiled kernels, its start-up scene's caches) lives as long as the
+    node, and a full collection that traverses it again holds the GIL for 0.1-0.2 s, which delays pose intake and
+    everything else. Call it at a few milestones (after the first publish, the first answer). The young
+    generations are collected first (cheap); a full collection here would itself be such a pause."""
     if gc.isenabled():
-        gc.collect()
+        gc.collect(1)
         gc.freeze()
 
 

@@ -83,10 +83,6 @@ class MemoryStore:
         with self._lock:
             self._items.pop(key, None)
 
-    def __len__(self) -> int:
-        with self._lock:
-            return len(self._items)
-
 
 class ChainedStore:
     """A ``store.RecordStore``: ``first`` (this run's prefetched records), then ``second`` (the persistent cache,
@@ -361,12 +357,7 @@ class Background:
         self._flight: dict[str, futures.Future] = {}  # record key -> its job
         self._failed: OrderedDict[str, None] = OrderedDict()  # record keys whose job failed: computed in process
         self._solved: OrderedDict[tuple[str, str, str], None] = OrderedDict()  # (ee, object, mesh) sent to Alg. 2
-
-    @property
-    def busy(self) -> bool:
-        """Whether a job is out."""
-        with self._lock:
-            return bool(self._flight)
+        self._waiting: OrderedDict[tuple, str] = OrderedDict()  # (ee, object, its state) -> the solve job it awaits
 
     def defer(self, scene: SceneSnapshot, effectors: Sequence[EndEffector], params: GraParameters,
               fresh: Sequence[str], cache: ClusteringCache, disk: DiskStore | None) -> Deferred:
@@ -407,6 +398,11 @@ class Background:
         p, mesh = params, obj.mesh
         skey = records.surfaces_key(mesh.content_hash, effector.contact_radius, p.clustering,
                                     effector.line_contact_radius)
+        with self._lock:  # a job out for it already: wait (its cut is checked again when the job is back)
+            out = skey if skey in self._flight else self._waiting.get((effector.name, obj.id, obj.state_key))
+            if out is not None and out in self._flight:
+                wanted.add(out)
+                return True
         if not cache.contains(mesh, effector.contact_radius, p.clustering, effector.line_contact_radius) \
                 and not self._holds(skey, disk):
             self_key = records.self_pruned_key(skey, effector.contact_width, p.pruning_tolerance)
@@ -432,6 +428,10 @@ class Background:
         if again:  # its Alg. 2 came back for another cut (a neighbour moved meanwhile): the run solves it now
             return False
         wanted.add(solve_key)
+        with self._lock:
+            self._waiting[(effector.name, obj.id, obj.state_key)] = solve_key
+            while len(self._waiting) > 4096:
+                self._waiting.popitem(last=False)
         return self._send(solve_key, None, disk, solve_job, np.asarray(mesh.vertices), np.asarray(mesh.faces),
                           skey, records.encode_surfaces(surface_set), obj.id, np.asarray(obj.pose.rotation),
                           np.asarray(obj.pose.translation), records.encode_cuts(pruned), effector, p.constraints)
