@@ -73,21 +73,25 @@ def test_an_unusable_directory_disables_the_store_with_a_warning(tmp_path: Path)
 
 def _writer(directory: str, first: int) -> None:
     store = DiskStore(directory, max_bytes=1 << 30)
+    assert store.enabled, "turned away by a busy cache file"
     for n in range(first, first + 40):
         store.put(f"k{n}", "test", _arrays(n, 20_000))
+    assert store.enabled, "an SQLite error while writing switched the cache off"
 
 
-def test_two_processes_write_at_once(tmp_path: Path) -> None:
+def test_processes_create_and_write_one_cache_at_once(tmp_path: Path) -> None:
+    """Four processes open a cache file that does not exist yet at the same moment (each switching it to WAL) and
+    write 40 entries each: none is turned away (a busy open is retried), every entry is there."""
     ctx = multiprocessing.get_context("spawn")
-    procs = [ctx.Process(target=_writer, args=(str(tmp_path), first)) for first in (0, 40)]
+    procs = [ctx.Process(target=_writer, args=(str(tmp_path), first)) for first in (0, 40, 80, 120)]
     for p in procs:
         p.start()
     for p in procs:
         p.join(120)
         assert p.exitcode == 0
     store = DiskStore(tmp_path, max_bytes=1 << 30)
-    assert len(store) == 80
-    assert all(int(store.get(f"k{n}")["n"]) == n for n in range(80))
+    assert len(store) == 160
+    assert all(int(store.get(f"k{n}")["n"]) == n for n in range(160))
 
 
 def test_keys_depend_on_every_part() -> None:

@@ -28,6 +28,7 @@ import numpy as np
 
 FORMAT_VERSION = 1
 FILE_NAME = "results.sqlite"
+OPEN_RETRY_S = 30.0  # s: how long a cache that another process is creating right now is waited for
 
 
 def _source_fingerprint() -> str:
@@ -110,17 +111,31 @@ class DiskStore:
         self.hits = self.misses = self.writes = self.corrupt = 0
         try:
             self.directory.mkdir(parents=True, exist_ok=True)
-            db = sqlite3.connect(self.directory / FILE_NAME, timeout=30.0, check_same_thread=False,
-                                 isolation_level=None)
-            db.execute("PRAGMA journal_mode=WAL")
-            db.execute("PRAGMA synchronous=NORMAL")
-            db.execute("CREATE TABLE IF NOT EXISTS entries (key TEXT PRIMARY KEY, kind TEXT NOT NULL, "
-                       "size INTEGER NOT NULL, used REAL NOT NULL, checksum BLOB NOT NULL, value BLOB NOT NULL)")
-            db.execute("CREATE INDEX IF NOT EXISTS entries_used ON entries (used)")
-            self._total = int(db.execute("SELECT COALESCE(SUM(size), 0) FROM entries").fetchone()[0])
-            self._db = db
+            self._db = self._open()
         except (OSError, sqlite3.Error) as exc:
             self._disable(f"cannot open the result cache in {self.directory}: {exc}")
+
+    def _open(self) -> sqlite3.Connection:
+        """Connect, switch to WAL and create the table. Two processes opening a new file at once can see
+        "database is locked" here even with a busy timeout (SQLite does not wait for every lock a journal-mode
+        change takes): that is retried for up to OPEN_RETRY_S."""
+        deadline = time.monotonic() + OPEN_RETRY_S
+        while True:
+            db = sqlite3.connect(self.directory / FILE_NAME, timeout=30.0, check_same_thread=False,
+                                 isolation_level=None)
+            try:
+                db.execute("PRAGMA journal_mode=WAL")
+                db.execute("PRAGMA synchronous=NORMAL")
+                db.execute("CREATE TABLE IF NOT EXISTS entries (key TEXT PRIMARY KEY, kind TEXT NOT NULL, "
+                           "size INTEGER NOT NULL, used REAL NOT NULL, checksum BLOB NOT NULL, value BLOB NOT NULL)")
+                db.execute("CREATE INDEX IF NOT EXISTS entries_used ON entries (used)")
+                self._total = int(db.execute("SELECT COALESCE(SUM(size), 0) FROM entries").fetchone()[0])
+                return db
+            except sqlite3.OperationalError as exc:
+                db.close()
+                if ("locked" not in str(exc) and "busy" not in str(exc)) or time.monotonic() > deadline:
+                    raise
+                time.sleep(0.05)
 
     @property
     def enabled(self) -> bool:
