@@ -20,9 +20,11 @@ scene_version the node reports never goes back). The in-run baseline is the node
 from __future__ import annotations
 
 import argparse
+import concurrent.futures as futures
 import itertools
 import json
 import math
+import multiprocessing
 import os
 import subprocess
 import sys
@@ -49,6 +51,16 @@ def percentile(values: list[float], q: float) -> float:
     return float(np.percentile(values, q)) if values else float("nan")
 
 
+def shows_at(raw: bytes, oid: str, x: float, y: float) -> bool:
+    """(in the checker process) Whether a serialised MarkerArray has ``oid``'s markers at (x, y)."""
+    from rclpy.serialization import deserialize_message
+    from visualization_msgs.msg import MarkerArray
+
+    msg = deserialize_message(raw, MarkerArray)
+    ps = [m.pose.position for m in msg.markers[1:] if m.text.startswith(f"{oid} ")]
+    return bool(ps) and abs(ps[0].y - y) < 1e-4 and abs(ps[0].x - x) < 1e-4
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--minutes", type=float, default=10.0)
@@ -58,7 +70,7 @@ def main() -> int:
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.executors import SingleThreadedExecutor
-    from rclpy.serialization import deserialize_message
+    from rclpy.serialization import serialize_message
     from visualization_msgs.msg import MarkerArray
 
     from gra_ros import qos
@@ -114,6 +126,10 @@ def main() -> int:
         msg.header.stamp = node.get_clock().now().to_msg()
         return msg
 
+    # the MarkerArrays are decoded in a process of their own: decoding 1.7 MB in Python holds this process's GIL
+    # for ~0.5 s, which would delay the callback that stamps the next arrivals (and so inflate the latency)
+    checker = futures.ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"))
+    checker.submit(shows_at, serialize_message(MarkerArray()), "", 0.0, 0.0).result()
     t0 = time.monotonic()
     print("[soak] waiting for the cold analysis of the default scene ...", flush=True)
     if not surfaces_seen.wait(300):
@@ -187,9 +203,7 @@ def main() -> int:
             batch = [(t, raw) for t, raw in list(arrivals) if t >= sent and t > checked]
             for t, raw in batch:
                 checked = t
-                msg = deserialize_message(raw, MarkerArray)
-                ps = [m.pose.position for m in msg.markers[1:] if m.text.startswith("soup_can ")]
-                if ps and abs(ps[0].y - target[1]) < 1e-4 and abs(ps[0].x - target[0]) < 1e-4:
+                if checker.submit(shows_at, raw, "soup_can", float(target[0]), float(target[1])).result():
                     found = t
                     break
             time.sleep(0.02)
@@ -213,6 +227,7 @@ def main() -> int:
         versions = [int(d.get("scene_version", 0)) for d in diag]
         intake = [float(d.get("pose_intake_delay_max_s", "nan")) for d in diag]
     spinning.clear()
+    checker.shutdown(wait=False, cancel_futures=True)
     node_proc.send_signal(2)
     try:
         rc = node_proc.wait(10)
