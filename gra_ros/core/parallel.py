@@ -166,6 +166,52 @@ def solve_job(vertices: np.ndarray, faces: np.ndarray, surfaces_key: str, surfac
 
 # -- calling side ----------------------------------------------------------------------------------------------
 
+def _surfaces_key(obj: SceneObject, effector: EndEffector, params: GraParameters) -> str:
+    return records.surfaces_key(obj.mesh.content_hash, effector.contact_radius, params.clustering,
+                                effector.line_contact_radius)
+
+
+def _surfaces_args(obj: SceneObject, effector: EndEffector, params: GraParameters) -> tuple:
+    """``surfaces_job``'s arguments for ``obj``'s mesh."""
+    mesh = obj.mesh
+    return (np.asarray(mesh.vertices), np.asarray(mesh.faces), effector.contact_radius, params.clustering,
+            effector.line_contact_radius, effector.contact_width, params.pruning_tolerance)
+
+
+def _prune_here(obj: SceneObject, effector: EndEffector, params: GraParameters, cache: ClusteringCache,
+                records_in: ChainedStore, skey: str, objects: list[SceneObject]) -> tuple[SurfaceSet, tuple, str]:
+    """``obj``'s surfaces (from memory or ``records_in``) pruned against ``objects`` in this process, and the
+    key of the Alg. 2 solution of exactly that cut."""
+    surface_set = cache.get(obj.mesh, effector.contact_radius, params.clustering, effector.line_contact_radius,
+                            records_in)
+    records.load_self_pruned(records_in, skey, surface_set, effector.contact_width, params.pruning_tolerance)
+    pruned = prune_object(obj, surface_set, objects, effector.contact_width, params.pruning_tolerance)
+    return surface_set, pruned, records.solve_key(skey, pruned, effector, params.constraints)
+
+
+def _solve_args(obj: SceneObject, skey: str, encoded: dict[str, np.ndarray], pruned: tuple, effector: EndEffector,
+                params: GraParameters) -> tuple:
+    """``solve_job``'s arguments for ``obj`` on its ``pruned`` surfaces (``encoded``: its surfaces' record)."""
+    mesh, pose = obj.mesh, obj.pose
+    return (np.asarray(mesh.vertices), np.asarray(mesh.faces), skey, encoded, obj.id, np.asarray(pose.rotation),
+            np.asarray(pose.translation), records.encode_cuts(pruned), effector, params.constraints)
+
+
+def _keep_record(store: MemoryStore, disk: DiskStore | None, key: str, kind: str,
+                 arrays: Mapping[str, np.ndarray]) -> None:
+    """A record that came back from a worker: for this process (``store``) and the persistent cache."""
+    store.put(key, kind, arrays)
+    if disk is not None:
+        disk.put(key, kind, arrays)
+
+
+def _remember(table: OrderedDict, key, value=None, limit: int = 4096) -> None:
+    """``table[key] = value``, the oldest entries dropped beyond ``limit`` (bookkeeping that churn must not grow)."""
+    table[key] = value
+    while len(table) > limit:
+        table.popitem(last=False)
+
+
 @dataclass
 class AnalysisPool:
     """A pool of ``processes`` spawned workers (0 or 1: everything in process), started on first use."""
@@ -272,16 +318,12 @@ class _Prefetch:
     def run(self, work: list[tuple[EndEffector, SceneObject]]) -> None:
         p = self.params
         for effector, obj in work:
-            skey = records.surfaces_key(obj.mesh.content_hash, effector.contact_radius, p.clustering,
-                                        effector.line_contact_radius)
+            skey = _surfaces_key(obj, effector, p)
             if self.cache.contains(obj.mesh, effector.contact_radius, p.clustering, effector.line_contact_radius) \
                     or (self.disk is not None and self.disk.contains(skey)):
                 self._solve(effector, obj, skey)
                 continue
-            mesh = obj.mesh
-            job = self.pool.executor().submit(surfaces_job, np.asarray(mesh.vertices), np.asarray(mesh.faces),
-                                              effector.contact_radius, p.clustering, effector.line_contact_radius,
-                                              effector.contact_width, p.pruning_tolerance)
+            job = self.pool.executor().submit(surfaces_job, *_surfaces_args(obj, effector, p))
             self.pending[job] = ("surfaces", effector, obj, skey)
         while self.pending:
             done, _ = futures.wait(self.pending, return_when=futures.FIRST_COMPLETED)
@@ -299,9 +341,7 @@ class _Prefetch:
                     self._keep(key, "solve", result)
 
     def _keep(self, key: str, kind: str, arrays: dict[str, np.ndarray]) -> None:
-        self.store.put(key, kind, arrays)
-        if self.disk is not None:
-            self.disk.put(key, kind, arrays)
+        _keep_record(self.store, self.disk, key, kind, arrays)
 
     def _surfaces_back(self, effector: EndEffector, obj: SceneObject, skey: str, surfaces: dict[str, np.ndarray],
                        self_pruned: dict[str, np.ndarray] | None) -> None:
@@ -314,22 +354,15 @@ class _Prefetch:
 
     def _solve(self, effector: EndEffector, obj: SceneObject, skey: str) -> None:
         """Prune ``obj`` here and send its Alg. 2 to a worker, unless the persistent cache has it."""
-        p = self.params
-        surface_set = self.cache.get(obj.mesh, effector.contact_radius, p.clustering, effector.line_contact_radius,
-                                     self.chain)
-        records.load_self_pruned(self.chain, skey, surface_set, effector.contact_width, p.pruning_tolerance)
-        pruned = prune_object(obj, surface_set, self.objects, effector.contact_width, p.pruning_tolerance)
+        surface_set, pruned, solve_key = _prune_here(obj, effector, self.params, self.cache, self.chain, skey,
+                                                     self.objects)
         self.store.pruned[(effector.name, obj.id)] = pruned  # the run uses these instead of pruning again
-        solve_key = records.solve_key(skey, pruned, effector, p.constraints)
         if not pruned or (self.disk is not None and self.disk.contains(solve_key)):
             return
         encoded = self.encoded.get(skey)
         if encoded is None:
             encoded = self.encoded[skey] = records.encode_surfaces(surface_set)
-        mesh, pose = obj.mesh, obj.pose
-        job = self.pool.executor().submit(solve_job, np.asarray(mesh.vertices), np.asarray(mesh.faces), skey,
-                                          encoded, obj.id, np.asarray(pose.rotation), np.asarray(pose.translation),
-                                          records.encode_cuts(pruned), effector, p.constraints)
+        job = self.pool.executor().submit(solve_job, *_solve_args(obj, skey, encoded, pruned, effector, self.params))
         self.pending[job] = ("solve", effector, obj, solve_key)
 
 
@@ -396,8 +429,7 @@ class Background:
         """Whether ``obj``'s records for ``effector`` are still being computed (sent now or before); the key of
         the record it waits for goes into ``wanted``."""
         p, mesh = params, obj.mesh
-        skey = records.surfaces_key(mesh.content_hash, effector.contact_radius, p.clustering,
-                                    effector.line_contact_radius)
+        skey = _surfaces_key(obj, effector, p)
         with self._lock:  # a job out for it already: wait (its cut is checked again when the job is back)
             out = skey if skey in self._flight else self._waiting.get((effector.name, obj.id, obj.state_key))
             if out is not None and out in self._flight:
@@ -407,34 +439,24 @@ class Background:
                 and not self._holds(skey, disk):
             self_key = records.self_pruned_key(skey, effector.contact_width, p.pruning_tolerance)
             wanted.add(skey)
-            return self._send(skey, self_key, disk, surfaces_job, np.asarray(mesh.vertices), np.asarray(mesh.faces),
-                              effector.contact_radius, p.clustering, effector.line_contact_radius,
-                              effector.contact_width, p.pruning_tolerance)
+            return self._send(skey, self_key, disk, surfaces_job, *_surfaces_args(obj, effector, p))
 
         # the surfaces are here: prune against the neighbours (cheap) and look for this cut's Alg. 2
-        surface_set = cache.get(mesh, effector.contact_radius, p.clustering, effector.line_contact_radius, chain)
-        records.load_self_pruned(chain, skey, surface_set, effector.contact_width, p.pruning_tolerance)
-        pruned = prune_object(obj, surface_set, objects, effector.contact_width, p.pruning_tolerance)
+        surface_set, pruned, solve_key = _prune_here(obj, effector, p, cache, chain, skey, objects)
         pruned_out[(effector.name, obj.id)] = pruned
-        solve_key = records.solve_key(skey, pruned, effector, p.constraints)
         if not pruned or self._holds(solve_key, disk):
             return False
         sent = (effector.name, obj.id, mesh.content_hash)
         with self._lock:
             again = sent in self._solved and solve_key not in self._flight
-            self._solved[sent] = None
-            while len(self._solved) > 4096:
-                self._solved.popitem(last=False)
+            _remember(self._solved, sent)
         if again:  # its Alg. 2 came back for another cut (a neighbour moved meanwhile): the run solves it now
             return False
         wanted.add(solve_key)
         with self._lock:
-            self._waiting[(effector.name, obj.id, obj.state_key)] = solve_key
-            while len(self._waiting) > 4096:
-                self._waiting.popitem(last=False)
-        return self._send(solve_key, None, disk, solve_job, np.asarray(mesh.vertices), np.asarray(mesh.faces),
-                          skey, records.encode_surfaces(surface_set), obj.id, np.asarray(obj.pose.rotation),
-                          np.asarray(obj.pose.translation), records.encode_cuts(pruned), effector, p.constraints)
+            _remember(self._waiting, (effector.name, obj.id, obj.state_key), solve_key)
+        return self._send(solve_key, None, disk, solve_job,
+                          *_solve_args(obj, skey, records.encode_surfaces(surface_set), pruned, effector, p))
 
     def _holds(self, key: str, disk: DiskStore | None) -> bool:
         """Whether a record is here already (came back) or in the persistent cache."""
@@ -469,22 +491,15 @@ class Background:
             result = job.result() if job.exception() is None else None
             if result is None:  # failed: the next run computes it in process (and reports what went wrong)
                 with self._lock:
-                    self._failed[key] = None
-                    while len(self._failed) > 4096:
-                        self._failed.popitem(last=False)
+                    _remember(self._failed, key)
             elif self_key is not None:
                 surfaces, self_pruned = result
-                self._keep(key, "surfaces", surfaces, disk)
+                _keep_record(self.store, disk, key, "surfaces", surfaces)
                 if self_pruned is not None:
-                    self._keep(self_key, "self_pruned", self_pruned, disk)
+                    _keep_record(self.store, disk, self_key, "self_pruned", self_pruned)
             else:
-                self._keep(key, "solve", result, disk)
+                _keep_record(self.store, disk, key, "solve", result)
         finally:
             with self._lock:
                 self._flight.pop(key, None)
             self.on_done()
-
-    def _keep(self, key: str, kind: str, arrays: dict[str, np.ndarray], disk: DiskStore | None) -> None:
-        self.store.put(key, kind, arrays)
-        if disk is not None:
-            disk.put(key, kind, arrays)
