@@ -137,17 +137,22 @@ def sweep_map(src_frame: PlaneFrame, dst_frame: PlaneFrame, direction: np.ndarra
     return SweepMap(alpha, beta, np.array([[a, b], [d, e]]), o)
 
 
-def _corners(bounds: tuple[float, float, float, float]) -> np.ndarray:
-    """(4, 2) corners of a 2-D box (x0, y0, x1, y1), as shapely's ``bounds`` gives it."""
-    x0, y0, x1, y1 = bounds
-    return np.array([[x0, y0], [x1, y0], [x0, y1], [x1, y1]])
+def _corners(bounds) -> np.ndarray:
+    """(..., 4, 2) corners of 2-D boxes (..., 4) given as (x0, y0, x1, y1), as shapely's ``bounds`` gives one."""
+    b = np.asarray(bounds, dtype=np.float64)
+    return np.stack([b[..., [0, 1]], b[..., [2, 1]], b[..., [0, 3]], b[..., [2, 3]]], axis=-2)
 
 
 def swept_bounds(mapping: SweepMap, bounds: tuple[float, float, float, float]) -> np.ndarray:
     """(2, 2) min / max corner enclosing the image of a source box (x0, y0, x1, y1) under ``mapping``: it encloses
     every ``sweep_onto`` of a region inside that box (whatever its distance limits)."""
-    corners = _corners(bounds) @ mapping.matrix.T + mapping.offset
-    return np.stack([corners.min(axis=0), corners.max(axis=0)])
+    return _swept_boxes(mapping.matrix[None], mapping.offset[None], _corners(bounds)[None])[0]
+
+
+def _swept_boxes(matrix: np.ndarray, offset: np.ndarray, src: np.ndarray) -> np.ndarray:
+    """(C, 2, 2) ``swept_bounds`` of C boxes (corners ``src`` (C, 4, 2)) under C affine maps (C, 2, 2), (C, 2)."""
+    landed = src @ matrix.transpose(0, 2, 1) + offset[:, None, :]
+    return np.stack([landed.min(axis=1), landed.max(axis=1)], axis=1)
 
 
 def sweep_onto(
@@ -456,24 +461,30 @@ def refine_assignment(mode: GraspMode, cand: Candidate, pruned: Sequence[PrunedS
 BOUNDS_MARGIN = 1e-6  # m added around a sweep's bounding box (snapping to the precision grid moves vertices)
 
 
+def _boxes_miss(alpha: np.ndarray, beta: np.ndarray, matrix: np.ndarray, offset: np.ndarray, src: np.ndarray,
+                dst: np.ndarray, slack: np.ndarray, distances: tuple[float, float]) -> np.ndarray:
+    """(C,) whether each of C sweeps (``SweepMap`` fields stacked: (C,), (C, 2), (C, 2, 2), (C, 2)) of a source
+    box (corners ``src`` (C, 4, 2)) over ``distances`` certainly misses its destination box ``dst`` (C, 4): no
+    corner travels a distance in range (t is affine: its range over the box is that over its corners), or the
+    image of the box, widened by ``slack`` (C,), is apart from the destination's."""
+    travel = alpha[:, None] + (src @ beta[:, :, None])[:, :, 0]
+    empty = (travel.max(axis=1) < distances[0] - BOUNDS_MARGIN) | (travel.min(axis=1) > distances[1] + BOUNDS_MARGIN)
+    box = _swept_boxes(matrix, offset, src)
+    grow = (slack + BOUNDS_MARGIN)[:, None]
+    apart = ((box[:, 0] - grow > dst[:, 2:]) | (box[:, 1] + grow < dst[:, :2])).any(axis=1)
+    return empty | apart
+
+
 def _misses(mapping: SweepMap | None, src_region: BaseGeometry, dst_region: BaseGeometry, slack: float,
             distances: tuple[float, float]) -> bool:
     """Whether the sweep of ``src_region`` by ``mapping`` over ``distances`` (widened by ``slack``) certainly
-    misses ``dst_region``: no point of the source's bounding box travels a distance in range, or the image of that
-    box is apart from the destination's. A cheap test before the polygon sweep, which most MATCH candidates fail."""
+    misses ``dst_region`` (``_boxes_miss`` on their bounding boxes). A cheap test before the polygon sweep, which
+    most MATCH candidates fail."""
     if mapping is None or src_region.is_empty or dst_region.is_empty:
         return False  # left to the exact path
-
-    # how far the source box's corners travel (t is affine: its range over the box is that over its corners)
-    travel = mapping.alpha + _corners(src_region.bounds) @ mapping.beta
-    if travel.max() < distances[0] - BOUNDS_MARGIN or travel.min() > distances[1] + BOUNDS_MARGIN:
-        return True  # the sweep is empty (widening an empty sweep leaves it empty)
-
-    # where the source box lands, against the destination region's box
-    box = swept_bounds(mapping, src_region.bounds)
-    x0, y0, x1, y1 = dst_region.bounds
-    grow = slack + BOUNDS_MARGIN
-    return bool(box[0, 0] - grow > x1 or box[1, 0] + grow < x0 or box[0, 1] - grow > y1 or box[1, 1] + grow < y0)
+    return bool(_boxes_miss(np.array([mapping.alpha]), mapping.beta[None], mapping.matrix[None],
+                            mapping.offset[None], _corners(src_region.bounds)[None],
+                            np.array([dst_region.bounds]), np.array([slack]), distances)[0])
 
 
 def sweeps_miss(mode: GraspMode, candidates: Sequence[Candidate], pruned: Sequence[PrunedSurface],
@@ -505,7 +516,7 @@ def sweeps_miss(mode: GraspMode, candidates: Sequence[Candidate], pruned: Sequen
     curved = np.array([p.surface.curved for p in pruned])
     deviation = np.array([p.surface.deviation for p in pruned])
     footprint = np.array([p.surface.footprint for p in pruned])
-    corners = np.stack([boxes[:, [0, 1]], boxes[:, [2, 1]], boxes[:, [0, 3]], boxes[:, [2, 3]]], axis=1)  # (S, 4, 2)
+    corners = _corners(boxes)  # (S, 4, 2)
 
     for i, j in itertools.permutations(range(k), 2):
         edge = mode.edge(i, j)
@@ -532,19 +543,12 @@ def sweeps_miss(mode: GraspMode, candidates: Sequence[Candidate], pruned: Sequen
         matrix = np.einsum("cax,cbx->cab", to_i, columns)  # (C, 2, 2), column b = image of j's axis b
         live &= np.abs(np.linalg.det(matrix)) >= 1e-12
 
-        # how far the source box's corners travel, and where that box lands against the destination's box
-        src = corners[sj]  # (C, 4, 2)
-        travel = alpha[:, None] + np.einsum("cqa,ca->cq", src, beta)
-        empty = (travel.max(axis=1) < edge.min_distance - BOUNDS_MARGIN) | (
-            travel.min(axis=1) > edge.max_distance + BOUNDS_MARGIN)
-        landed = np.einsum("cab,cqb->cqa", matrix, src) + offset[:, None, :]
-        low, high = landed.min(axis=1), landed.max(axis=1)
+        # the box test of every candidate's sweep (an empty region's NaN box is left to the exact path)
+        src, dst = corners[sj], boxes[si]
         slack = np.where(curved[si] | curved[sj], deviation[si] + deviation[sj] + footprint[si], 0.0)
-        grow = (slack + BOUNDS_MARGIN)[:, None]
-        dst = boxes[si]
-        apart = ((low - grow > dst[:, 2:]) | (high + grow < dst[:, :2])).any(axis=1)
         with np.errstate(invalid="ignore"):
-            dead |= live & (empty | apart) & ~np.isnan(src).any(axis=(1, 2)) & ~np.isnan(dst).any(axis=1)
+            miss = _boxes_miss(alpha, beta, matrix, offset, src, dst, slack, (edge.min_distance, edge.max_distance))
+        dead |= live & miss & ~np.isnan(src).any(axis=(1, 2)) & ~np.isnan(dst).any(axis=1)
     return dead
 
 
