@@ -343,7 +343,7 @@ def main() -> int:
             objects_pub.publish(msg)
             if not wait(lambda n=n_before: len(marker_times) > n, 120):
                 raise SystemExit(f"no MarkerArray after {oid} was added")
-            out[key.replace("_s", "_first_output_s")] = marker_times[n_before] - t_pub  # the scene, oid maybe pending
+            out[key[:-2] + "_first_output_s"] = marker_times[n_before] - t_pub  # the scene; oid may be pending
             text = f"{oid} ".encode()  # its markers' text starts with its id
 
             def shown(t0=t_pub, text=text) -> bool:
