@@ -22,6 +22,7 @@
     disk_cache_dir: ""              # persistent result cache ("" = $ROS_HOME/gra_ros/cache or ~/.ros/...)
     disk_cache_mb: 2048.0           # persistent cache bound, MiB (LRU); 0 = off
     analysis_processes: 2           # processes for cold analysis work; 0/1 = none
+    answer_processes: 2             # processes answering requests; 0 = in the node
     pending_pose_timeout_s: 10.0    # how long a pose for an unknown id waits for its mesh, s
     initial_epsilon_deg: 0.0        # clustering (paper IV-A)
     epsilon_step_deg: 5.0           # clustering: threshold increment, degrees

@@ -130,7 +130,8 @@ def candidates_from_msgs(msgs) -> tuple[Grasp, ...]:
 
 
 def selection_request(msg, settings) -> SelectionRequest:
-    """A SelectEndEffector request as the planner's plain values (N, Theta and the seed from the parameters);
+    """A SelectEndEffector request as the planner's plain values (N, Theta, the seed and the number of grasps to
+    return from the parameters where the request leaves them);
     RequestError for more candidates than ``max_candidate_grasps``."""
     limit = settings["max_candidate_grasps"]
     if len(msg.candidate_grasps) > limit:
@@ -139,7 +140,8 @@ def selection_request(msg, settings) -> SelectionRequest:
     return SelectionRequest(
         target_id=msg.target_id, end_effectors=tuple(msg.end_effectors),
         candidates=candidates_from_msgs(msg.candidate_grasps), n_samples=settings["n_samples"],
-        theta=math.radians(settings["theta_deg"]), seed=settings["seed"], limits=motion_limits(msg, settings))
+        theta=math.radians(settings["theta_deg"]), seed=settings["seed"], limits=motion_limits(msg, settings),
+        max_grasps=msg.max_grasps or settings["max_grasps"])
 
 
 MAX_MOTION_M = 1.0  # a request's approach or retreat distance beyond this is refused (as the parameters' range)

@@ -73,6 +73,7 @@ class GraNode(Node):
         self._planner.limit_memory(s["cache_mb"])
         self._use_disk(s)
         self._planner.use_processes(s["analysis_processes"])
+        self._planner.answer_in(s["answer_processes"])
         self._latest: AnalysisResult | None = None  # immutable; replaced whole by the worker
         self._previous: AnalysisResult | None = None  # worker thread only
         self._failed: set[tuple] = set()  # (object id, state) whose failure was reported (worker thread only)
@@ -135,6 +136,7 @@ class GraNode(Node):
         self._planner.limit_memory(new["cache_mb"])
         self._use_disk(new)
         self._planner.use_processes(new["analysis_processes"])
+        self._planner.answer_in(new["answer_processes"])
         if new.needs_analysis(old):
             self._scene.touch()  # the output changes: a new scene_version
             self._structural = True
@@ -190,7 +192,9 @@ class GraNode(Node):
         self._health.analysed(snapshot.version, len(snapshot.objects), result.timings["total"],
                               len(result.failures))
         self._outputs.publish(result, settings["marker_simplify_m"])
-        self._planner.checker(snapshot)  # BVHs and the broad phase of this scene, built here, not in a call
+        self._planner.prepare_answers(snapshot)  # new meshes go to the answer processes now, not in a call
+        if not settings["answer_processes"]:
+            self._planner.checker(snapshot)  # BVHs and the broad phase of this scene, built here, not in a call
         proximity.compile_kernels()  # pruning's and the fingers' kernels: here, not in the first service call
         touch.compile_kernels()
         counts = {e: len(result.subsurfaces(e)) for e in result.end_effectors}

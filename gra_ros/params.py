@@ -129,6 +129,9 @@ SPECS: tuple[ParamSpec, ...] = (
     _i("analysis_processes", 2, 0, 64, "worker processes for cold work (new meshes, objects with nothing to start "
        "from: a start, a new object); 0 or 1 = all in the node's process",
        "processes for cold analysis work; 0/1 = none"),
+    _i("answer_processes", 2, 0, 16, "processes answering select_end_effector, each end-effector of a request in one "
+       "of them, side by side (the node's own threads keep the GIL for intake and analysis); 0 = in the node's "
+       "request thread", "processes answering requests; 0 = in the node"),
     _d("pending_pose_timeout_s", 10.0, 0.0, 3600.0, "how long a pose for an unknown id waits for its mesh, s"),
     _d("initial_epsilon_deg", 0.0, 0.0, 90.0, "clustering: initial normal threshold, degrees",
        "clustering (paper IV-A)"),

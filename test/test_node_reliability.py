@@ -4,6 +4,9 @@ intake, a latched burst that must not be published half, and rejections that are
 
 from __future__ import annotations
 
+import contextlib
+import os
+import signal
 import statistics
 import threading
 import time
@@ -228,3 +231,38 @@ def test_a_new_mesh_is_analysed_in_the_background_while_the_rest_of_the_scene_go
     with gra.lock:
         order = [("mug" in m.pending_ids, abs(vertices_of(m, "a")[:, 0].mean() + 0.2) < 0.02) for m in gra.surfaces]
     assert (True, True) in order, (order, moved_first)  # the move was out while the mug was still being analysed
+
+
+def _spawned_children(pid: int) -> list[int]:
+    """The node's spawned children (multiprocessing's spawn_main; not its resource tracker)."""
+    kids = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        for child in (task / "children").read_text().split():
+            with contextlib.suppress(OSError):
+                if b"spawn_main" in Path(f"/proc/{child}/cmdline").read_bytes():
+                    kids.append(int(child))
+    return kids
+
+
+def test_a_crashed_answer_process_fails_one_request_and_the_node_answers_the_next(tmp_path, ros_domain) -> None:
+    """The grasps are computed in answer processes: one killed as a crash would kill it (SIGSEGV) fails the
+    request it was answering with the reason, the node keeps running, and the next request is answered as
+    before (no worker pool here: the only spawned children are the two answer processes)."""
+    gra = GraHarness(tmp_path, {"analysis_processes": 0})
+    try:
+        table_and_boxes(gra, {"a": (0.0, 0.0)})
+        gra.wait_version_covering({"table", "a"})
+        first = gra.call(target_id="a")
+        assert first.success, first.message
+        children = _spawned_children(gra.proc.pid)
+        assert len(children) == 2, children
+        for child in children:
+            os.kill(child, signal.SIGSEGV)
+        failed = gra.call(target_id="a")
+        assert not failed.success and "ended by SIGSEGV" in failed.message, failed.message
+        again = gra.call(target_id="a")
+        assert again.success and [g.pose for g in again.grasps] == [g.pose for g in first.grasps], again.message
+        assert gra.proc.poll() is None
+        assert len(_spawned_children(gra.proc.pid)) == 2
+    finally:
+        assert gra.close() == 0, gra.log()[-3000:]

@@ -113,15 +113,18 @@ _WORKER_SETS: OrderedDict[str, SurfaceSet] = OrderedDict()  # surfaces key -> th
 
 
 WORKER_NICENESS = 10  # workers yield the cores to the node's own threads (pose intake, publishing, requests)
+ANSWER_PROCESS_NAME = "gra_answers"  # the answer processes' names start so (``answers``): not this pool's workers
 
 
-def worker_init(parent: int) -> None:
+def worker_init(parent: int, niceness: int = WORKER_NICENESS) -> None:
     """A worker leaves Ctrl-C to its parent (which stops it), and ends when its parent (pid ``parent``) is gone: a
     node killed with SIGKILL cannot stop its workers, which would live on, orphaned, holding their memory. It runs
-    at a lower priority than its parent: cold work in the background must not take the CPU from pose intake."""
+    at a lower priority than its parent (``niceness``): cold work in the background must not take the CPU from
+    pose intake."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    with contextlib.suppress(OSError):
-        os.nice(WORKER_NICENESS)
+    if niceness:
+        with contextlib.suppress(OSError):
+            os.nice(niceness)
 
     def watch() -> None:
         while os.getppid() == parent:
@@ -254,7 +257,8 @@ class AnalysisPool:
         if executor is not None:
             executor.shutdown(wait=False, cancel_futures=True)
             for child in multiprocessing.active_children():  # this process's own spawned children: the workers
-                child.terminate()
+                if not child.name.startswith(ANSWER_PROCESS_NAME):
+                    child.terminate()
 
     def resize(self, processes: int) -> None:
         if processes != self.processes:

@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Callable, Sequence
 
 from .analysis import AnalysisResult, GraParameters, analyze
+from .answers import AnswerError, AnswerPool
 from .clustering import ClusteringCache
 from .collision import BVH_CACHE, SceneCollisionChecker
 from .errors import GraError
@@ -34,8 +35,8 @@ class RequestError(GraError):
 @dataclass(frozen=True, kw_only=True)
 class SelectionRequest:
     """What a client asks: a target, optionally a subset of end-effectors and a database of candidate grasps
-    (object frame; none: grasps are generated with N = ``n_samples`` and Theta = ``theta``, radians), and the
-    approach limit and motions every returned grasp must pass (``limits``)."""
+    (object frame; none: grasps are generated with N = ``n_samples`` and Theta = ``theta``, radians), the
+    approach limit and motions every returned grasp must pass (``limits``), and how many grasps to keep."""
 
     target_id: str
     end_effectors: tuple[str, ...] = ()
@@ -44,6 +45,7 @@ class SelectionRequest:
     theta: float = 0.2617993877991494
     seed: int = 0
     limits: MotionLimits = field(default_factory=MotionLimits)
+    max_grasps: int = 0  # grasps kept per end-effector (best first; the valid count is of all); 0: all
 
 
 class GraspPlanner:
@@ -52,12 +54,22 @@ class GraspPlanner:
         self.disk: DiskStore | None = None  # the persistent cache (``use_disk``)
         self.pool = AnalysisPool(0)  # worker processes for cold work (``use_processes``)
         self.background: Background | None = None  # incremental runs leave cold work to the pool (``work_behind``)
+        self.answers = AnswerPool(0)  # processes answering the end-effectors of a request (``answer_in``)
         self._checker: tuple[int, SceneCollisionChecker] | None = None
         self._lock = threading.Lock()
 
     def use_processes(self, processes: int) -> None:
         """Compute cold work (new meshes, objects with nothing to start from) in this many worker processes."""
         self.pool.resize(processes)
+
+    def answer_in(self, processes: int) -> None:
+        """Answer each end-effector of a request in one of this many processes, side by side (0: in the calling
+        thread, one after the other)."""
+        self.answers.resize(processes)
+
+    def prepare_answers(self, snapshot: SceneSnapshot) -> None:
+        """Hand ``snapshot`` to the answer processes ahead of the next request (they build its BVHs now)."""
+        self.answers.prime(snapshot)
 
     def work_behind(self, on_done: Callable[[], None]) -> None:
         """From now on an incremental ``analyse`` leaves its cold work to the pool (when there is one) and returns
@@ -66,8 +78,9 @@ class GraspPlanner:
         self.background = Background(self.pool, on_done)
 
     def close(self) -> None:
-        """Stop the worker processes (a job in progress is abandoned)."""
+        """Stop the worker and answer processes (a job in progress is abandoned)."""
         self.pool.shutdown()
+        self.answers.close()
 
     def use_disk(self, directory: Path | None, max_bytes: int, warn: Callable[[str], None]) -> None:
         """Read and fill the persistent cache in ``directory`` (None: none); reopened only when it moves."""
@@ -128,12 +141,17 @@ class GraspPlanner:
             if failed:
                 raise RequestError(f"'{request.target_id}' could not be analysed ({failed}); it is skipped until "
                                    "its mesh or pose changes")
+            answers = self.answers
             return select_end_effector(
                 snapshot, result, request.target_id, chosen, n_samples=request.n_samples, theta=request.theta,
-                candidates=request.candidates, seed=request.seed, checker=self.checker(snapshot),
-                normal_tolerance=params.constraints.normal_tolerance, limits=request.limits)
+                candidates=request.candidates, seed=request.seed,
+                checker=None if answers.enabled else self.checker(snapshot),
+                normal_tolerance=params.constraints.normal_tolerance, limits=request.limits, keep=request.max_grasps,
+                reports=(lambda jobs: answers.reports(snapshot, jobs)) if answers.enabled else None)
         except RequestError:
             raise
+        except AnswerError as exc:
+            raise RequestError(f"request failed on '{request.target_id}': {exc}") from exc
         except GraError as exc:
             raise RequestError(f"request rejected: {exc}") from exc
         except Exception as exc:  # a numeric failure on this target: an answer, never a dead node

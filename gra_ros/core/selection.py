@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import time
 from collections import Counter
-from dataclasses import dataclass
-from typing import Sequence
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
 
 import numpy as np
 
@@ -45,43 +45,94 @@ class Selection:
         return self.reports[0].grasps if self.selected else ()
 
 
+@dataclass(frozen=True, kw_only=True)
+class ReportJob:
+    """One end-effector's part of a selection (plain values, so it can be answered in another process):
+    its result on the target, and how to look for grasps (generation with N, Theta and a seed, or the
+    database ``candidates`` of this end-effector)."""
+
+    target_id: str
+    result: ObjectResult
+    effector: EndEffector
+    n_samples: int = 500
+    theta: float = float(np.deg2rad(15.0))
+    candidates: tuple[Grasp, ...] = ()
+    database: bool = False  # the request gave candidates (maybe none for this end-effector): prune, never generate
+    seed: int = 0
+    normal_tolerance: float = float(np.deg2rad(20.0))
+    limits: MotionLimits | None = field(default_factory=MotionLimits)
+    keep: int = 0  # grasps kept in the report, best first (``valid_grasp_count`` counts all); 0: all
+
+
+Reports = Callable[[list[ReportJob]], list[EndEffectorReport]]
+
+
 def select_end_effector(
     scene: SceneSnapshot, analysis: AnalysisResult, target_id: str, effectors: Sequence[EndEffector], *,
     n_samples: int = 500, theta: float = np.deg2rad(15.0), candidates: Sequence[Grasp] = (), seed: int = 0,
     checker: SceneCollisionChecker | None = None, normal_tolerance: float = np.deg2rad(20.0),
-    limits: MotionLimits | None = MotionLimits(),
+    limits: MotionLimits | None = MotionLimits(), reports: Reports | None = None, keep: int = 0,
 ) -> Selection:
     """Sec. V-C for ``target_id``; ``candidates`` (object frame) switch from generation to database pruning.
     ``normal_tolerance``: delta for end-effectors whose file sets none (as in constraint satisfaction).
-    ``limits``: the approach cone and the approach / retreat every returned grasp passes (None: the grasp only)."""
-    target = scene.objects[target_id]
-    checker = checker or SceneCollisionChecker(scene)
-    reports: list[EndEffectorReport] = []
+    ``limits``: the approach cone and the approach / retreat every returned grasp passes (None: the grasp only).
+    ``reports``: answers the end-effectors that have subsurfaces (each independent of the others, with its own
+    generator seeded by ``seed``; default: one after the other, here); the same answer wherever it runs.
+    ``keep``: grasps kept per report, best first (a database of 15 000 valid grasps need not travel back whole);
+    0: all."""
+    out: list[EndEffectorReport | None] = []  # in the end-effectors' order (ties keep it)
+    jobs: list[ReportJob] = []
     for effector in effectors:
-        t0 = time.perf_counter()
         result = analysis.result(effector.name, target_id)
-        area, count = result.graspable_area, len(result.subsurfaces)
-        if count == 0:
+        if not result.subsurfaces:
+            t0 = time.perf_counter()
             reason = no_subsurface_reason(scene, result, effector, normal_tolerance)
-            reports.append(EndEffectorReport(effector.name, False, reason, 0.0, 0, 0, time.perf_counter() - t0))
+            out.append(EndEffectorReport(effector.name, False, reason, 0.0, 0, 0, time.perf_counter() - t0))
             continue
-        mine = [g for g in candidates if g.end_effector in ("", effector.name)]
-        if candidates:
-            run = prune_database(mine, target, result, effector, checker, limits=limits)
-            why = Counter(reason.value for _, reason in run.rejected)
-            grasps = run.kept
-            reason_none = (f"none of {len(mine)} candidate grasps lies on a graspable subsurface and is "
-                           f"collision-free ({', '.join(f'{n} {r}' for r, n in why.most_common()) or 'none given'})")
+        out.append(None)
+        jobs.append(ReportJob(
+            target_id=target_id, result=result, effector=effector, n_samples=n_samples, theta=float(theta),
+            candidates=tuple(g for g in candidates if g.end_effector in ("", effector.name)),
+            database=bool(candidates), seed=seed, normal_tolerance=float(normal_tolerance), limits=limits,
+            keep=keep))
+    if jobs:
+        if reports is None:
+            checker = checker or SceneCollisionChecker(scene)
+            answers = iter([effector_report(scene, job, checker) for job in jobs])
         else:
-            rng = np.random.default_rng(seed)
-            gen = generate_grasps(result, target, effector, checker, n_samples, theta, rng, normal_tolerance, limits)
-            grasps, reason_none = gen.grasps, no_grasp_reason(gen, count, target_id, limits)
-        feasible = len(grasps) > 0
-        reports.append(EndEffectorReport(effector.name, feasible, "" if feasible else reason_none, area, count,
-                                         len(grasps), time.perf_counter() - t0, tuple(grasps)))
-    reports.sort(key=lambda r: (not r.feasible, -r.valid_grasp_count, -r.graspable_area))
-    selected = reports[0].name if reports and reports[0].feasible else ""
-    return Selection(target_id, tuple(reports), selected)
+            answers = iter(reports(jobs))
+        out = [r if r is not None else next(answers) for r in out]
+    return ranked(target_id, out)
+
+
+def ranked(target_id: str, reports: Sequence[EndEffectorReport]) -> Selection:
+    """The selection of Sec. V-C: feasible first, then more valid grasps, then more graspable area."""
+    order = sorted(reports, key=lambda r: (not r.feasible, -r.valid_grasp_count, -r.graspable_area))
+    selected = order[0].name if order and order[0].feasible else ""
+    return Selection(target_id, tuple(order), selected)
+
+
+def effector_report(scene: SceneSnapshot, job: ReportJob, checker: SceneCollisionChecker) -> EndEffectorReport:
+    """One end-effector with subsurfaces on the target: its collision-free grasps (generated, or the database
+    pruned) and, when there are none, why."""
+    t0 = time.perf_counter()
+    result, effector, target = job.result, job.effector, scene.objects[job.target_id]
+    area, count = result.graspable_area, len(result.subsurfaces)
+    if job.database:
+        run = prune_database(job.candidates, target, result, effector, checker, limits=job.limits)
+        why = Counter(reason.value for _, reason in run.rejected)
+        grasps = run.kept
+        reason_none = (f"none of {len(job.candidates)} candidate grasps lies on a graspable subsurface and is "
+                       f"collision-free ({', '.join(f'{n} {r}' for r, n in why.most_common()) or 'none given'})")
+    else:
+        rng = np.random.default_rng(job.seed)
+        gen = generate_grasps(result, target, effector, checker, job.n_samples, job.theta, rng,
+                              job.normal_tolerance, job.limits)
+        grasps, reason_none = gen.grasps, no_grasp_reason(gen, count, job.target_id, job.limits)
+    feasible = len(grasps) > 0
+    kept = tuple(grasps[:job.keep] if job.keep else grasps)
+    return EndEffectorReport(effector.name, feasible, "" if feasible else reason_none, area, count, len(grasps),
+                             time.perf_counter() - t0, kept)
 
 
 def no_subsurface_reason(scene: SceneSnapshot, result: ObjectResult, effector: EndEffector,

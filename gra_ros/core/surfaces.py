@@ -37,6 +37,11 @@ class Surface:
     memo: dict = field(default_factory=dict, init=False, repr=False)
     memo_lock: threading.Lock = field(default_factory=threading.Lock, init=False, repr=False)
 
+    def __reduce__(self):
+        """Pickled (to an answer process) as its fields only: memos and caches are rebuilt where they are needed."""
+        return (Surface, (self.index, self.face_indices, self.normal, self.frame, self.region, self.area, self.epsilon,
+                          self.triangles, self.tri2d, self.footprint, self.spread))
+
     @property
     def curved(self) -> bool:
         """A curved line-contact strip: no plane to sweep onto; a pad meets it where the local normal opposes it."""

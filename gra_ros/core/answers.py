@@ -1,0 +1,329 @@
+"""Selection answers in processes of their own: each end-effector's part of a request (``selection.ReportJob``)
+is answered in one of ``processes`` answer processes, all at once.
+
+Why: 500 sampled grasps are ~0.1 s of Python per end-effector. In the node's process that time holds the GIL the
+analysis thread needs (under a 100 Hz tracker and a request every 0.5 s both wanted it about half the time, and
+pose -> markers slowed down by as much), and the end-effectors, answered one after the other, leave the second
+core idle. Here the calling thread waits without the GIL while the end-effectors are answered side by side.
+
+Each process holds the meshes of the last scene it was sent (by content hash; a mesh crosses once), their BVHs,
+and the scene objects whose pose did not change, so a request carries the poses, the target's results and the
+jobs. ``prime`` sends a changed scene ahead of the next request (BVHs are built then, not in the call). The
+answers are those of the calling process: the same code on the same values, each end-effector with its own
+generator seeded by the request. Processes are spawned (never forked: a node's DDS threads must not be copied)
+and run at the caller's priority; one that dies (a native library crashing on some input) fails that request
+with the reason, and a new one is started for the next: the caller never goes down with it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import multiprocessing
+import os
+import signal
+import threading
+from dataclasses import dataclass, replace
+from typing import NamedTuple, Sequence
+
+import numpy as np
+
+from . import proximity, touch
+from .collision import BVH_CACHE, SceneCollisionChecker
+from .errors import GraError
+from .grasps import Grasp
+from .mesh import TriangleMesh
+from .parallel import ANSWER_PROCESS_NAME, worker_init
+from .scene import SceneObject, SceneSnapshot
+from .selection import EndEffectorReport, ReportJob, effector_report
+from .transforms import RigidTransform
+
+
+class AnswerError(Exception):
+    """A request's computation failed in its answer process (an exception there, or the process ended)."""
+
+
+class Placement(NamedTuple):
+    """One object of a scene as sent to an answer process: its mesh by content hash, its pose."""
+
+    id: str
+    mesh_hash: str
+    pose: RigidTransform
+    is_obstacle: bool
+
+
+@dataclass(frozen=True, kw_only=True)
+class SceneUpdate:
+    """A scene for an answer process: every object placed, and the meshes it does not hold yet."""
+
+    version: int
+    frame_id: str
+    placements: tuple[Placement, ...]
+    meshes: dict[str, tuple[np.ndarray, np.ndarray]]  # content hash -> (vertices, faces) of the new meshes
+
+
+class PackedGrasps(NamedTuple):
+    """Candidate grasps as a few arrays: pickling 15 000 Grasp objects is one call that holds the caller's
+    interpreter for ~0.2 s (the node's intake waits); packing them is Python the interpreter switches out of."""
+
+    labels: tuple[tuple[str, str], ...]  # distinct (end_effector, grasp_mode)
+    label: np.ndarray  # (n,) index into labels
+    rotations: np.ndarray  # (n, 3, 3)
+    translations: np.ndarray  # (n, 3)
+    apertures: np.ndarray  # (n,)
+    scores: np.ndarray  # (n,)
+    counts: np.ndarray  # (n,) contacts per grasp
+    contacts: np.ndarray  # (sum counts, 3)
+
+    @staticmethod
+    def of(grasps: Sequence[Grasp]) -> PackedGrasps | tuple[Grasp, ...]:
+        """Packed, bit for bit; grasps that do not fit the arrays (a motion attached, odd contacts) as they are."""
+        if not grasps or any(g.motion is not None or np.shape(g.contacts)[1:] != (3,)
+                             or np.asarray(g.contacts).dtype != np.float64 for g in grasps):
+            return tuple(grasps)
+        labels: dict[tuple[str, str], int] = {}
+        label = np.array([labels.setdefault((g.end_effector, g.grasp_mode), len(labels)) for g in grasps])
+        return PackedGrasps(
+            labels=tuple(labels), label=label, rotations=np.stack([g.pose.rotation for g in grasps]),
+            translations=np.stack([g.pose.translation for g in grasps]),
+            apertures=np.array([g.aperture for g in grasps], dtype=np.float64),
+            scores=np.array([g.score for g in grasps], dtype=np.float64),
+            counts=np.array([len(g.contacts) for g in grasps]), contacts=np.concatenate([g.contacts for g in grasps]))
+
+    def grasps(self) -> tuple[Grasp, ...]:
+        starts = np.concatenate([[0], np.cumsum(self.counts)])
+        return tuple(
+            Grasp(*self.labels[k], RigidTransform(r, t), float(a), self.contacts[lo:hi], float(sc))
+            for k, r, t, a, sc, lo, hi in zip(self.label.tolist(), self.rotations, self.translations,
+                                              self.apertures.tolist(), self.scores.tolist(), starts[:-1].tolist(),
+                                              starts[1:].tolist(), strict=True))
+
+
+def _unpacked(job: ReportJob, packed: PackedGrasps | tuple[Grasp, ...]) -> ReportJob:
+    return replace(job, candidates=packed.grasps() if isinstance(packed, PackedGrasps) else packed)
+
+
+# -- answer process side ----------------------------------------------------------------------------------------
+
+class _Held:
+    """What an answer process keeps between requests: the last scene's meshes, objects and collision checker."""
+
+    def __init__(self) -> None:
+        self.meshes: dict[str, TriangleMesh] = {}
+        self.objects: dict[str, SceneObject] = {}
+        self.scene: SceneSnapshot | None = None
+        self.checker: SceneCollisionChecker | None = None
+        self.key: tuple = ()
+
+    def update(self, update: SceneUpdate) -> tuple[SceneSnapshot, SceneCollisionChecker]:
+        key = tuple((p.id, p.mesh_hash, p.is_obstacle, p.pose.matrix.tobytes()) for p in update.placements)
+        if self.scene is not None and self.checker is not None and key == self.key and not update.meshes:
+            return self.scene, self.checker  # the scene held (however it is numbered)
+
+        # the meshes of this scene: the ones held, and the new ones
+        live = {p.mesh_hash for p in update.placements}
+        meshes = {h: m for h, m in self.meshes.items() if h in live}
+        for h, (vertices, faces) in update.meshes.items():
+            vertices.setflags(write=False)
+            faces.setflags(write=False)
+            meshes[h] = TriangleMesh(vertices, faces)
+        BVH_CACHE.keep(frozenset(live))
+
+        # objects that did not change keep their scene-frame caches (triangles, bounds)
+        objects = {}
+        for p in update.placements:
+            old = self.objects.get(p.id)
+            mesh = meshes[p.mesh_hash]
+            same = old is not None and old.mesh is mesh and old.is_obstacle == p.is_obstacle \
+                and np.array_equal(old.pose.matrix, p.pose.matrix)
+            objects[p.id] = old if same else SceneObject(p.id, mesh, p.pose, p.is_obstacle)
+        self.meshes, self.objects, self.key = meshes, objects, key
+        self.scene = SceneSnapshot(objects, update.frame_id, update.version)
+        self.checker = SceneCollisionChecker(self.scene)
+        return self.scene, self.checker
+
+
+def serve(conn, parent: int) -> None:
+    """An answer process: ("scene", SceneUpdate) is taken in without a reply; ("answer", SceneUpdate, jobs) is
+    answered with ("reports", [EndEffectorReport]), ("rejected", message) or ("failed", message); a job comes
+    with its candidates packed beside it."""
+    worker_init(parent, niceness=0)
+    proximity.compile_kernels()
+    touch.compile_kernels()
+    held = _Held()
+    while True:
+        try:
+            message = conn.recv()
+        except (EOFError, OSError):
+            return
+        kind = message[0]
+        if kind == "stop":
+            return
+        try:
+            scene, checker = held.update(message[1])
+            if kind == "answer":
+                jobs = [_unpacked(job, packed) for job, packed in message[2]]
+                conn.send(("reports", [effector_report(scene, job, checker) for job in jobs]))
+        except GraError as exc:
+            if kind == "answer":
+                conn.send(("rejected", str(exc)))
+        except Exception as exc:  # the request fails with its reason; the process serves the next one
+            if kind == "answer":
+                conn.send(("failed", f"{type(exc).__name__}: {exc}"))
+
+
+# -- calling side -------------------------------------------------------------------------------------------------
+
+class _Answerer:
+    """One answer process and what it holds (the mesh hashes of the last scene sent to it)."""
+
+    def __init__(self, index: int) -> None:
+        context = multiprocessing.get_context("spawn")
+        self.conn, child = context.Pipe()
+        self.process = context.Process(target=serve, args=(child, os.getpid()), name=f"{ANSWER_PROCESS_NAME}_{index}",
+                                       daemon=True)
+        # SIGINT blocked while it starts (a child inherits the mask): a terminal's Ctrl-C reaches the whole process
+        # group, and a child interrupted while it imports prints a fatal error; the parent stops its children
+        mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+        try:
+            self.process.start()
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+        child.close()
+        self.held: frozenset[str] = frozenset()  # the mesh hashes of the last scene sent
+
+    def update(self, scene: SceneSnapshot) -> SceneUpdate:
+        """The scene as this process needs it (only the meshes it lacks); it holds exactly these meshes after."""
+        placements = tuple(Placement(o.id, o.mesh.content_hash, o.pose, o.is_obstacle) for o in scene.objects.values())
+        meshes = {o.mesh.content_hash: (o.mesh.vertices, o.mesh.faces) for o in scene.objects.values()
+                  if o.mesh.content_hash not in self.held}
+        self.held = frozenset(p.mesh_hash for p in placements)
+        return SceneUpdate(version=scene.version, frame_id=scene.frame_id, placements=placements, meshes=meshes)
+
+    def ended(self) -> str:
+        """How the process ended (it is reaped here)."""
+        self.process.join(1.0)
+        code = self.process.exitcode
+        if code is None:
+            self.process.kill()
+            self.process.join(1.0)
+            return "stopped answering"
+        if code < 0:
+            with contextlib.suppress(ValueError):
+                return f"ended by {signal.Signals(-code).name}"
+        return f"ended with exit status {code}"
+
+
+
+def _close_all(answerers: Sequence[_Answerer]) -> None:
+    """Ask every process to stop, then wait for them together (briefly; one that does not stop is killed)."""
+    for a in answerers:
+        with contextlib.suppress(OSError, ValueError):
+            a.conn.send(("stop",))
+    for a in answerers:
+        a.process.join(0.5)
+        if a.process.is_alive():
+            a.process.kill()
+            a.process.join(1.0)
+        a.conn.close()
+
+
+class AnswerPool:
+    """``processes`` answer processes (0: every report in the calling thread), started on first use and kept.
+    ``reports`` may be called from one thread at a time per pool (the node answers requests in order); ``prime``
+    from any other (it skips while a request is answered); ``resize`` and ``close`` from any."""
+
+    def __init__(self, processes: int = 0) -> None:
+        self.processes = processes
+        self._answerers: list[_Answerer] = []
+        self._busy = threading.Lock()  # held while a request or a prime talks to the processes
+        self._closed = False
+        self._started = 0  # processes started so far (their names count up)
+        self.meshes_sent = 0  # meshes sent to the processes so far (each crosses once per process)
+
+    @property
+    def enabled(self) -> bool:
+        return self.processes >= 1 and not self._closed
+
+    def resize(self, processes: int) -> None:
+        """Use this many processes from the next request (or ``prime``) on; one being answered finishes first."""
+        self.processes = processes
+
+    def close(self) -> None:
+        """Stop the processes (a request being answered fails: its process is gone)."""
+        self._closed = True
+        answerers, self._answerers = self._answerers, []
+        _close_all(answerers)
+
+    def _ready(self) -> list[_Answerer]:
+        """(busy held) The processes, started or stopped to match ``processes``."""
+        if len(self._answerers) > self.processes:
+            _close_all(self._answerers[self.processes:])
+            del self._answerers[self.processes:]
+        while len(self._answerers) < self.processes:
+            self._answerers.append(_Answerer(self._started))
+            self._started += 1
+        return self._answerers
+
+    def _update(self, a: _Answerer, scene: SceneSnapshot) -> SceneUpdate:
+        update = a.update(scene)
+        self.meshes_sent += len(update.meshes)
+        return update
+
+    def prime(self, scene: SceneSnapshot) -> None:
+        """Send ``scene`` to every process that lacks one of its meshes (its BVHs and collision checker get ready
+        there, not in the next request), unless a request is being answered (it brings the scene itself). Moves
+        alone are not sent: the next request brings the poses. Processes no longer wanted (``resize``) stop here."""
+        if self._closed or not self._busy.acquire(blocking=False):
+            return
+        try:
+            hashes = {o.mesh.content_hash for o in scene.objects.values()}
+            for a in self._ready():
+                if not hashes <= a.held:
+                    with contextlib.suppress(OSError, ValueError):
+                        a.conn.send(("scene", self._update(a, scene)))
+        finally:
+            self._busy.release()
+
+    def reports(self, scene: SceneSnapshot, jobs: Sequence[ReportJob]) -> list[EndEffectorReport]:
+        """The reports of ``jobs`` (in their order), job i answered by process i mod ``processes``. Raises
+        ``GraError`` for a request the computation rejects, ``AnswerError`` when it failed."""
+        with self._busy:
+            if self._closed:
+                raise AnswerError("the node is shutting down")
+            answerers = self._ready()
+            shares = [list(range(k, len(jobs), len(answerers))) for k in range(len(answerers))]
+
+            # send every share, then collect every reply (the replies of the others are read even after a
+            # failure: a reply left in a pipe would answer the next request)
+            sent: list[tuple[_Answerer, list[int]]] = []
+            for a, share in zip(answerers, shares, strict=True):
+                if not share:
+                    continue
+                # the target's results travel without Alg. 2's memo (only the caller's next analysis needs it), the
+                # candidates packed
+                mine = [(replace(jobs[i], result=replace(jobs[i].result, memo=None, solved_with=None), candidates=()),
+                         PackedGrasps.of(jobs[i].candidates)) for i in share]
+                with contextlib.suppress(OSError, ValueError):  # it ended: the receive below says how
+                    a.conn.send(("answer", self._update(a, scene), mine))
+                sent.append((a, share))
+            out: list[EndEffectorReport | None] = [None] * len(jobs)
+            problems: list[Exception] = []
+            for a, share in sent:
+                try:
+                    kind, payload = a.conn.recv()
+                except (EOFError, OSError):
+                    if self._closed:
+                        problems.append(AnswerError("the node is shutting down"))
+                        continue
+                    problems.append(AnswerError(f"the answer process {a.process.name} {a.ended()} while "
+                                                 "answering; a new one answers the next request"))
+                    self._answerers.remove(a)  # the next request starts a new one
+                    continue
+                if kind == "reports":
+                    for i, report in zip(share, payload, strict=True):
+                        out[i] = report
+                else:
+                    problems.append(GraError(payload) if kind == "rejected" else AnswerError(payload))
+            if problems:
+                raise problems[0]
+            return out  # type: ignore[return-value]

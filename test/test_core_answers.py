@@ -1,0 +1,133 @@
+"""Requests answered in processes of their own (core.answers): the selection of the calling thread, bit for bit,
+generated and from a database; a scene's meshes cross once; a process that dies fails its request with the reason
+and a new one answers the next."""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import signal
+
+import numpy as np
+import pytest
+from scenes import box_on_table, scene
+
+from gra_ros.core.analysis import analyze
+from gra_ros.core.answers import AnswerError, AnswerPool
+from gra_ros.core.grasps import Grasp
+from gra_ros.core.parallel import ANSWER_PROCESS_NAME
+from gra_ros.core.scene import SceneObject, SceneSnapshot
+from gra_ros.core.selection import Selection, select_end_effector
+from gra_ros.core.transforms import RigidTransform
+
+
+def _clutter(left_y: float = 0.11) -> SceneSnapshot:
+    return scene(box_on_table("target", (0.06, 0.06, 0.1)), box_on_table("left", (0.05, 0.05, 0.12), y=left_y),
+                 box_on_table("right", (0.05, 0.05, 0.12), x=0.12))
+
+
+def _digest(selection: Selection) -> list:
+    """Everything a client reads of a selection, exactly (poses and contacts as bytes)."""
+    return [selection.selected] + [
+        (r.name, r.feasible, r.reason, r.graspable_area, r.surface_count, r.valid_grasp_count,
+         [(g.grasp_mode, g.pose.matrix.tobytes(), g.contacts.tobytes(), g.aperture, g.score) for g in r.grasps])
+        for r in selection.reports]
+
+
+@pytest.fixture
+def pool():
+    answers = AnswerPool(2)
+    yield answers
+    answers.close()
+
+
+def test_answers_in_processes_are_those_of_the_calling_thread(end_effectors, pool: AnswerPool) -> None:
+    snap = _clutter()
+    r = analyze(snap, end_effectors)
+
+    def both(**kw) -> tuple[Selection, Selection]:
+        here = select_end_effector(snap, r, "target", end_effectors, **kw)
+        there = select_end_effector(snap, r, "target", end_effectors, reports=lambda jobs: pool.reports(snap, jobs),
+                                    **kw)
+        return here, there
+
+    here, there = both(n_samples=200, seed=3)
+    assert here.selected and _digest(there) == _digest(here)
+    meshes = len({o.mesh.content_hash for o in snap.objects.values()})
+    assert pool.meshes_sent == 2 * meshes  # two processes, one job each: every mesh, once each
+
+    # a database (object frame): the generated grasps given back, plus one that lies on no surface
+    inv = snap.objects["target"].pose.inverse()
+    database = [Grasp(g.end_effector, g.grasp_mode, inv.compose(g.pose), g.aperture, inv.apply(g.contacts), g.score)
+                for rep in here.reports for g in rep.grasps[:20]]
+    database.append(Grasp(database[0].end_effector, database[0].grasp_mode, RigidTransform(np.eye(3), [0.3, 0, 0]),
+                          database[0].aperture, database[0].contacts + np.array([0.3, 0.0, 0.0]), 0.0))
+    here, there = both(candidates=database)
+    assert here.reports[0].valid_grasp_count > 0 and _digest(there) == _digest(here)
+
+    # the scene moves (a new version, the same meshes): only poses travel, and the answer follows the move
+    moved = _clutter(left_y=0.2)
+    moved = SceneSnapshot(moved.objects, moved.frame_id, version=snap.version + 1)
+    r2 = analyze(moved, end_effectors, previous=r)
+    here = select_end_effector(moved, r2, "target", end_effectors, n_samples=200, seed=3)
+    there = select_end_effector(moved, r2, "target", end_effectors, n_samples=200, seed=3,
+                                reports=lambda jobs: pool.reports(moved, jobs))
+    assert _digest(there) == _digest(here) and pool.meshes_sent == 2 * meshes
+
+
+def test_a_dead_answer_process_fails_its_request_with_the_reason_and_is_replaced(end_effectors) -> None:
+    snap = scene(box_on_table("target", (0.06, 0.06, 0.1)))
+    r = analyze(snap, end_effectors)
+    pool = AnswerPool(1)
+    try:
+        def ask() -> Selection:
+            return select_end_effector(snap, r, "target", end_effectors, n_samples=100,
+                                       reports=lambda jobs: pool.reports(snap, jobs))
+
+        first = ask()
+        children = _answer_processes()
+        assert len(children) == 1
+        os.kill(children[0].pid, signal.SIGKILL)  # as a crash in a native library would end it
+        with pytest.raises(AnswerError, match="gra_answers_0 ended by SIGKILL"):
+            ask()
+        assert _digest(ask()) == _digest(first)  # a new process, the same answer
+    finally:
+        pool.close()
+    assert not _answer_processes()
+
+
+def test_an_obstacle_flag_or_a_new_mesh_reaches_the_answer_processes(end_effectors, pool: AnswerPool) -> None:
+    """The held scene is the one sent: an object that turns into an obstacle, or gets a new mesh under the same
+    id, is seen so (the answer equals the calling thread's on the new scene)."""
+    snap = _clutter()
+    r = analyze(snap, end_effectors)
+    select_end_effector(snap, r, "target", end_effectors, n_samples=50, reports=lambda jobs: pool.reports(snap, jobs))
+    left = snap.objects["left"]
+    bigger = box_on_table("left", (0.05, 0.07, 0.12), y=0.1)
+    changed = SceneSnapshot({**snap.objects, "left": bigger,
+                             "right": SceneObject("right", snap.objects["right"].mesh, snap.objects["right"].pose,
+                                                  True)}, snap.frame_id, snap.version + 1)
+    assert bigger.mesh.content_hash != left.mesh.content_hash
+    r2 = analyze(changed, end_effectors, previous=r)
+    here = select_end_effector(changed, r2, "target", end_effectors, n_samples=200, seed=1)
+    there = select_end_effector(changed, r2, "target", end_effectors, n_samples=200, seed=1,
+                                reports=lambda jobs: pool.reports(changed, jobs))
+    assert _digest(there) == _digest(here)
+
+
+def _answer_processes() -> list:
+    return [c for c in multiprocessing.active_children() if c.name.startswith(ANSWER_PROCESS_NAME)]
+
+
+def test_fewer_processes_wanted_stop_at_the_next_prime(pool: AnswerPool) -> None:
+    snap = _clutter()
+    pool.prime(snap)
+    assert len(_answer_processes()) == 2 and pool.meshes_sent == 2 * 3
+    pool.prime(snap)  # nothing new: nothing sent
+    assert pool.meshes_sent == 2 * 3
+    pool.resize(1)
+    pool.prime(snap)
+    assert len(_answer_processes()) == 1
+    pool.resize(0)
+    pool.prime(snap)
+    assert not _answer_processes() and not pool.enabled
