@@ -13,14 +13,17 @@ update in a message of its own, each to a new place; the next follows 1 s after 
 Measured: ``lost_updates`` (sentinel updates no MarkerArray showed within 30 s), ``markers_p50_s`` /
 ``markers_p95_s`` (sentinel pose -> first MarkerArray showing it), ``service_p95_s``, node RSS (``rss_start_mib``
 after the cold analysis, ``rss_after_1min_mib``, ``rss_end_mib``, ``rss_max_mib``), ``pose_intake_delay_max_s``
-(the node's own /diagnostics: header.stamp of a pose to its callback) and ``versions_monotonic`` (the
-scene_version the node reports never goes back). The in-run baseline is the node's cold analysis time.
+(the node's own /diagnostics: header.stamp of a pose to its callback; the largest of its 1 s windows, with
+``pose_intake_delay_p99_s`` over the windows and ``pose_intake_windows_over_target``), ``versions_monotonic`` (the
+scene_version the node reports never goes back) and ``children_rss_end_mib`` (the node's worker and answer
+processes together). The in-run baseline is the node's cold analysis time.
 """
 
 from __future__ import annotations
 
 import argparse
 import concurrent.futures as futures
+import contextlib
 import itertools
 import json
 import math
@@ -45,6 +48,15 @@ def rss_mib(pid: int) -> float:
         if line.startswith("VmRSS:"):
             return int(line.split()[1]) / 1024.0
     return float("nan")
+
+
+def children_of(pid: int) -> list[int]:
+    """The node's child processes (its worker and answer processes)."""
+    kids = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        with contextlib.suppress(OSError):
+            kids += [int(c) for c in (task / "children").read_text().split()]
+    return kids
 
 
 def percentile(values: list[float], q: float) -> float:
@@ -223,6 +235,7 @@ def main() -> int:
     for t in threads:
         t.join(10)
     rss["end"] = rss_mib(node_proc.pid) if node_proc.poll() is None else float("nan")
+    children_end = sum(rss_mib(c) for c in children_of(node_proc.pid)) if node_proc.poll() is None else float("nan")
     with lock:
         versions = [int(d.get("scene_version", 0)) for d in diag]
         intake = [float(d.get("pose_intake_delay_max_s", "nan")) for d in diag]
@@ -245,6 +258,9 @@ def main() -> int:
         "rss_start_mib": rss["start"], "rss_after_1min_mib": rss.get("after_1min", float("nan")),
         "rss_end_mib": rss["end"], "rss_max_mib": rss_max,
         "pose_intake_delay_max_s": max(intake) if intake else float("nan"),
+        "pose_intake_delay_p99_s": percentile(intake, 99) if intake else float("nan"),
+        "pose_intake_windows_over_target": sum(d > TARGETS["pose_intake_delay_max_s"] for d in intake),
+        "children_rss_end_mib": children_end,
         "versions_monotonic": all(b >= a for a, b in itertools.pairwise(versions)),
         "diagnostics_reports": len(versions), "node_exit_status": rc,
     }
@@ -261,9 +277,12 @@ def main() -> int:
     print(f"  {'measure':<28}{'value':>12}   ratio to the cold analysis")
     for key in ("markers_p50_s", "markers_p95_s", "service_p50_s", "service_p95_s", "pose_intake_delay_max_s"):
         print(f"  {key:<28}{results[key]:>12.3f}   {results[key] / cold_s:.4f}")
+    print(f"  {'pose_intake_delay_p99_s':<28}{results['pose_intake_delay_p99_s']:>12.3f}   (of the 1 s windows; "
+          f"{results['pose_intake_windows_over_target']} of {len(intake)} over "
+          f"{TARGETS['pose_intake_delay_max_s']} s)")
     for key in ("lost_updates", "sentinel_updates", "service_calls"):
         print(f"  {key:<28}{results[key]:>12}")
-    for key in ("rss_start_mib", "rss_after_1min_mib", "rss_end_mib", "rss_max_mib"):
+    for key in ("rss_start_mib", "rss_after_1min_mib", "rss_end_mib", "rss_max_mib", "children_rss_end_mib"):
         print(f"  {key:<28}{results[key]:>12.1f}")
     print(f"  {'RSS growth after 1 min':<28}{growth * 100:>11.1f}%")
     print(f"  {'versions_monotonic':<28}{results['versions_monotonic']!s:>12}")

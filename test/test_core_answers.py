@@ -1,6 +1,6 @@
 """Requests answered in processes of their own (core.answers): the selection of the calling thread, bit for bit,
-generated and from a database; a scene's meshes cross once; a process that dies fails its request with the reason
-and a new one answers the next."""
+generated and from a database; a scene's meshes and a target's results cross once; a process that dies fails its
+request with the reason and a new one answers the next."""
 
 from __future__ import annotations
 
@@ -64,6 +64,7 @@ def test_answers_in_processes_are_those_of_the_calling_thread(end_effectors, poo
                           database[0].aperture, database[0].contacts + np.array([0.3, 0.0, 0.0]), 0.0))
     here, there = both(candidates=database)
     assert here.reports[0].valid_grasp_count > 0 and _digest(there) == _digest(here)
+    assert pool.results_sent == 2  # the same results as before: sent by reference
 
     # the scene moves (a new version, the same meshes): only poses travel, and the answer follows the move
     moved = _clutter(left_y=0.2)

@@ -18,16 +18,20 @@ with the reason, and a new one is started for the next: the caller never goes do
 from __future__ import annotations
 
 import contextlib
+import itertools
 import multiprocessing
 import os
 import signal
 import threading
+import weakref
+from collections import OrderedDict
 from dataclasses import dataclass, replace
 from typing import NamedTuple, Sequence
 
 import numpy as np
 
 from . import proximity, touch
+from .analysis import ObjectResult
 from .collision import BVH_CACHE, SceneCollisionChecker
 from .errors import GraError
 from .grasps import Grasp
@@ -36,6 +40,9 @@ from .parallel import ANSWER_PROCESS_NAME, worker_init
 from .scene import SceneObject, SceneSnapshot
 from .selection import EndEffectorReport, ReportJob, effector_report
 from .transforms import RigidTransform
+
+SPARE_BYTES = 128 << 20  # an answer process's BVHs of meshes no longer in its scene, at most (estimated)
+RESULTS_HELD = 8  # target results an answer process keeps (a few MB each), least recently used first out
 
 
 class AnswerError(Exception):
@@ -113,6 +120,16 @@ class _Held:
         self.scene: SceneSnapshot | None = None
         self.checker: SceneCollisionChecker | None = None
         self.key: tuple = ()
+        self.results: OrderedDict[int, ObjectResult] = OrderedDict()  # by token (``_Answerer.result_ref``)
+
+    def result(self, ref: tuple) -> ObjectResult:
+        if ref[0] == "held":
+            self.results.move_to_end(ref[1])
+            return self.results[ref[1]]
+        self.results[ref[1]] = ref[2]
+        if len(self.results) > RESULTS_HELD:
+            self.results.popitem(last=False)
+        return ref[2]
 
     def update(self, update: SceneUpdate) -> tuple[SceneSnapshot, SceneCollisionChecker]:
         key = tuple((p.id, p.mesh_hash, p.is_obstacle, p.pose.matrix.tobytes()) for p in update.placements)
@@ -126,7 +143,8 @@ class _Held:
             vertices.setflags(write=False)
             faces.setflags(write=False)
             meshes[h] = TriangleMesh(vertices, faces)
-        BVH_CACHE.keep(frozenset(live))
+        BVH_CACHE.keep(frozenset(live))  # the live scene's entries stay; the others go first (``SPARE_BYTES``)
+        touch.SAMPLES.keep(frozenset(live))
 
         # objects that did not change keep their scene-frame caches (triangles, bounds)
         objects = {}
@@ -145,8 +163,10 @@ class _Held:
 def serve(conn, parent: int) -> None:
     """An answer process: ("scene", SceneUpdate) is taken in without a reply; ("answer", SceneUpdate, jobs) is
     answered with ("reports", [EndEffectorReport]), ("rejected", message) or ("failed", message); a job comes
-    with its candidates packed beside it."""
+    with a reference to its result and its candidates packed beside it."""
     worker_init(parent, niceness=0)
+    BVH_CACHE.resize(max_bytes=SPARE_BYTES)  # beyond the live scene's (always kept): little, meshes come and go
+    touch.SAMPLES.resize(max_bytes=SPARE_BYTES // 4)
     proximity.compile_kernels()
     touch.compile_kernels()
     held = _Held()
@@ -159,9 +179,15 @@ def serve(conn, parent: int) -> None:
         if kind == "stop":
             return
         try:
+            # the results first, in order, whatever fails after: the LRU stays the caller's
+            jobs = [(job, held.result(ref), packed) for job, ref, packed in message[2]] if kind == "answer" else []
             scene, checker = held.update(message[1])
+            if kind == "scene":  # ahead of the requests: the fingers' surface samples of every target
+                for o in scene.objects.values():
+                    if not o.is_obstacle:
+                        touch.surface_samples(o.mesh)
             if kind == "answer":
-                jobs = [_unpacked(job, packed) for job, packed in message[2]]
+                jobs = [_unpacked(replace(job, result=result), packed) for job, result, packed in jobs]
                 conn.send(("reports", [effector_report(scene, job, checker) for job in jobs]))
         except GraError as exc:
             if kind == "answer":
@@ -190,6 +216,7 @@ class _Answerer:
             signal.pthread_sigmask(signal.SIG_SETMASK, mask)
         child.close()
         self.held: frozenset[str] = frozenset()  # the mesh hashes of the last scene sent
+        self.results: OrderedDict[int, None] = OrderedDict()  # the results it holds (the same LRU as there)
 
     def update(self, scene: SceneSnapshot) -> SceneUpdate:
         """The scene as this process needs it (only the meshes it lacks); it holds exactly these meshes after."""
@@ -198,6 +225,18 @@ class _Answerer:
                   if o.mesh.content_hash not in self.held}
         self.held = frozenset(p.mesh_hash for p in placements)
         return SceneUpdate(version=scene.version, frame_id=scene.frame_id, placements=placements, meshes=meshes)
+
+    def result_ref(self, token: int, result: ObjectResult) -> tuple:
+        """``result`` as this process gets it: by its token when it holds it (both sides keep the same LRU of
+        ``RESULTS_HELD``), else whole, without what only the caller's analysis needs (pruned surfaces, Alg. 2's
+        memo). A target asked about again costs no transfer, and its subsurfaces' caches live on there."""
+        if token in self.results:
+            self.results.move_to_end(token)
+            return ("held", token)
+        self.results[token] = None
+        if len(self.results) > RESULTS_HELD:
+            self.results.popitem(last=False)
+        return ("new", token, replace(result, pruned=(), memo=None, solved_with=None))
 
     def ended(self) -> str:
         """How the process ended (it is reaped here)."""
@@ -211,7 +250,6 @@ class _Answerer:
             with contextlib.suppress(ValueError):
                 return f"ended by {signal.Signals(-code).name}"
         return f"ended with exit status {code}"
-
 
 
 def _close_all(answerers: Sequence[_Answerer]) -> None:
@@ -238,7 +276,10 @@ class AnswerPool:
         self._busy = threading.Lock()  # held while a request or a prime talks to the processes
         self._closed = False
         self._started = 0  # processes started so far (their names count up)
+        self._tokens: weakref.WeakKeyDictionary[ObjectResult, int] = weakref.WeakKeyDictionary()
+        self._counter = itertools.count()
         self.meshes_sent = 0  # meshes sent to the processes so far (each crosses once per process)
+        self.results_sent = 0  # target results sent whole (one asked about again goes by reference)
 
     @property
     def enabled(self) -> bool:
@@ -263,6 +304,16 @@ class AnswerPool:
             self._answerers.append(_Answerer(self._started))
             self._started += 1
         return self._answerers
+
+    def _result_ref(self, a: _Answerer, result: ObjectResult) -> tuple:
+        """``result`` for ``a``, by a number per result object (results are immutable: the same object is the
+        same result)."""
+        token = self._tokens.get(result)
+        if token is None:
+            token = self._tokens[result] = next(self._counter)
+        ref = a.result_ref(token, result)
+        self.results_sent += ref[0] == "new"
+        return ref
 
     def _update(self, a: _Answerer, scene: SceneSnapshot) -> SceneUpdate:
         update = a.update(scene)
@@ -299,9 +350,8 @@ class AnswerPool:
             for a, share in zip(answerers, shares, strict=True):
                 if not share:
                     continue
-                # the target's results travel without Alg. 2's memo (only the caller's next analysis needs it), the
-                # candidates packed
-                mine = [(replace(jobs[i], result=replace(jobs[i].result, memo=None, solved_with=None), candidates=()),
+                # a job travels without its result (a reference to it instead) and with its candidates packed
+                mine = [(replace(jobs[i], result=None, candidates=()), self._result_ref(a, jobs[i].result),
                          PackedGrasps.of(jobs[i].candidates)) for i in share]
                 with contextlib.suppress(OSError, ValueError):  # it ended: the receive below says how
                     a.conn.send(("answer", self._update(a, scene), mine))
