@@ -135,6 +135,8 @@ def main() -> int:
                         help="size of the grasp database of the stall series")
     parser.add_argument("--object", default="gelatin_box")
     parser.add_argument("--target", default="cracker_box")
+    parser.add_argument("--param", action="append", default=[], metavar="NAME:=VALUE",
+                        help="a node parameter for this run (repeatable), e.g. answer_processes:=0")
     parser.add_argument("--cut-object", default="spacer_block",
                         help="moved 1 cm along x in the second series (3 mm from the cracker box in the default scene)")
     args = parser.parse_args()
@@ -158,6 +160,8 @@ def main() -> int:
     log = open(ROOT / "out" / "bench_node_gra.log", "w")  # noqa: SIM115
     disk_dir = tempfile.mkdtemp(prefix="gra_bench_node_cache_")  # an empty persistent cache: a cold start
     node_args = [str(node_exe), "--ros-args", "-p", f"scene_file:={scene_file}", "-p", f"disk_cache_dir:={disk_dir}"]
+    for assignment in args.param:
+        node_args += ["-p", assignment]
     t_launch = time.monotonic()
     proc = subprocess.Popen(node_args, stdout=log, stderr=subprocess.STDOUT)
     rclpy.init()
