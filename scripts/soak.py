@@ -15,8 +15,9 @@ Measured: ``lost_updates`` (sentinel updates no MarkerArray showed within 30 s),
 after the cold analysis, ``rss_after_1min_mib``, ``rss_end_mib``, ``rss_max_mib``), ``pose_intake_delay_max_s``
 (the node's own /diagnostics: header.stamp of a pose to its callback; the largest of its 1 s windows, with
 ``pose_intake_delay_p99_s`` over the windows and ``pose_intake_windows_over_target``), ``versions_monotonic`` (the
-scene_version the node reports never goes back) and ``children_rss_end_mib`` (the node's worker and answer
-processes together). The in-run baseline is the node's cold analysis time.
+scene_version the node reports never goes back), ``children_rss_end_mib`` (the node's worker and answer
+processes together) and ``client_publish_delay_max_s`` (this client's own share of the intake delay: a pose's stamp
+to its publish returning). The in-run baseline is the node's cold analysis time.
 """
 
 from __future__ import annotations
@@ -157,11 +158,16 @@ def main() -> int:
     stop = threading.Event()
     end = time.monotonic() + 60.0 * args.minutes
 
+    publish_delays: list[float] = []  # this client's own time from a pose's stamp to its publish returning
+
     def tracker() -> None:  # 100 Hz, one object per message
         i = 0
         while not stop.is_set():
             a = 2 * math.pi * i / 500
-            poses.publish(pose_msg("bottle", bottle + 0.01 * np.array([math.cos(a), math.sin(a), 0.0])))
+            msg = pose_msg("bottle", bottle + 0.01 * np.array([math.cos(a), math.sin(a), 0.0]))
+            poses.publish(msg)
+            stamped = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+            publish_delays.append(node.get_clock().now().nanoseconds * 1e-9 - stamped)
             i += 1
             time.sleep(0.01)
 
@@ -261,6 +267,7 @@ def main() -> int:
         "pose_intake_delay_p99_s": percentile(intake, 99) if intake else float("nan"),
         "pose_intake_windows_over_target": sum(d > TARGETS["pose_intake_delay_max_s"] for d in intake),
         "children_rss_end_mib": children_end,
+        "client_publish_delay_max_s": max(publish_delays, default=float("nan")),
         "versions_monotonic": all(b >= a for a, b in itertools.pairwise(versions)),
         "diagnostics_reports": len(versions), "node_exit_status": rc,
     }
@@ -280,6 +287,8 @@ def main() -> int:
     print(f"  {'pose_intake_delay_p99_s':<28}{results['pose_intake_delay_p99_s']:>12.3f}   (of the 1 s windows; "
           f"{results['pose_intake_windows_over_target']} of {len(intake)} over "
           f"{TARGETS['pose_intake_delay_max_s']} s)")
+    print(f"  {'client_publish_delay_max_s':<28}{results['client_publish_delay_max_s']:>12.3f}   (this client's own "
+          "stamp -> publish: part of the intake delay)")
     for key in ("lost_updates", "sentinel_updates", "service_calls"):
         print(f"  {key:<28}{results[key]:>12}")
     for key in ("rss_start_mib", "rss_after_1min_mib", "rss_end_mib", "rss_max_mib", "children_rss_end_mib"):
