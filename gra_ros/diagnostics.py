@@ -2,15 +2,19 @@
 rqt_robot_monitor and diagnostic_aggregator expect it: one DiagnosticStatus named ``gra_ros: <node>``.
 
 Values: scene_version, objects, analyses (since start), last_analysis_s, pose_intake_delay_max_s (the largest
-delay between an ObjectPoses' header.stamp and its callback in the last period: what a busy node adds to a
-tracker's poses), requests (answered since start), request_max_s (slowest in the period), failed_objects,
-cache_mib, rss_mib. WARN when an object is skipped or poses waited more than 0.1 s.
+delay between an ObjectPoses' header.stamp and its callback in the last period: what the sender, the transport and
+a busy node add to a tracker's poses), pose_wait_max_s (the part of it spent in this node: from the message's
+arrival at the node's middleware to its callback), gc_pause_max_s (the longest garbage collection in the period:
+it holds every thread of the node), requests (answered since start), request_max_s (slowest in the period),
+failed_objects, cache_mib, rss_mib. WARN when an object is skipped or poses waited more than 0.1 s.
 """
 
 from __future__ import annotations
 
+import gc
 import resource
 import threading
+import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
@@ -39,11 +43,30 @@ class Health:
         self.requests = 0
         self.failed_objects = 0
         self._intake_max = 0.0
+        self._wait_max = 0.0
         self._request_max = 0.0
+        self._gc_max = 0.0
+        self._gc_started = 0.0
+        gc.callbacks.append(self._on_gc)
 
-    def pose_received(self, delay_s: float) -> None:
+    def close(self) -> None:
+        """Stop timing the garbage collector (the node is being destroyed)."""
+        if self._on_gc in gc.callbacks:
+            gc.callbacks.remove(self._on_gc)
+
+    def _on_gc(self, phase: str, _info: dict) -> None:
+        # runs inside the collection, on whichever thread triggered it: no lock (it could be held by that thread)
+        if phase == "start":
+            self._gc_started = time.perf_counter()
+        elif self._gc_started:
+            self._gc_max = max(self._gc_max, time.perf_counter() - self._gc_started)
+
+    def pose_received(self, *, delay_s: float | None, wait_s: float) -> None:
+        """One ObjectPoses: ``delay_s`` from its header.stamp (None when unstamped), ``wait_s`` in this node."""
         with self._lock:
-            self._intake_max = max(self._intake_max, delay_s)
+            if delay_s is not None:
+                self._intake_max = max(self._intake_max, delay_s)
+            self._wait_max = max(self._wait_max, wait_s)
 
     def analysed(self, version: int, objects: int, seconds: float, failed: int) -> None:
         with self._lock:
@@ -58,11 +81,12 @@ class Health:
 
     def status(self, cache_mib: float) -> DiagnosticStatus:
         with self._lock:
-            intake, request = self._intake_max, self._request_max
-            self._intake_max = self._request_max = 0.0
+            intake, wait, request, pause = self._intake_max, self._wait_max, self._request_max, self._gc_max
+            self._intake_max = self._wait_max = self._request_max = self._gc_max = 0.0
             values = {
                 "scene_version": self.scene_version, "objects": self.objects, "analyses": self.analyses,
                 "last_analysis_s": f"{self.last_analysis_s:.3f}", "pose_intake_delay_max_s": f"{intake:.4f}",
+                "pose_wait_max_s": f"{wait:.4f}", "gc_pause_max_s": f"{pause:.4f}",
                 "requests": self.requests, "request_max_s": f"{request:.3f}", "failed_objects": self.failed_objects,
                 "cache_mib": f"{cache_mib:.1f}", "rss_mib": f"{rss_mib():.1f}",
             }

@@ -172,10 +172,12 @@ class GraNode(Node):
             outcome = self._intake.object(msg)
         self._report(outcome)
 
-    def _on_poses(self, msg: ObjectPoses) -> None:
+    def _on_poses(self, msg: ObjectPoses, info) -> None:
+        now = time.time_ns()  # the middleware's reception time is system time, like an unsimulated header.stamp
         stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
-        if stamp:
-            self._health.pose_received(max(0.0, (self.get_clock().now().nanoseconds - stamp) * 1e-9))
+        delay = max(0.0, (self.get_clock().now().nanoseconds - stamp) * 1e-9) if stamp else None
+        received = info.get("received_timestamp", 0) if info else 0
+        self._health.pose_received(delay_s=delay, wait_s=max(0.0, (now - received) * 1e-9) if received else 0.0)
         self._report(self._intake.poses(msg))
 
     # ---------------------------------------------------------------- analysis (worker thread)
@@ -257,6 +259,7 @@ class GraNode(Node):
         worker = self._worker.stop(timeout)
         requests = self._requests.stop(timeout / 2)
         self._drawing.shutdown(wait=False, cancel_futures=True)
+        self._health.close()
         return requests and worker
 
 

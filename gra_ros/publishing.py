@@ -10,7 +10,6 @@ rclpy's serialiser. Runs on the analysis thread only; no DDS here, so it is test
 
 from __future__ import annotations
 
-import gc
 from dataclasses import dataclass
 from typing import Callable
 
@@ -189,6 +188,8 @@ class OutputPublisher:
         self._builder = OutputBuilder()
         self._markers = node.create_publisher(MarkerArray, "~/graspable_surfaces", OUTPUT_LATCHED)
         self._surfaces = node.create_publisher(GraspableSurfaceArray, "~/surfaces", OUTPUT_LATCHED)
+        self._frozen = False  # whether the first full publish froze what exists (gc.get_freeze_count() walks the
+        # whole frozen generation, holding the GIL for 10-40 ms: asked on every publish, it delayed pose intake)
 
     def publish(self, result: AnalysisResult, simplify: float) -> None:
         header = Header(frame_id=result.frame_id)
@@ -197,7 +198,8 @@ class OutputPublisher:
         if self._superseded():
             return
         self._send(self._surfaces, self._builder.surfaces(result, header, simplify))
-        if not gc.get_freeze_count():  # the first full publish: what exists now lives as long as the node
+        if not self._frozen:  # the first full publish: what exists now lives as long as the node
+            self._frozen = True
             freeze_long_lived()
 
     def _send(self, publisher, out: Serialised) -> None:

@@ -16,8 +16,12 @@ after the cold analysis, ``rss_after_1min_mib``, ``rss_end_mib``, ``rss_max_mib`
 (the node's own /diagnostics: header.stamp of a pose to its callback; the largest of its 1 s windows, with
 ``pose_intake_delay_p99_s`` over the windows and ``pose_intake_windows_over_target``), ``versions_monotonic`` (the
 scene_version the node reports never goes back), ``children_rss_end_mib`` (the node's worker and answer
-processes together) and ``client_publish_delay_max_s`` (this client's own share of the intake delay: a pose's stamp
-to its publish returning). The in-run baseline is the node's cold analysis time.
+processes together), ``pose_wait_max_s`` / ``pose_wait_p99_s`` (the node's own share of the intake delay: a pose's
+arrival at the node's middleware to its callback), ``gc_pause_max_s`` (the node's longest garbage collection, with
+``slow_intake_windows``: each window over the intake target as (pose_wait_max_s, gc_pause_max_s)) and
+``client_publish_delay_max_s`` (the tracker's share: a
+pose's stamp to its publish returning; the tracker runs in a process of its own, as a perception stack does).
+The in-run baseline is the node's cold analysis time.
 """
 
 from __future__ import annotations
@@ -30,6 +34,7 @@ import json
 import math
 import multiprocessing
 import os
+import queue
 import subprocess
 import sys
 import threading
@@ -72,6 +77,38 @@ def shows_at(raw: bytes, oid: str, x: float, y: float) -> bool:
     msg = deserialize_message(raw, MarkerArray)
     ps = [m.pose.position for m in msg.markers[1:] if m.text.startswith(f"{oid} ")]
     return bool(ps) and abs(ps[0].y - y) < 1e-4 and abs(ps[0].x - x) < 1e-4
+
+
+def track(stop, result, bottle: tuple[float, float, float]) -> None:
+    """The tracker, in a process of its own (as a perception stack is): the bottle's pose at 100 Hz, one object per
+    message, until ``stop`` is set; sends back the largest delay from a pose's stamp to its publish returning."""
+    import rclpy
+    from geometry_msgs.msg import Pose
+
+    from gra_ros import qos
+    from gra_ros_interfaces.msg import ObjectPoses
+
+    rclpy.init()
+    node = rclpy.create_node("gra_soak_tracker")
+    poses = node.create_publisher(ObjectPoses, "/object_poses", qos.POSES)
+    worst, i = 0.0, 0
+    while not stop.is_set():
+        a = 2 * math.pi * i / 500
+        p = Pose()
+        p.position.x, p.position.y, p.position.z = bottle[0] + 0.01 * math.cos(a), bottle[1] + 0.01 * math.sin(a), \
+            bottle[2]
+        p.orientation.w = 1.0
+        msg = ObjectPoses(ids=["bottle"], poses=[p])
+        msg.header.frame_id = "world"
+        msg.header.stamp = node.get_clock().now().to_msg()
+        poses.publish(msg)
+        stamped = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+        worst = max(worst, node.get_clock().now().nanoseconds * 1e-9 - stamped)
+        i += 1
+        time.sleep(0.01)
+    result.put(worst)
+    node.destroy_node()
+    rclpy.try_shutdown()
 
 
 def main() -> int:
@@ -158,19 +195,6 @@ def main() -> int:
     stop = threading.Event()
     end = time.monotonic() + 60.0 * args.minutes
 
-    publish_delays: list[float] = []  # this client's own time from a pose's stamp to its publish returning
-
-    def tracker() -> None:  # 100 Hz, one object per message
-        i = 0
-        while not stop.is_set():
-            a = 2 * math.pi * i / 500
-            msg = pose_msg("bottle", bottle + 0.01 * np.array([math.cos(a), math.sin(a), 0.0]))
-            poses.publish(msg)
-            stamped = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
-            publish_delays.append(node.get_clock().now().nanoseconds * 1e-9 - stamped)
-            i += 1
-            time.sleep(0.01)
-
     def churn() -> None:  # 20 Hz ADD / REMOVE, every mesh new
         i = 0
         while not stop.is_set():
@@ -201,9 +225,14 @@ def main() -> int:
                 service_s.append(time.monotonic() - t)
             time.sleep(max(0.0, 0.5 - (time.monotonic() - t)))
 
-    threads = [threading.Thread(target=f, daemon=True) for f in (tracker, churn, caller)]
+    threads = [threading.Thread(target=f, daemon=True) for f in (churn, caller)]
     for t in threads:
         t.start()
+    spawn = multiprocessing.get_context("spawn")
+    tracker_stop, tracker_result = spawn.Event(), spawn.Queue()
+    tracker = spawn.Process(target=track, args=(tracker_stop, tracker_result, tuple(float(v) for v in bottle)),
+                            name="gra_soak_tracker", daemon=True)
+    tracker.start()
 
     # sentinel updates: one pose of the soup can every 2 s, seen (or not) in the MarkerArrays
     latencies: list[float] = []
@@ -238,13 +267,21 @@ def main() -> int:
             print(f"[soak] gra_node exited ({node_proc.returncode})", file=sys.stderr)
             break
     stop.set()
+    tracker_stop.set()
     for t in threads:
         t.join(10)
+    try:
+        tracker_publish_max = tracker_result.get(timeout=10)
+    except queue.Empty:  # a tracker that died reports nothing
+        tracker_publish_max = float("nan")
+    tracker.join(5)
     rss["end"] = rss_mib(node_proc.pid) if node_proc.poll() is None else float("nan")
     children_end = sum(rss_mib(c) for c in children_of(node_proc.pid)) if node_proc.poll() is None else float("nan")
     with lock:
         versions = [int(d.get("scene_version", 0)) for d in diag]
         intake = [float(d.get("pose_intake_delay_max_s", "nan")) for d in diag]
+        waits = [float(d.get("pose_wait_max_s", "nan")) for d in diag]
+        pauses = [float(d.get("gc_pause_max_s", "nan")) for d in diag]
     spinning.clear()
     checker.shutdown(wait=False, cancel_futures=True)
     node_proc.send_signal(2)
@@ -267,7 +304,13 @@ def main() -> int:
         "pose_intake_delay_p99_s": percentile(intake, 99) if intake else float("nan"),
         "pose_intake_windows_over_target": sum(d > TARGETS["pose_intake_delay_max_s"] for d in intake),
         "children_rss_end_mib": children_end,
-        "client_publish_delay_max_s": max(publish_delays, default=float("nan")),
+        "pose_wait_max_s": max(waits) if waits else float("nan"),
+        "pose_wait_p99_s": percentile(waits, 99) if waits else float("nan"),
+        "client_publish_delay_max_s": tracker_publish_max,
+        "gc_pause_max_s": max(pauses) if pauses else float("nan"),
+        # the windows over the intake target: (pose_wait_max_s, gc_pause_max_s) of each, to tell the cause
+        "slow_intake_windows": [(w, g) for w, g in zip(waits, pauses, strict=True)
+                                if w > TARGETS["pose_intake_delay_max_s"]],
         "versions_monotonic": all(b >= a for a, b in itertools.pairwise(versions)),
         "diagnostics_reports": len(versions), "node_exit_status": rc,
     }
@@ -287,7 +330,11 @@ def main() -> int:
     print(f"  {'pose_intake_delay_p99_s':<28}{results['pose_intake_delay_p99_s']:>12.3f}   (of the 1 s windows; "
           f"{results['pose_intake_windows_over_target']} of {len(intake)} over "
           f"{TARGETS['pose_intake_delay_max_s']} s)")
-    print(f"  {'client_publish_delay_max_s':<28}{results['client_publish_delay_max_s']:>12.3f}   (this client's own "
+    print(f"  {'pose_wait_max_s':<28}{results['pose_wait_max_s']:>12.3f}   (the node's share: middleware arrival "
+          f"-> callback; p99 of the windows {results['pose_wait_p99_s']:.3f})")
+    print(f"  {'gc_pause_max_s':<28}{results['gc_pause_max_s']:>12.3f}   (the node's longest garbage collection; in "
+          f"the slow windows (wait, gc): {results['slow_intake_windows']})")
+    print(f"  {'client_publish_delay_max_s':<28}{results['client_publish_delay_max_s']:>12.3f}   (the tracker's own "
           "stamp -> publish: part of the intake delay)")
     for key in ("lost_updates", "sentinel_updates", "service_calls"):
         print(f"  {key:<28}{results[key]:>12}")

@@ -3,6 +3,7 @@ builder, the planner's typed request errors and render_markers' scene bookkeepin
 
 from __future__ import annotations
 
+import gc
 import threading
 import time
 from pathlib import Path
@@ -21,6 +22,7 @@ from gra_ros.core.planner import GraspPlanner, RequestError, SelectionRequest
 from gra_ros.core.scene import SceneSnapshot
 from gra_ros.core.scene_files import primitive_mesh
 from gra_ros.core.transforms import RigidTransform
+from gra_ros.diagnostics import Health
 from gra_ros.intake import Intake, IntakeLimits
 from gra_ros.params import BY_NAME, ParameterError, Settings, coerce_changes
 from gra_ros.publishing import OutputBuilder
@@ -195,6 +197,25 @@ def test_an_identical_add_changes_nothing_and_a_held_pose_is_not_an_error() -> N
     assert not same.changed and not same.errors and model.version == version
     held = intake.poses(ObjectPoses(ids=["ghost"], poses=[Pose()]))
     assert not held.errors and not held.changed
+
+
+def test_health_reports_the_poses_delay_and_the_nodes_own_wait_per_period() -> None:
+    health = Health("gra_ros: gra_node")
+    health.pose_received(delay_s=0.04, wait_s=0.01)
+    health.pose_received(delay_s=None, wait_s=0.12)  # unstamped: only the wait in the node is known
+    health.pose_received(delay_s=0.03, wait_s=0.02)
+    first = health.status(cache_mib=1.0)
+    values = {kv.key: kv.value for kv in first.values}
+    assert (values["pose_intake_delay_max_s"], values["pose_wait_max_s"]) == ("0.0400", "0.1200")
+    assert first.level == first.OK  # the stamped delay stayed under 0.1 s
+    values = {kv.key: kv.value for kv in health.status(cache_mib=1.0).values}
+    assert (values["pose_intake_delay_max_s"], values["pose_wait_max_s"]) == ("0.0000", "0.0000")  # a new period
+    junk = [[i] for i in range(200_000)]  # tracked objects for a full collection to traverse
+    gc.collect()
+    values = {kv.key: kv.value for kv in health.status(cache_mib=1.0).values}
+    health.close()
+    del junk
+    assert float(values["gc_pause_max_s"]) > 0.0
 
 
 def test_held_pose_expires_on_time_and_is_never_applied_late() -> None:
