@@ -19,8 +19,8 @@ scene_version the node reports never goes back), ``children_rss_end_mib`` (the n
 processes together), ``pose_wait_max_s`` / ``pose_wait_p99_s`` (the node's own share of the intake delay: a pose's
 arrival at the node's middleware to its callback), ``gc_pause_max_s`` (the node's longest garbage collection, with
 ``slow_intake_windows``: each window over the intake target as (pose_wait_max_s, gc_pause_max_s)) and
-``client_publish_delay_max_s`` (the tracker's share: a
-pose's stamp to its publish returning; the tracker runs in a process of its own, as a perception stack does).
+``client_publish_delay_max_s`` (the tracker's share: a pose's stamp to its publish returning; the tracker runs in a
+process of its own, as a perception stack does).
 The in-run baseline is the node's cold analysis time.
 """
 
@@ -79,11 +79,25 @@ def shows_at(raw: bytes, oid: str, x: float, y: float) -> bool:
     return bool(ps) and abs(ps[0].y - y) < 1e-4 and abs(ps[0].x - x) < 1e-4
 
 
+def pose_message(node, oid: str, xyz, yaw: float = 0.0):
+    """An ObjectPoses of one object in the world frame, stamped now by ``node``'s clock."""
+    from geometry_msgs.msg import Pose
+
+    from gra_ros_interfaces.msg import ObjectPoses
+
+    p = Pose()
+    p.position.x, p.position.y, p.position.z = (float(v) for v in xyz)
+    p.orientation.z, p.orientation.w = math.sin(yaw / 2), math.cos(yaw / 2)
+    msg = ObjectPoses(ids=[oid], poses=[p])
+    msg.header.frame_id = "world"
+    msg.header.stamp = node.get_clock().now().to_msg()
+    return msg
+
+
 def track(stop, result, bottle: tuple[float, float, float]) -> None:
     """The tracker, in a process of its own (as a perception stack is): the bottle's pose at 100 Hz, one object per
     message, until ``stop`` is set; sends back the largest delay from a pose's stamp to its publish returning."""
     import rclpy
-    from geometry_msgs.msg import Pose
 
     from gra_ros import qos
     from gra_ros_interfaces.msg import ObjectPoses
@@ -94,13 +108,7 @@ def track(stop, result, bottle: tuple[float, float, float]) -> None:
     worst, i = 0.0, 0
     while not stop.is_set():
         a = 2 * math.pi * i / 500
-        p = Pose()
-        p.position.x, p.position.y, p.position.z = bottle[0] + 0.01 * math.cos(a), bottle[1] + 0.01 * math.sin(a), \
-            bottle[2]
-        p.orientation.w = 1.0
-        msg = ObjectPoses(ids=["bottle"], poses=[p])
-        msg.header.frame_id = "world"
-        msg.header.stamp = node.get_clock().now().to_msg()
+        msg = pose_message(node, "bottle", (bottle[0] + 0.01 * math.cos(a), bottle[1] + 0.01 * math.sin(a), bottle[2]))
         poses.publish(msg)
         stamped = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
         worst = max(worst, node.get_clock().now().nanoseconds * 1e-9 - stamped)
@@ -164,17 +172,6 @@ def main() -> int:
     spinning.set()
     threading.Thread(target=lambda: [executor.spin_once(timeout_sec=0.05) for _ in iter(spinning.is_set, False)],
                      daemon=True).start()
-
-    def pose_msg(oid: str, xyz, yaw: float = 0.0) -> ObjectPoses:
-        from geometry_msgs.msg import Pose
-
-        p = Pose()
-        p.position.x, p.position.y, p.position.z = (float(v) for v in xyz)
-        p.orientation.z, p.orientation.w = math.sin(yaw / 2), math.cos(yaw / 2)
-        msg = ObjectPoses(ids=[oid], poses=[p])
-        msg.header.frame_id = "world"
-        msg.header.stamp = node.get_clock().now().to_msg()
-        return msg
 
     # the MarkerArrays are decoded in a process of their own: decoding 1.7 MB in Python holds this process's GIL
     # for ~0.5 s, which would delay the callback that stamps the next arrivals (and so inflate the latency)
@@ -242,7 +239,7 @@ def main() -> int:
     while time.monotonic() < end:
         target = can + np.array([0.0, 0.01 * (k % 5), 0.0])  # a place different from the last one
         sent = time.monotonic()
-        poses.publish(pose_msg("soup_can", target))
+        poses.publish(pose_message(node, "soup_can", target))
         k += 1
         found = None
         checked = 0.0
