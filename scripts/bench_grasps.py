@@ -3,20 +3,23 @@
 
     scripts/bench_grasps [--json PATH] [--seeds 30] [--samples 500] [--series occluded|paper|all]
 
-Per scene and seed: MCG generates N grasp configurations from the goal's graspable subsurfaces (rotations by
-Theta = 15 deg); RAND evaluates the same N configurations sampled around the goal without surfaces; both with the
-same python-fcl check of the end-effector alone. Valid = collision-free with contacts on the goal. MCG's time
-includes its share of GRA (pruning + constraint satisfaction for the goal; clustering is per mesh and cached, as
-the node does). DATABASE walks the goal's grasp database (scripts/make_grasp_db.py, shuffled per seed) in order
-until the first collision-free grasp; MCG_DB skips the grasps whose contacts are not on graspable subsurfaces
-(nearest-neighbour query) and collision-checks the rest in the same order. For the database methods the time to
-the first valid grasp is reported without GRA (``time_to_first_valid_s_mean``: the node computes surfaces in the
-background, a query only prunes) and with it (``time_to_first_valid_with_gra_s_mean``), and so is the number of
-collision checks before the first valid grasp (``checks_to_first_valid_mean``): here one check is ~0.1 ms, in the
-paper each grasp cost an IK solve and an approach plan, so checks are what that cost multiplies. Databases are
-generated on the object alone (make_grasp_db.py). A scene where no method finds any valid grasp is searched again
-with 60x the budget by MCG and RAND (``feasibility_probe``): when that finds none either, the goal is not graspable
-by that end-effector there and no ratio is meaningful.
+Per scene and seed: MCG generates N grasp configurations from the goal's graspable subsurfaces (rotations by Theta =
+15 deg); RAND evaluates the same N configurations sampled around the goal without surfaces; both with the same
+python-fcl check of the end-effector alone. Valid = collision-free with contacts on the goal. MCG's time includes
+its share of GRA: pruning + constraint satisfaction for the goal in this scene. What is per mesh is computed ahead
+on the goal alone and cached, as the node does: clustering, self-pruning, MATCH and the refinement of assignments
+whose surfaces no neighbour reaches (``constraints.mesh_solve``); the scene's cuts are solved in the timed part.
+``gra_alg2_from_scratch_s``: the same with Alg. 2 from scratch (the share before Alg. 2 was kept per mesh). DATABASE
+walks the goal's grasp database (scripts/make_grasp_db.py, shuffled per seed) in order until the first
+collision-free grasp; MCG_DB skips the grasps whose contacts are not on graspable subsurfaces (nearest-neighbour
+query) and collision-checks the rest in the same order. For the database methods the time to the first valid grasp
+is reported without GRA (``time_to_first_valid_s_mean``: the node computes surfaces in the background, a query only
+prunes) and with it (``time_to_first_valid_with_gra_s_mean``), and so is the number of collision checks before the
+first valid grasp (``checks_to_first_valid_mean``): here one check is ~0.1 ms, in the paper each grasp cost an IK
+solve and an approach plan, so checks are what that cost multiplies. Databases are generated on the object alone
+(make_grasp_db.py). A scene where no method finds any valid grasp is searched again with 60x the budget by MCG and
+RAND (``feasibility_probe``): when that finds none either, the goal is not graspable by that end-effector there and
+no ratio is meaningful.
 """
 
 from __future__ import annotations
@@ -36,7 +39,7 @@ sys.path.insert(0, str(ROOT / "scripts"))
 
 from make_grasp_db import GENERATED, generated_context, load_database, make  # noqa: E402
 
-from gra_ros.core.analysis import analyze  # noqa: E402
+from gra_ros.core.analysis import GraParameters, analyze  # noqa: E402
 from gra_ros.core.clustering import ClusteringCache  # noqa: E402
 from gra_ros.core.collision import SceneCollisionChecker  # noqa: E402
 from gra_ros.core.grasps import (  # noqa: E402
@@ -49,6 +52,7 @@ from gra_ros.core.grasps import (  # noqa: E402
 )
 from gra_ros.core.mcg import load_end_effectors  # noqa: E402
 from gra_ros.core.proximity import compile_kernels  # noqa: E402
+from gra_ros.core.scene import SceneSnapshot  # noqa: E402
 from gra_ros.core.scene_files import load_scene  # noqa: E402
 
 SHARED = ROOT.parent / "shared" / "meshes"
@@ -72,6 +76,17 @@ def _timed(work) -> float:
     return time.perf_counter() - t0
 
 
+def _alg2_forgotten(cache: ClusteringCache, target, effector) -> ClusteringCache:
+    """``cache`` with the goal's per-mesh Alg. 2 results (``constraints.mesh_solve``) dropped: clustering and
+    self-pruning stay cached, Alg. 2 runs from scratch (the per-scene share before this release)."""
+    surface_set = cache.get(target.mesh, effector.contact_radius, GraParameters().clustering,
+                            effector.line_contact_radius)
+    with surface_set.memo_lock:
+        for key in [k for k in surface_set.memo if k[0] == "mesh_solve"]:
+            del surface_set.memo[key]
+    return cache
+
+
 def run_scene(path: Path, seeds: int, samples: int, db_dir: Path) -> list[dict]:
     meta = yaml.safe_load(path.read_text())["benchmark"]
     scene = load_scene(path, [SHARED])
@@ -79,11 +94,14 @@ def run_scene(path: Path, seeds: int, samples: int, db_dir: Path) -> list[dict]:
     goal = meta["goal"]
     target = scene.objects[goal]
     cache = ClusteringCache()
-    analyze(scene, [effector], targets=[goal], cache=cache)  # clustering: per mesh, offline
+    # per mesh, offline (as the node keeps it): the goal alone, so nothing of this scene is computed ahead
+    analyze(SceneSnapshot.of([target], scene.frame_id), [effector], targets=[goal], cache=cache)
     t0 = time.perf_counter()
     result = analyze(scene, [effector], targets=[goal], cache=cache).result(effector.name, goal)
     SurfaceIndex.of(result)  # the database pruning's index: part of the per-scene precomputation
     gra_time = time.perf_counter() - t0
+    gra_alg2_cold = _timed(lambda: analyze(scene, [effector], targets=[goal], cache=_alg2_forgotten(
+        cache, target, effector)))
     checker = SceneCollisionChecker(scene)
     db_path = db_dir / f"{goal}__{effector.name}.json"
     if not db_path.is_file() or generated_context(db_path) != GENERATED:
@@ -141,6 +159,7 @@ def run_scene(path: Path, seeds: int, samples: int, db_dir: Path) -> list[dict]:
                                                 if "validations" in runs[0] else None),
             "series": "occluded" if meta["clutter"] == "occluded" else "paper",
             "gra_time_s": gra_time if method.startswith("MCG") else 0.0, "database_size": len(database),
+            "gra_alg2_from_scratch_s": gra_alg2_cold if method.startswith("MCG") else 0.0,
             "feasibility_probe": probe,
             "database_full_prune_s": full_prune_s if method == "MCG_DB" else None,
         })

@@ -383,3 +383,58 @@ def test_candidates_dropped_by_the_batched_sweep_test_are_rejected_by_the_exact_
             dropped += int(dead.sum())
             failed += int(exact.sum())
     assert dropped > 0.5 * failed > 200, (dropped, failed)
+
+
+def test_alg2_per_mesh_is_shared_by_every_scene_and_equals_alg2_on_that_scene_alone(end_effectors,
+                                                                                    monkeypatch) -> None:
+    """MATCH on a mesh's surfaces, and the refinement of every assignment whose surfaces no neighbour reaches,
+    are computed once per mesh (``constraints.mesh_solve``) and shared by every scene: a mug seen alone, then in
+    a scene turned, elsewhere and cut by a box against its side, refines only what the cut changed, and each of
+    its subsurfaces equals what Alg. 2 on that scene's pruned surfaces alone (MATCH on them, every assignment
+    refined) gives."""
+    from pathlib import Path
+
+    import gra_ros.core.constraints as constraints
+    from gra_ros.core.constraints import (
+        ConstraintParameters,
+        match_surfaces,
+        mesh_match,
+        satisfy_constraints,
+        scene_candidates,
+    )
+    from gra_ros.core.mesh import load_mesh
+    from gra_ros.core.transforms import rpy_to_matrix
+
+    mug_mesh = load_mesh(Path(__file__).resolve().parents[1] / "data" / "meshes" / "ycb_025_mug.obj")
+    lift = -float(mug_mesh.vertices[:, 2].min())
+    cache = ClusteringCache()
+    alone = SceneObject("mug", mug_mesh, RigidTransform(np.eye(3), [0.0, 0.0, lift]))
+    analyze(scene(alone), end_effectors, cache=cache)
+
+    refined = []
+    original = constraints.refine_assignment
+    monkeypatch.setattr(constraints, "refine_assignment", lambda *a, **k: refined.append(1) or original(*a, **k))
+    turn = rpy_to_matrix(0, 0, 2.1)
+    mug = SceneObject("mug", mug_mesh, RigidTransform(turn, [0.2, -0.1, lift]))
+    side = float(mug.bounds[1][0])
+    block = box_on_table("block", (0.05, 0.12, 0.12), x=side + 0.025 - 0.002, y=-0.1)  # pushed 2 mm into it
+    result = analyze(scene(mug, block), end_effectors, targets=["mug"], cache=cache)
+    shared_refines = len(refined)
+
+    params = ConstraintParameters()
+    refined.clear()
+    for ee in end_effectors:
+        r = result.result(ee.name, "mug")
+        assert any(not p.uncut for p in r.pruned) and any(p.uncut for p in r.pruned), ee.name  # cut, partly
+        alone_subs, _ = satisfy_constraints("mug", mug.pose, r.pruned, ee, params)
+        surfaces = cache.get(mug_mesh, ee.contact_radius, ClusteringParameters(), ee.line_contact_radius).surfaces
+        delta = ee.tolerance(params.normal_tolerance)
+        for mode in ee.modes:  # the mesh's MATCH, turned and filtered for this scene, is MATCH on this scene
+            here = match_surfaces(mode, r.pruned, delta, params)
+            shared = scene_candidates(mode, mesh_match(mode, surfaces, delta, params), r.pruned, len(surfaces),
+                                      turn, params)
+            assert [(c.mapping, c.order, c.angles) for c in here] == [(c.mapping, c.order, c.angles) for c in shared]
+            assert np.allclose([c.error for c in here], [c.error for c in shared], atol=1e-9)
+            assert np.allclose([c.rotation for c in here], [c.rotation for c in shared], atol=1e-9)
+        assert r.subsurfaces and _same_subsurfaces(r.subsurfaces, alone_subs), ee.name
+    assert 0 < shared_refines < 0.5 * len(refined), (shared_refines, len(refined))

@@ -152,7 +152,8 @@ def _keep_unchanged(before: Sequence[PrunedSurface], now: Sequence[PrunedSurface
         if prev is None or not _same_region(prev, p, width):
             out.append(p)
         else:
-            out.append(prev if same_place else replace(p, region=prev.region))
+            # (the previous region object may be a cut one: then it is no longer the self-pruned one)
+            out.append(prev if same_place else replace(p, region=prev.region, uncut=prev.uncut and p.uncut))
     return tuple(out)
 
 
@@ -385,7 +386,8 @@ def _analyse_object(obj: SceneObject, surface_set: SurfaceSet, all_objects: list
         if stored is not None and memo is None:  # nothing in memory: the persistent cache may hold this solution
             solve_key = records.solve_key(stored.surfaces_key, pruned, effector, params.constraints)
             memo = restored = stored.load_solve(solve_key, obj, pruned, effector, params.constraints)
-        subs, memo = satisfy_constraints(oid, obj.pose, pruned, effector, params.constraints, memo)
+        subs, memo = satisfy_constraints(oid, obj.pose, pruned, effector, params.constraints, memo,
+                                         surfaces=surface_set)
         if solve_key is not None and restored is None:
             stored.save_solve(solve_key, memo, pruned, effector)
         resolved.add(oid)

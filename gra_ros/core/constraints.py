@@ -12,6 +12,12 @@ whose normals turn by ``spread``) matches a pad within delta plus the spreads of
 delta in all), only in two-contact modes; its sweeps are widened by how far the two surfaces leave their planes
 (plus a footprint), and grasp generation checks the edge on the mesh.
 
+MATCH needs only the surfaces, and a refinement only its surfaces' regions, so both are kept per mesh
+(``MeshSolve``, in the surface set's memo): MATCH runs once per mesh in the object frame and each scene keeps
+the hits on its surviving surfaces (with the scene-frame distance test MATCH on the scene would apply: the same
+candidates), and an assignment whose surfaces no neighbour reaches is refined once per mesh. A new scene then
+refines only the assignments its cuts change.
+
 Sweeps are exact for planar regions: clip the source region to the strip where the travel distance is within
 [min, max] (an affine function of the source's 2-D coordinates), then map it onto the target plane along the
 sweep direction (an affine map of the plane).
@@ -40,7 +46,7 @@ from .planar import (
     union2,
 )
 from .pruning import PrunedSurface
-from .surfaces import GraspableSubsurface, read_only
+from .surfaces import GraspableSubsurface, Surface, SurfaceSet, read_only
 from .transforms import RigidTransform, cross3, rotation_about_axis
 
 
@@ -218,10 +224,12 @@ def _angles(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def _box_distance_range(b1: np.ndarray, b2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(min, max) distances between points of box b1 (2, 3) and each box of b2 (S, 2, 3)."""
-    gap = np.maximum(0.0, np.maximum(b1[0] - b2[:, 1], b2[:, 0] - b1[1]))
-    far = np.maximum(np.abs(b1[1] - b2[:, 0]), np.abs(b2[:, 1] - b1[0]))
-    return np.linalg.norm(gap, axis=1), np.linalg.norm(far, axis=1)
+    """(min, max) distances between points of boxes b1 and b2 ((..., 2, 3) each, broadcast: one box against S,
+    or S pairs)."""
+    lo1, hi1, lo2, hi2 = b1[..., 0, :], b1[..., 1, :], b2[..., 0, :], b2[..., 1, :]
+    gap = np.maximum(0.0, np.maximum(lo1 - hi2, lo2 - hi1))
+    far = np.maximum(np.abs(hi1 - lo2), np.abs(hi2 - lo1))
+    return np.linalg.norm(gap, axis=-1), np.linalg.norm(far, axis=-1)
 
 
 @dataclass(frozen=True)
@@ -266,26 +274,56 @@ def _best_fits(option: tuple[np.ndarray, np.ndarray], rots: list[np.ndarray], no
     return BestFits(thetas, best, best_err, best_err <= delta)
 
 
-class _MatchBlock(NamedTuple):
-    """The MATCH hits of one surface ``a`` as the first contact's: per hit, its turn, each contact's surface and
-    own rotation, the normal mismatch summed over the contacts, and the dedupe key (surfaces, rotations and the
-    hand's rotation rounded)."""
+class MatchHits(NamedTuple):
+    """MATCH SURFACE hits in listing order (the first contact's surface, the first contact, the hand's turn,
+    then the other contacts' surfaces, as a nested loop lists them), all in one frame. Compact, since a mesh
+    keeps its hits: rotations are indices into a table, dedupe keys are ids."""
 
-    first: int
-    surface: int
-    turns: list  # (spin index, tilt index, turn) per turn
-    rots: list  # hand rotation per turn
-    turn: np.ndarray  # (H,) turn index per hit
-    mapping: np.ndarray  # (H, k) int
-    angles: np.ndarray  # (H, k)
-    error: np.ndarray  # (H,)
-    key: np.ndarray  # (H, 2k + 3 or 2k + 6)
+    rotations: np.ndarray  # (R, 3, 3) the hand rotations the hits use
+    rotation: np.ndarray  # (H,) int: each hit's, into ``rotations``
+    mapping: np.ndarray  # (H, k) int: each contact's surface
+    angles: np.ndarray  # (H, k) each contact's own rotation
+    error: np.ndarray  # (H,) normal mismatch summed over the contacts, rad
+    order: np.ndarray  # (H, 4) int: (first contact, its surface, spin, tilt) sample indices
+    key: np.ndarray  # (H,) int: equal for hits with the same surfaces, own rotations and hand rotation (rounded)
+
+    def take(self, index: np.ndarray) -> MatchHits:
+        return MatchHits(self.rotations, *(f[index] for f in self[1:]))
+
+
+class _Block(NamedTuple):
+    """The hits of one first contact on one surface: ``MatchHits`` fields, with the block's own rotation table
+    and the dedupe keys as rows."""
+
+    rotations: np.ndarray  # (T, 3, 3) one per turn of the hand
+    rotation: np.ndarray
+    mapping: np.ndarray
+    angles: np.ndarray
+    error: np.ndarray
+    order: np.ndarray
+    rows: np.ndarray  # (H, 2k + 3 or 2k + 6) surfaces, own rotations, the hand's rotation rounded
+
+
+def _joined(blocks: Sequence[_Block], k: int) -> MatchHits:
+    """The blocks' hits as one ``MatchHits`` (one rotation table; key rows numbered by their content)."""
+    if not blocks:
+        return MatchHits(np.empty((0, 3, 3)), np.empty(0, dtype=np.int32), np.empty((0, k), dtype=np.int32),
+                         np.empty((0, k)), np.empty(0), np.empty((0, 4), dtype=np.int32), np.empty(0, dtype=np.int64))
+    offsets = np.cumsum([0] + [len(b.rotations) for b in blocks[:-1]])
+    rows = np.ascontiguousarray(np.concatenate([b.rows for b in blocks]))  # compared as bytes: no -0.0 in them
+    _, key = np.unique(rows.view(np.dtype((np.void, rows.dtype.itemsize * rows.shape[1]))).ravel(),
+                       return_inverse=True)
+    return MatchHits(np.concatenate([b.rotations for b in blocks]),
+                     np.concatenate([b.rotation + o for b, o in zip(blocks, offsets, strict=True)]).astype(np.int32),
+                     np.concatenate([b.mapping for b in blocks]).astype(np.int32),
+                     np.concatenate([b.angles for b in blocks]), np.concatenate([b.error for b in blocks]),
+                     np.concatenate([b.order for b in blocks]).astype(np.int32), key.ravel().astype(np.int64))
 
 
 def _match_block(mode: GraspMode, a: int, first: int, turns: list, rots: list, fits: dict[int, BestFits],
-                 any_rotation: bool) -> _MatchBlock | None:
-    """Every combination of surfaces that meets all the other contacts under each turn of the hand, listed as a
-    nested loop would (turn, then each other contact's surface in order)."""
+                 any_rotation: bool) -> _Block | None:
+    """Every combination of surfaces that meets all the other contacts under each turn of the hand, with ``a``
+    as the first contact's surface, listed as a nested loop would (turn, then each other contact's surface)."""
     k = len(mode.contacts)
     others = [j for j in range(k) if j != first]
 
@@ -319,35 +357,26 @@ def _match_block(mode: GraspMode, a: int, first: int, turns: list, rots: list, f
     if any_rotation:
         rot_key = np.concatenate([rot_key, np.round(np.array([rot[:, 0] for rot in rots]), 6)], axis=1)
     key = np.concatenate([mapping, angles, rot_key[turn]], axis=1) + 0.0  # + 0.0: -0.0 and 0.0 are one key
-    return _MatchBlock(first, a, turns, rots, turn, mapping, angles, error, key)
+    samples = np.array([(first, a, si, ti) for si, ti, _ in turns], dtype=np.int64)
+    return _Block(np.asarray(rots), turn, mapping, angles, error, samples[turn], key)
 
 
-def _best_candidates(blocks: list[_MatchBlock], spreads: np.ndarray, params: ConstraintParameters) -> list[Candidate]:
-    """The blocks' hits, each dedupe key at its first occurrence (at most ``max_assignments`` x
+def _best_candidates(hits: MatchHits, spreads: np.ndarray, params: ConstraintParameters) -> list[Candidate]:
+    """The hits, each dedupe key at its first occurrence (at most ``max_assignments`` x
     ``rotations_per_assignment`` of them), then per assignment (the surfaces' tuple) the best-aligned few
     (``rotations_per_assignment``, or ``curved_rotations_per_assignment`` with a curved strip): sorted by the
     mismatch rounded to 1e-6 rad (ties must not depend on the pose), then the pose-free sample order. Listed by
     assignment, at most ``max_assignments`` of them."""
-    if not blocks:
+    if not len(hits.error):
         return []
 
-    # first occurrences of the keys, in listing order (rows compared as bytes: the keys carry no -0.0)
-    keys = np.ascontiguousarray(np.concatenate([b.key for b in blocks]))
-    rows = keys.view(np.dtype((np.void, keys.dtype.itemsize * keys.shape[1]))).ravel()
-    _, first_at = np.unique(rows, return_index=True)
-    hit = np.sort(first_at)[: params.max_assignments * params.rotations_per_assignment]
-
-    # the hits' fields, flattened over the blocks
-    block_of = np.concatenate([np.full(len(b.turn), i) for i, b in enumerate(blocks)])[hit]
-    turn = np.concatenate([b.turn for b in blocks])[hit]
-    mapping = np.concatenate([b.mapping for b in blocks])[hit]
-    angles = np.concatenate([b.angles for b in blocks])[hit]
-    error = np.concatenate([b.error for b in blocks])[hit]
-    order = np.array([(blocks[bi].first, blocks[bi].surface, *blocks[bi].turns[t][:2])
-                      for bi, t in zip(block_of.tolist(), turn.tolist(), strict=True)], dtype=np.int64)
+    # first occurrences of the keys, in listing order
+    _, first_at = np.unique(hits.key, return_index=True)
+    kept = hits.take(np.sort(first_at)[: params.max_assignments * params.rotations_per_assignment])
+    mapping, order = kept.mapping, kept.order
 
     # best-aligned first (rounded as Python's round does), then the sample order; stable, so ties keep listing order
-    rounded = np.array([round(e, 6) for e in error.tolist()])
+    rounded = np.array([round(e, 6) for e in kept.error.tolist()])
     ranked = np.lexsort((order[:, 3], order[:, 2], order[:, 1], order[:, 0], rounded))
 
     # per assignment its first few in that ranking; assignments in the order of their surfaces' tuples
@@ -359,26 +388,32 @@ def _best_candidates(blocks: list[_MatchBlock], spreads: np.ndarray, params: Con
     limit = np.where(spreads[groups].any(axis=1), params.curved_rotations_per_assignment,
                      params.rotations_per_assignment)
     chosen = by_group[(rank < limit[group_of[by_group]]) & (group_of[by_group] < params.max_assignments)]
-    return [Candidate(tuple(mapping[h].tolist()), blocks[block_of[h]].rots[turn[h]], tuple(angles[h].tolist()),
-                      float(error[h]), tuple(order[h].tolist())) for h in chosen.tolist()]
+    rotations = kept.rotations[kept.rotation[chosen]]  # a copy: the candidates must not hold the table alive
+    return [Candidate(tuple(mapping[h].tolist()), rotations[n], tuple(kept.angles[h].tolist()),
+                      float(kept.error[h]), tuple(order[h].tolist())) for n, h in enumerate(chosen.tolist())]
 
 
-def match_surfaces(mode: GraspMode, pruned: Sequence[PrunedSurface], delta: float,
-                   params: ConstraintParameters) -> list[Candidate]:
-    """MATCH SURFACE for every first contact and surface: the assignments whose normals can all be met."""
-    normals = np.array([p.normal for p in pruned])
-    # a curved line-contact surface holds every normal of its strip: it matches a pad within delta + its spread
-    spreads = np.array([p.surface.spread for p in pruned])
-    bounds = np.array([p.world_bounds for p in pruned])
+class _Faces(NamedTuple):
+    """What MATCH reads of S surfaces, all in one frame (the scene's, or their object's)."""
+
+    frames: Sequence[PlaneFrame]
+    normals: np.ndarray  # (S, 3)
+    spreads: np.ndarray  # (S,) a curved strip's normal spread, 0 for a flat surface
+
+
+def _match_hits(mode: GraspMode, faces: _Faces, reach, delta: float, params: ConstraintParameters) -> MatchHits:
+    """MATCH SURFACE for every first contact and surface, in listing order. ``reach(a)``: (min, max) distances
+    (S,) between points of surface a and of each surface, or bounds of them (a pair out of an edge's range is no
+    hit)."""
+    normals, spreads = faces.normals, faces.spreads
     k = len(mode.contacts)
     spins = np.arange(0.0, 2 * np.pi - 1e-9, params.spin_step)
     normal_options = _contact_normal_options(mode, params)
     any_rotation = k > 2 or any(c.rotation for c in mode.contacts)
     tilt = params.tilt_fraction * delta
-    blocks: list[_MatchBlock] = []
-    for a in range(len(pruned)):
-        frame_a = pruned[a].frame
-        dmin_a, dmax_a = _box_distance_range(bounds[a], bounds)
+    blocks: list[_Block] = []
+    for a, frame_a in enumerate(faces.frames):
+        dmin_a, dmax_a = reach(a)
         # within delta the pad need not be exactly anti-parallel to the surface: tilt the hand a little too
         tilts = [np.eye(3)]
         if tilt > 0:
@@ -403,7 +438,72 @@ def match_surfaces(mode: GraspMode, pruned: Sequence[PrunedSurface], delta: floa
             block = _match_block(mode, a, first, turns, rots, fits, any_rotation)
             if block is not None:
                 blocks.append(block)
-    return _best_candidates(blocks, spreads, params)
+    return _joined(blocks, k)
+
+
+def match_surfaces(mode: GraspMode, pruned: Sequence[PrunedSurface], delta: float,
+                   params: ConstraintParameters) -> list[Candidate]:
+    """MATCH SURFACE for every first contact and surface: the assignments whose normals can all be met (scene
+    frame; pairs are kept in an edge's range by their parent surfaces' scene-frame boxes)."""
+    faces = _Faces([p.frame for p in pruned], np.array([p.normal for p in pruned]),
+                   np.array([p.surface.spread for p in pruned]))
+    bounds = np.array([p.world_bounds for p in pruned])
+    hits = _match_hits(mode, faces, lambda a: _box_distance_range(bounds[a], bounds), delta, params)
+    return _best_candidates(hits, faces.spreads, params)
+
+
+SPHERE_MARGIN = 1e-9  # m: rounding allowance of the pose-free reach test
+
+
+def mesh_match(mode: GraspMode, surfaces: Sequence[Surface], delta: float, params: ConstraintParameters
+               ) -> MatchHits:
+    """MATCH SURFACE on all of one mesh's surfaces in the object frame, once per mesh: hits with surface-set
+    indices. Pairs are kept by a reach test that holds in every pose: a surface lies in a ball (centre c, radius
+    R) and its scene-frame box, whatever the rotation, in the ball of radius sqrt(3) R, so every pair that the
+    scene-frame boxes of ``match_surfaces`` keep is kept here; ``scene_candidates`` then applies those boxes."""
+    faces = _Faces([s.frame for s in surfaces], np.array([s.normal for s in surfaces]),
+                   np.array([s.spread for s in surfaces]))
+    points = [s.triangles.reshape(-1, 3) for s in surfaces]
+    centres = np.array([(p.min(axis=0) + p.max(axis=0)) / 2 for p in points]).reshape(-1, 3)
+    radii = np.sqrt(3.0) * np.array([np.linalg.norm(p - c, axis=1).max() for p, c in zip(points, centres,
+                                                                                          strict=True)])
+
+    def reach(a: int) -> tuple[np.ndarray, np.ndarray]:
+        gap = np.linalg.norm(centres - centres[a], axis=1)
+        return gap - radii - radii[a] - SPHERE_MARGIN, gap + radii + radii[a] + SPHERE_MARGIN
+
+    return _match_hits(mode, faces, reach, delta, params)
+
+
+def scene_candidates(mode: GraspMode, hits: MatchHits, pruned: Sequence[PrunedSurface], set_size: int,
+                     rotation: np.ndarray, params: ConstraintParameters) -> list[Candidate]:
+    """``match_surfaces(mode, pruned, ...)`` from the mesh's ``mesh_match`` hits (object frame, surface-set
+    indices of a set of ``set_size``), the object turned by ``rotation``: the hits on surfaces that survived
+    pruning, kept in each edge's range by the scene-frame boxes as ``match_surfaces`` keeps them, in the same
+    listing order, then the same choice of the best."""
+    index = np.full(set_size, -1, dtype=np.intp)
+    index[[p.surface.index for p in pruned]] = np.arange(len(pruned))
+    mapping = index[hits.mapping]
+    keep = (mapping >= 0).all(axis=1)
+
+    # the edges from the first contact, on the pruned surfaces' scene-frame boxes
+    bounds = np.array([p.world_bounds for p in pruned]).reshape(-1, 2, 3)
+    first = hits.order[:, 0]
+    for f, j in itertools.permutations(range(len(mode.contacts)), 2):
+        edge = mode.edge(f, j)
+        rows = np.flatnonzero(keep & (first == f))
+        if edge is None or rows.size == 0:
+            continue
+        dmin, dmax = _box_distance_range(bounds[mapping[rows, f]], bounds[mapping[rows, j]])
+        keep[rows] &= (dmin <= edge.max_distance) & (dmax >= edge.min_distance)
+
+    # the kept hits in scene terms: pruned indices, scene-frame rotations
+    kept = hits.take(np.flatnonzero(keep))
+    order = kept.order.copy()
+    order[:, 1] = index[order[:, 1]]
+    scene = MatchHits(rotation @ kept.rotations, kept.rotation, mapping[keep], kept.angles, kept.error, order,
+                      kept.key)
+    return _best_candidates(scene, np.array([p.surface.spread for p in pruned]), params)
 
 
 def refine_assignment(mode: GraspMode, cand: Candidate, pruned: Sequence[PrunedSurface],
@@ -562,15 +662,69 @@ def _mcg_signature(mode: GraspMode) -> tuple:
     return contacts, tuple((e.i, e.j, e.min_distance, e.max_distance) for e in mode.edges)
 
 
+MESH_SOLVE_LIMIT = 20_000  # refined assignments one mesh keeps for one end-effector (beyond: solved per scene)
+
+
+@dataclass(eq=False)
+class MeshSolve:
+    """What Alg. 2 computes that depends only on one mesh's surfaces and the end-effector, kept with the surfaces
+    for every object, pose and scene that uses them: the MATCH hits (object frame), and for each assignment whose
+    surfaces no neighbour reaches (their regions are the self-pruned ones, the same objects in every scene) its
+    refined regions and clipped triangles. A new scene then solves only the assignments its cuts change."""
+
+    hits: dict = field(default_factory=dict)  # MCG signature -> MatchHits
+    mappings: dict = field(default_factory=dict)  # (signature, set indices, region ids, samples) -> regions | None
+    clipped: dict = field(default_factory=dict)  # (id(surface), id(region)) -> _Clipped, object frame only
+    keep: list = field(default_factory=list)  # every region whose id is in a key
+    held: set = field(default_factory=set)  # ids of the refined regions in ``mappings``
+
+    def remember(self, key: tuple, regions: list[BaseGeometry] | None, uncut: Sequence[BaseGeometry]) -> None:
+        if len(self.mappings) >= MESH_SOLVE_LIMIT:
+            return
+        self.keep.extend(uncut)
+        if regions is not None:
+            self.keep.extend(regions)
+            self.held.update(id(r) for r in regions)
+        self.mappings[key] = regions
+
+
+def mesh_solve(surface_set: SurfaceSet, effector: EndEffector, params: ConstraintParameters) -> MeshSolve:
+    """The ``MeshSolve`` of ``surface_set`` for ``effector``'s Alg. 2 (kept in the set's memo, which lives as long
+    as the clustering cache keeps the set)."""
+    key = ("mesh_solve", effector.tolerance(params.normal_tolerance), effector.contact_radius, params)
+    with surface_set.memo_lock:
+        return surface_set.memo.setdefault(key, MeshSolve())
+
+
+class _Shared(NamedTuple):
+    """A run's view of its mesh's ``MeshSolve``: the set's surfaces and the object's rotation."""
+
+    solve: MeshSolve
+    surfaces: Sequence[Surface]
+    rotation: np.ndarray  # the object's (scene frame)
+
+
+def _candidates(mode: GraspMode, signature: tuple, pruned: Sequence[PrunedSurface], delta: float,
+                params: ConstraintParameters, shared: _Shared | None) -> list[Candidate]:
+    """MATCH for a run with nothing to turn: from the mesh's hits when there are any, else on ``pruned``."""
+    if shared is None:
+        return match_surfaces(mode, pruned, delta, params)
+    hits = shared.solve.hits.get(signature)
+    if hits is None:
+        hits = shared.solve.hits.setdefault(signature, mesh_match(mode, shared.surfaces, delta, params))
+    return scene_candidates(mode, hits, pruned, len(shared.surfaces), shared.rotation, params)
+
+
 def _solve_mode(mode: GraspMode, pruned: Sequence[PrunedSurface], delta: float,
                 params: ConstraintParameters, old: SolveMemo | None = None, new: SolveMemo | None = None,
-                turn: np.ndarray | None = None) -> dict[tuple[int, ...], list[BaseGeometry]]:
+                turn: np.ndarray | None = None, shared: _Shared | None = None
+                ) -> dict[tuple[int, ...], list[BaseGeometry]]:
     """Each feasible assignment's per-contact regions, the union over its refined rotations. ``turn``: how the
     object turned since ``old`` was computed (None: it did not)."""
     signature = _mcg_signature(mode)
     candidates = old.match.get(signature) if old is not None else None
     if candidates is None:
-        candidates = match_surfaces(mode, pruned, delta, params)
+        candidates = _candidates(mode, signature, pruned, delta, params, shared)
     elif turn is not None:
         candidates = _turned(candidates, turn)
     if new is not None:
@@ -582,9 +736,16 @@ def _solve_mode(mode: GraspMode, pruned: Sequence[PrunedSurface], delta: float,
     merged: dict[tuple[int, ...], list[BaseGeometry]] = {}
     sweeps: dict = {}
     for mapping, cands in by_mapping.items():
-        key = (signature, mapping, tuple(id(pruned[i].region) for i in mapping))
+        ids = tuple(id(pruned[i].region) for i in mapping)
+        key = (signature, mapping, ids)
+        mesh_key = None  # on uncut surfaces only: the mesh's key (set indices, each candidate's samples)
+        if shared is not None and all(pruned[i].uncut for i in mapping):
+            mesh_key = (signature, tuple(pruned[i].surface.index for i in mapping), ids,
+                        tuple((c.order[0], pruned[c.order[1]].surface.index, *c.order[2:]) for c in cands))
         if old is not None and key in old.mappings:
             regions_or_none = old.mappings[key]
+        elif mesh_key is not None and mesh_key in shared.solve.mappings:
+            regions_or_none = shared.solve.mappings[mesh_key]
         else:
             regions_or_none = None
             for cand in cands:
@@ -596,6 +757,8 @@ def _solve_mode(mode: GraspMode, pruned: Sequence[PrunedSurface], delta: float,
                 if regions_or_none is not None:
                     regions = [union2(a, b) for a, b in zip(regions_or_none, regions, strict=True)]
                 regions_or_none = regions
+            if mesh_key is not None:
+                shared.solve.remember(mesh_key, regions_or_none, [pruned[i].region for i in mapping])
         if new is not None:
             new.mappings[key] = regions_or_none
         if regions_or_none is not None:
@@ -610,11 +773,16 @@ def satisfy_constraints(
     effector: EndEffector,
     params: ConstraintParameters,
     memo: SolveMemo | None = None,
+    *,
+    surfaces: SurfaceSet | None = None,
 ) -> tuple[tuple[GraspableSubsurface, ...], SolveMemo]:
     """Alg. 2 for one object and one end-effector: every mode's graspable subsurfaces, grouped by assignment.
 
     ``memo``: the previous run's on this object, at any pose; reused where it still applies (same parent surfaces;
-    per assignment, the same region objects). Returns the subsurfaces and this run's memo.
+    per assignment, the same region objects). ``surfaces``: the set ``pruned`` was cut from, whose ``MeshSolve``
+    is used and filled (what every scene shares; its MATCH on all surfaces costs a first scene ~1.5x MATCH on
+    the pruned ones, a few % of Alg. 2, so worker processes, which see a mesh once, pass None). Returns the
+    subsurfaces and this run's memo.
     """
     delta = effector.tolerance(params.normal_tolerance)
     context = _context(pruned, delta, effector.contact_radius, params)
@@ -627,26 +795,34 @@ def satisfy_constraints(
     new = SolveMemo(context, pose, pose_key, keep=[p.region for p in pruned])
     if not pruned:
         return (), new
+    shared = None
+    if surfaces is not None and all(p.surface is surfaces.surfaces[p.surface.index] for p in pruned):
+        shared = _Shared(mesh_solve(surfaces, effector, params), surfaces.surfaces, pose.rotation)
     parents: dict[int, np.ndarray] = {}
     out: list[GraspableSubsurface] = []
     solved: dict[tuple, dict[tuple[int, ...], list[BaseGeometry]]] = {}
     for mode in effector.modes:
         signature = _mcg_signature(mode)
         if signature not in solved:  # modes that differ only in their collision model share one solve
-            solved[signature] = _solve_mode(mode, pruned, delta, params, old, new, turn)
+            solved[signature] = _solve_mode(mode, pruned, delta, params, old, new, turn, shared)
         merged = solved[signature]
         for assignment_id, mapping in enumerate(sorted(merged)):
             for ci, (s_idx, region) in enumerate(zip(mapping, merged[mapping], strict=False)):
                 p = pruned[s_idx]
                 clip_key = (id(p.surface), id(region))
+                mesh_held = shared is not None and id(region) in shared.solve.held
                 found = new.clipped.get(clip_key)
                 if found is None and old is not None:
                     found = old.clipped.get(clip_key)
+                if found is None and mesh_held:
+                    found = shared.solve.clipped.get(clip_key)
                 if found is None:  # clipped in the object frame: a move only re-poses it
                     local = clip_triangles_to_region(p.surface.tri2d, p.surface.triangles, region,
                                                      p.surface.polygons)
                     found = _Clipped(local, float(triangle_areas(local).sum()),
                                      region.buffer(-p.surface.footprint, quad_segs=4))
+                if mesh_held and clip_key not in shared.solve.clipped:
+                    shared.solve.clipped[clip_key] = replace(found, posed_for=None, triangles=None, parent=None)
                 new.keep.append(region)  # its id is in the key
                 if found.local.shape[0] == 0:
                     new.clipped[clip_key] = found

@@ -39,6 +39,7 @@ class PrunedSurface:
     region: BaseGeometry  # 2-D in ``frame``, opened by the contact radius
     removed_area: float  # m^2 of the parent region that pruning took away (before opening)
     world_bounds: np.ndarray  # (2, 3) scene-frame bounds of the parent surface's triangles
+    uncut: bool = False  # no neighbour reaches it: ``region`` is the self-pruned one, the same object in any scene
 
 
 def _surface_world_bounds(surface: Surface, pose: RigidTransform) -> np.ndarray:
@@ -47,11 +48,11 @@ def _surface_world_bounds(surface: Surface, pose: RigidTransform) -> np.ndarray:
 
 
 def pruned_surface(object_id: str, s: Surface, pose: RigidTransform, region: BaseGeometry, removed_area: float,
-                   world_bounds: np.ndarray | None = None) -> PrunedSurface:
+                   world_bounds: np.ndarray | None = None, uncut: bool = False) -> PrunedSurface:
     """s with its pruned (opened) ``region``, carried into the scene frame by its object's ``pose``."""
     bounds = _surface_world_bounds(s, pose) if world_bounds is None else world_bounds
     return PrunedSurface(object_id, s, s.frame.transformed(pose), pose.apply_vectors(s.normal), region, removed_area,
-                         bounds)
+                         bounds, uncut)
 
 
 def _depth(s: Surface) -> float:
@@ -159,7 +160,8 @@ def prune_object(
         sel = boxes_overlap(sb, tbounds, contact_width + tolerance + depth)
         shadow = slab_shadow(frame.to_local(tris[sel]), -(tolerance + depth), contact_width, within=s.reach) \
             if sel.any() else EMPTY
-        if shadow.is_empty or shadow.area <= 0.0:  # the neighbours do not reach it: the cached self-pruned result
+        uncut = shadow.is_empty or shadow.area <= 0.0
+        if uncut:  # the neighbours do not reach it: the cached self-pruned result
             opened = _memo(s, _self_keys(s, contact_width, tolerance)[1], lambda r=region, d=radius: open_region(r, d))
         else:
             region = difference(region, shadow)
@@ -167,5 +169,5 @@ def prune_object(
         removed = s.region.area - region.area
         if opened.is_empty or opened.area <= 0:
             continue
-        out.append(pruned_surface(target.id, s, target.pose, opened, removed, sb))
+        out.append(pruned_surface(target.id, s, target.pose, opened, removed, sb, uncut))
     return tuple(out)

@@ -82,6 +82,14 @@ class SurfaceSet:
     final_epsilon: float  # rad
     rounds: int
     time_s: float
+    # pose-independent results derived from the whole set (see constraints.mesh_solve)
+    memo: dict = field(default_factory=dict, init=False, repr=False)
+    memo_lock: threading.Lock = field(default_factory=threading.Lock, init=False, repr=False)
+
+    def __reduce__(self):
+        """Pickled as its fields only, as ``Surface`` is: memos are rebuilt where they are needed."""
+        return (SurfaceSet, (self.mesh_hash, self.contact_radius, self.surfaces, self.labels, self.candidate_count,
+                             self.final_epsilon, self.rounds, self.time_s))
 
 
 @dataclass(frozen=True, eq=False, kw_only=True)
