@@ -796,7 +796,8 @@ def satisfy_constraints(
     if not pruned:
         return (), new
     shared = None
-    if surfaces is not None and all(p.surface is surfaces.surfaces[p.surface.index] for p in pruned):
+    n_set = 0 if surfaces is None else len(surfaces.surfaces)
+    if n_set and all(p.surface.index < n_set and p.surface is surfaces.surfaces[p.surface.index] for p in pruned):
         shared = _Shared(mesh_solve(surfaces, effector, params), surfaces.surfaces, pose.rotation)
     parents: dict[int, np.ndarray] = {}
     out: list[GraspableSubsurface] = []
