@@ -55,12 +55,19 @@ class LazySurfaces:
 
     def __getattr__(self, name: str):
         if self._msg is None:
-            from rclpy.serialization import deserialize_message
-
-            from gra_ros_interfaces.msg import GraspableSurfaceArray
-
-            self._msg = deserialize_message(self.raw, GraspableSurfaceArray)
+            self._msg = self.peek()
         return getattr(self._msg, name)
+
+    def peek(self):
+        """The message, deserialised without keeping it: as Python objects one takes ~150 MB (the 94 of a flood
+        held 15.7 GB)."""
+        if self._msg is not None:
+            return self._msg
+        from rclpy.serialization import deserialize_message
+
+        from gra_ros_interfaces.msg import GraspableSurfaceArray
+
+        return deserialize_message(self.raw, GraspableSurfaceArray)
 
 
 def call_blocking(client, request, timeout: float = 120.0):
@@ -322,7 +329,8 @@ def main() -> int:
 
         settled = wait(reflected, 60)
         settle = time.monotonic() - flood_end
-        durations = [m.computation_time for m in flood_outputs]  # deserialises them all: after the timing
+        # deserialises them all, one at a time and after the timing
+        durations = [m.peek().computation_time for m in flood_outputs]
         longest = max(durations) if durations else cold
         # no backlog: after the flood the node needs at most the cycle in progress plus one more
         longest_cycle = float(max(cycles.max(), max(latencies)))
