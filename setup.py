@@ -37,9 +37,9 @@ setup(
     license="BSD-3-Clause",
     entry_points={
         "console_scripts": [
-            "gra_node = gra_ros.node:main",
-            "scene_publisher = gra_ros.tools.scene_publisher:main",
-            "render_markers = gra_ros.tools.render_markers:main",
+            "gra_node = gra_ros.entry:gra_node",
+            "scene_publisher = gra_ros.entry:scene_publisher",
+            "render_markers = gra_ros.entry:render_markers",
             "precompute = gra_ros.tools.precompute:entry",
         ],
     },

@@ -12,27 +12,21 @@ from __future__ import annotations
 import contextlib
 import gc
 import os
-import signal
 import sys
-import threading
 from typing import Callable
 
 import rclpy
 from rclpy.signals import SignalHandlerOptions
 
+from . import signals
+
 
 class StopRequest:
-    """Set by SIGINT / SIGTERM (and by ``set()``)."""
+    """Set by SIGINT / SIGTERM (and by ``set()``): ``signals``' event, which may be set already when a signal
+    came while the program was still importing."""
 
     def __init__(self) -> None:
-        self._event = threading.Event()
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, self._handle)
-
-    def _handle(self, signum: int, _frame: object) -> None:
-        if self._event.is_set():  # asked twice: do not wait for anything
-            os._exit(0)
-        self._event.set()
+        self._event = signals.install()
 
     def set(self) -> None:
         self._event.set()

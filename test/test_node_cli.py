@@ -34,6 +34,17 @@ def _start(args: list[str]) -> subprocess.Popen:
                             start_new_session=True)
 
 
+def _finish(p: subprocess.Popen, timeout: float) -> str:
+    """The process's output once it exits; if it does not within ``timeout``, its whole group is killed (a process
+    left behind would keep publishing into the next test on its domain) and the test fails with what it printed."""
+    try:
+        return p.communicate(timeout=timeout)[0]
+    except subprocess.TimeoutExpired:
+        os.killpg(p.pid, signal.SIGKILL)
+        out = p.communicate()[0]
+        pytest.fail(f"{p.args[0]} still running {timeout} s later (killed):\n{out[-2000:]}")
+
+
 def _ctrl_c_during_cold_analysis(delay: float) -> tuple[int, float, str]:
     p = _start([str(GRA_NODE), "--ros-args", "-p", f"scene_file:={DEFAULT_SCENE}"])
     out = []
@@ -63,16 +74,19 @@ def test_ctrl_c_during_a_cold_analysis_exits_at_once_20_times(ros_domain) -> Non
         assert "Traceback" not in log and "ERROR" not in log, log[-2000:]
 
 
-@pytest.mark.parametrize("tool", ["scene_publisher", "render_markers"])
-def test_tools_exit_quietly_on_ctrl_c(tmp_path, ros_domain, tool) -> None:
+@pytest.mark.parametrize(("tool", "after"), [("scene_publisher", 2.0), ("render_markers", 2.0),
+                                             ("scene_publisher", 1.0)])
+def test_tools_exit_quietly_on_ctrl_c(tmp_path, ros_domain, tool, after) -> None:
+    """Ctrl-C ``after`` s from the start: running, or still importing (a Ctrl-C there used to be swallowed by
+    trimesh's optional imports, and the tool ran on)."""
     scene = tmp_path / "two_boxes.yaml"
     scene.write_text(TWO_BOXES)
     args = [str(LIB / tool), str(scene)] if tool == "scene_publisher" else \
         [str(LIB / tool), "--output", str(tmp_path / "x.png"), "--timeout", "30"]
     p = _start(args)
-    time.sleep(2.0)
+    time.sleep(after)
     os.killpg(p.pid, signal.SIGINT)
-    out, _ = p.communicate(timeout=10)
+    out = _finish(p, 30)  # quiet and complete, not fast: gra_node's own Ctrl-C speed is tested above
     assert p.returncode == 0 and "Traceback" not in out, out
 
 
@@ -85,7 +99,7 @@ def test_tools_exit_quietly_on_ctrl_c(tmp_path, ros_domain, tool) -> None:
 ])
 def test_bad_start_up_values_stop_the_node_with_one_clear_line(ros_domain, args, words) -> None:
     p = _start([str(GRA_NODE), "--ros-args", *args])
-    out, _ = p.communicate(timeout=30)
+    out = _finish(p, 30)
     assert p.returncode == 2, out
     assert words in out and "Traceback" not in out, out
 
