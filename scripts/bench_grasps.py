@@ -42,6 +42,7 @@ from make_grasp_db import GENERATED, generated_context, load_database, make  # n
 from gra_ros.core.analysis import GraParameters, analyze  # noqa: E402
 from gra_ros.core.clustering import ClusteringCache  # noqa: E402
 from gra_ros.core.collision import SceneCollisionChecker  # noqa: E402
+from gra_ros.core.constraints import forget_mesh_solves  # noqa: E402
 from gra_ros.core.grasps import (  # noqa: E402
     RejectReason,
     SurfaceIndex,
@@ -79,11 +80,8 @@ def _timed(work) -> float:
 def _alg2_forgotten(cache: ClusteringCache, target, effector) -> ClusteringCache:
     """``cache`` with the goal's per-mesh Alg. 2 results (``constraints.mesh_solve``) dropped: clustering and
     self-pruning stay cached, Alg. 2 runs from scratch (the per-scene share before this release)."""
-    surface_set = cache.get(target.mesh, effector.contact_radius, GraParameters().clustering,
-                            effector.line_contact_radius)
-    with surface_set.memo_lock:
-        for key in [k for k in surface_set.memo if k[0] == "mesh_solve"]:
-            del surface_set.memo[key]
+    forget_mesh_solves(cache.get(target.mesh, effector.contact_radius, GraParameters().clustering,
+                                 effector.line_contact_radius))
     return cache
 
 

@@ -662,6 +662,7 @@ def _mcg_signature(mode: GraspMode) -> tuple:
     return contacts, tuple((e.i, e.j, e.min_distance, e.max_distance) for e in mode.edges)
 
 
+_MESH_SOLVE = "mesh_solve"  # the first item of a MeshSolve's key in a surface set's memo
 MESH_SOLVE_LIMIT = 20_000  # refined assignments one mesh keeps for one end-effector (beyond: solved per scene)
 
 
@@ -691,9 +692,16 @@ class MeshSolve:
 def mesh_solve(surface_set: SurfaceSet, effector: EndEffector, params: ConstraintParameters) -> MeshSolve:
     """The ``MeshSolve`` of ``surface_set`` for ``effector``'s Alg. 2 (kept in the set's memo, which lives as long
     as the clustering cache keeps the set)."""
-    key = ("mesh_solve", effector.tolerance(params.normal_tolerance), effector.contact_radius, params)
+    key = (_MESH_SOLVE, effector.tolerance(params.normal_tolerance), effector.contact_radius, params)
     with surface_set.memo_lock:
         return surface_set.memo.setdefault(key, MeshSolve())
+
+
+def forget_mesh_solves(surface_set: SurfaceSet) -> None:
+    """Drop every ``MeshSolve`` of ``surface_set`` (the next Alg. 2 on it starts from scratch; benchmarks)."""
+    with surface_set.memo_lock:
+        for key in [k for k in surface_set.memo if k[0] == _MESH_SOLVE]:
+            del surface_set.memo[key]
 
 
 class _Shared(NamedTuple):
