@@ -740,20 +740,30 @@ def _solve_mode(mode: GraspMode, pruned: Sequence[PrunedSurface], delta: float,
     by_mapping: dict[tuple[int, ...], list[Candidate]] = {}
     for cand in candidates:
         by_mapping.setdefault(cand.mapping, []).append(cand)
-    dead = {id(c) for c, miss in zip(candidates, sweeps_miss(mode, candidates, pruned, params), strict=True) if miss}
+
+    # per assignment, its regions where this object's last run or its mesh solved them; the rest is refined
+    known: dict[tuple[int, ...], list[BaseGeometry] | None] = {}
+    mesh_keys: dict[tuple[int, ...], tuple] = {}  # on uncut surfaces only: the mesh's key (set indices, samples)
+    for mapping, cands in by_mapping.items():
+        ids = tuple(id(pruned[i].region) for i in mapping)
+        if shared is not None and all(pruned[i].uncut for i in mapping):
+            mesh_keys[mapping] = (signature, tuple(pruned[i].surface.index for i in mapping), ids,
+                                  tuple((c.order[0], pruned[c.order[1]].surface.index, *c.order[2:]) for c in cands))
+        if old is not None and (signature, mapping, ids) in old.mappings:
+            known[mapping] = old.mappings[signature, mapping, ids]
+        elif mapping in mesh_keys and mesh_keys[mapping] in shared.solve.mappings:
+            known[mapping] = shared.solve.mappings[mesh_keys[mapping]]
+
+    # the sweep pre-test, only for the candidates of assignments still to refine (it is per candidate)
+    todo = [c for mapping, cands in by_mapping.items() if mapping not in known for c in cands]
+    dead = {id(c) for c, miss in zip(todo, sweeps_miss(mode, todo, pruned, params), strict=True) if miss}
+
+    # refine the rest, in MATCH's order
     merged: dict[tuple[int, ...], list[BaseGeometry]] = {}
     sweeps: dict = {}
     for mapping, cands in by_mapping.items():
-        ids = tuple(id(pruned[i].region) for i in mapping)
-        key = (signature, mapping, ids)
-        mesh_key = None  # on uncut surfaces only: the mesh's key (set indices, each candidate's samples)
-        if shared is not None and all(pruned[i].uncut for i in mapping):
-            mesh_key = (signature, tuple(pruned[i].surface.index for i in mapping), ids,
-                        tuple((c.order[0], pruned[c.order[1]].surface.index, *c.order[2:]) for c in cands))
-        if old is not None and key in old.mappings:
-            regions_or_none = old.mappings[key]
-        elif mesh_key is not None and mesh_key in shared.solve.mappings:
-            regions_or_none = shared.solve.mappings[mesh_key]
+        if mapping in known:
+            regions_or_none = known[mapping]
         else:
             regions_or_none = None
             for cand in cands:
@@ -765,10 +775,10 @@ def _solve_mode(mode: GraspMode, pruned: Sequence[PrunedSurface], delta: float,
                 if regions_or_none is not None:
                     regions = [union2(a, b) for a, b in zip(regions_or_none, regions, strict=True)]
                 regions_or_none = regions
-            if mesh_key is not None:
-                shared.solve.remember(mesh_key, regions_or_none, [pruned[i].region for i in mapping])
+            if mapping in mesh_keys:
+                shared.solve.remember(mesh_keys[mapping], regions_or_none, [pruned[i].region for i in mapping])
         if new is not None:
-            new.mappings[key] = regions_or_none
+            new.mappings[signature, mapping, tuple(id(pruned[i].region) for i in mapping)] = regions_or_none
         if regions_or_none is not None:
             merged[mapping] = regions_or_none
     return merged
