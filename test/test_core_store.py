@@ -17,7 +17,8 @@ import shapely
 from conftest import shared_mesh
 from scenes import box_on_table, scene
 
-from gra_ros.core.analysis import analyze
+from gra_ros.core import records
+from gra_ros.core.analysis import GraParameters, analyze
 from gra_ros.core.clustering import ClusteringCache
 from gra_ros.core.mesh import load_mesh
 from gra_ros.core.parallel import AnalysisPool, Background
@@ -144,6 +145,12 @@ def test_worker_processes_and_a_restart_give_the_in_process_result_and_so_does_w
         pool.shutdown()
     writes = disk.writes
     assert pooled.timings["workers"] > 0 and writes >= 3 * len(end_effectors) * len(mug_scene.targets)
+    for ee in end_effectors:  # the workers stored every surface's opening: a restart opens no uncut region again
+        for oid in mug_scene.targets:
+            skey = records.surfaces_key(mug_scene.objects[oid].mesh.content_hash, ee.contact_radius,
+                                        GraParameters().clustering, ee.line_contact_radius)
+            stored = disk.get(records.self_pruned_key(skey, ee.contact_width, GraParameters().pruning_tolerance))
+            assert stored is not None and stored["opened_present"].all(), (ee.name, oid)
     restored = analyze(mug_scene, end_effectors, cache=restored_cache, disk=disk)  # a restart: nothing in memory
     assert disk.writes == writes and disk.hits >= writes
     for ee in (e.name for e in end_effectors):

@@ -41,7 +41,7 @@ from .clustering import ClusteringCache, ClusteringParameters, cluster_mesh
 from .constraints import ConstraintParameters, export_memo, satisfy_constraints
 from .mcg import EndEffector
 from .mesh import TriangleMesh
-from .pruning import prune_object, self_pruned_region
+from .pruning import prune_object, self_opened_region
 from .scene import SceneObject, SceneSnapshot
 from .store import DiskStore
 from .surfaces import SurfaceSet
@@ -143,11 +143,12 @@ def _mesh(vertices: np.ndarray, faces: np.ndarray) -> TriangleMesh:
 def surfaces_job(vertices: np.ndarray, faces: np.ndarray, contact_radius: float, params: ClusteringParameters,
                   line_radius: float | None, contact_width: float, tolerance: float
                   ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray] | None]:
-    """Clustering and the self-pruned regions of one mesh for one end-effector, as records."""
+    """Clustering and the self-pruned regions of one mesh for one end-effector, with their openings (the pruned
+    regions wherever no neighbour reaches: most surfaces in any scene), as records."""
     mesh = _mesh(vertices, faces)
     surface_set = cluster_mesh(mesh, contact_radius, params, line_radius)
     for s in surface_set.surfaces:
-        self_pruned_region(s, mesh.triangles, contact_width, tolerance)
+        self_opened_region(s, mesh.triangles, contact_width, tolerance)
     return records.encode_surfaces(surface_set), records.encode_self_pruned(surface_set, contact_width, tolerance)
 
 

@@ -67,6 +67,14 @@ def self_pruned_region(s: Surface, mesh_triangles: np.ndarray, contact_width: fl
     return _memo(s, key, lambda: _self_pruned(s, mesh_triangles, contact_width, tolerance))
 
 
+def self_opened_region(s: Surface, mesh_triangles: np.ndarray, contact_width: float, tolerance: float
+                       ) -> BaseGeometry:
+    """s's self-pruned region opened by s's footprint: its pruned region in any scene no neighbour reaches
+    (object frame, cached)."""
+    region = self_pruned_region(s, mesh_triangles, contact_width, tolerance)
+    return _memo(s, _self_keys(s, contact_width, tolerance)[1], lambda: open_region(region, s.footprint))
+
+
 def _self_keys(s: Surface, contact_width: float, tolerance: float) -> tuple[tuple, tuple]:
     """The memo keys of s's self-pruned region and of its opening by s's footprint."""
     cw, tol = round(contact_width, 9), round(tolerance, 9)
@@ -162,7 +170,7 @@ def prune_object(
             if sel.any() else EMPTY
         uncut = shadow.is_empty or shadow.area <= 0.0
         if uncut:  # the neighbours do not reach it: the cached self-pruned result
-            opened = _memo(s, _self_keys(s, contact_width, tolerance)[1], lambda r=region, d=radius: open_region(r, d))
+            opened = self_opened_region(s, target.mesh.triangles, contact_width, tolerance)
         else:
             region = difference(region, shadow)
             opened = open_region(region, radius)

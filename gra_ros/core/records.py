@@ -131,6 +131,11 @@ def encode_self_pruned(surface_set: SurfaceSet, contact_width: float, tolerance:
             **_prefixed("opened_", _geometries([o for _, o in states]))}
 
 
+def self_openings(surface_set: SurfaceSet, contact_width: float, tolerance: float) -> int:
+    """How many of the set's self-pruned regions have their opening computed (in memory)."""
+    return sum(self_pruned_state(s, contact_width, tolerance)[1] is not None for s in surface_set.surfaces)
+
+
 def decode_self_pruned(arrays: dict[str, np.ndarray], surface_set: SurfaceSet, contact_width: float,
                        tolerance: float) -> None:
     """Put the stored self-pruned regions into the surfaces' memos (``pruning`` then finds them computed)."""
