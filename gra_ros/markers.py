@@ -41,7 +41,8 @@ def marker_triangles(s: GraspableSubsurface, simplify: float = DISPLAY_SIMPLIFY)
     surface = s.surface
     if surface is None:
         raise ValueError("a marker needs the subsurface's parent surface (object frame)")
-    return display_triangles(s.region, surface.frame, surface.tri2d, surface.triangles, simplify=simplify)
+    return display_triangles(s.region, surface.frame, surface.tri2d, surface.triangles, simplify=simplify,
+                             centroid_tree=surface.centroid_tree)
 
 
 def subsurface_marker(s: GraspableSubsurface, ee_index: int, simplify: float = DISPLAY_SIMPLIFY,

@@ -284,11 +284,12 @@ def triangle_areas(tri3d: np.ndarray) -> np.ndarray:
 
 
 def display_triangles(region: BaseGeometry, frame: PlaneFrame, tri2d: np.ndarray, tri3d: np.ndarray,
-                      lift: float = 1e-3, simplify: float = 0.0) -> np.ndarray:
+                      lift: float = 1e-3, simplify: float = 0.0, centroid_tree=None) -> np.ndarray:
     """A light triangulation of a 2-D region for display: constrained Delaunay of the region polygon (its outline
     simplified by ``simplify`` m first), each vertex lifted onto the surface's mesh (barycentric on the triangle
     under it, else the nearest triangle's plane) and raised by ``lift`` along the normal so viewers draw it above
-    the mesh. Not for geometry: use the exact clipped triangles for that."""
+    the mesh. Not for geometry: use the exact clipped triangles for that. ``centroid_tree``: a cKDTree over
+    ``tri2d``'s centroids when the caller keeps one (``Surface.centroid_tree``); else built here."""
     if region.is_empty or tri2d.shape[0] == 0:
         return np.empty((0, 3, 3))
     if simplify > 0:
@@ -300,11 +301,13 @@ def display_triangles(region: BaseGeometry, frame: PlaneFrame, tri2d: np.ndarray
     if len(parts) == 0:
         return np.empty((0, 3, 3))
     ring = shapely.get_coordinates(shapely.get_exterior_ring(parts)).reshape(len(parts), 4, 2)[:, :3]
-    from scipy.spatial import cKDTree
+    if centroid_tree is None:
+        from scipy.spatial import cKDTree
 
+        centroid_tree = cKDTree(tri2d.mean(axis=1))
     pts = ring.reshape(-1, 2)
     k = min(8, tri2d.shape[0])
-    _, near = cKDTree(tri2d.mean(axis=1)).query(pts, k=k)  # candidate triangles under each point
+    _, near = centroid_tree.query(pts, k=k)  # candidate triangles under each point
     near = near.reshape(len(pts), k)
     a, b, c = tri2d[near, 0], tri2d[near, 1], tri2d[near, 2]  # (P, k, 2)
     m = np.stack([b - a, c - a], axis=-1)

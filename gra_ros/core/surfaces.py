@@ -63,6 +63,14 @@ class Surface:
         return grown
 
     @cached_property
+    def centroid_tree(self):
+        """A KD-tree (scipy cKDTree) over the 2-D triangles' centroids, built once: every display triangulation of
+        a region on this surface looks up the triangles under its vertices (``planar.display_triangles``)."""
+        from scipy.spatial import cKDTree
+
+        return cKDTree(self.tri2d.mean(axis=1))
+
+    @cached_property
     def polygons(self) -> np.ndarray:
         """The 2-D triangles as shapely polygons, built once (every assignment that uses the surface clips them)."""
         import shapely
