@@ -14,7 +14,14 @@ from gra_ros_interfaces.msg import Grasp as GraspMsg
 
 from .core.errors import GraError, TooManyFacesError, TooManyVerticesError
 from .core.grasps import Grasp
-from .core.mesh import DEFAULT_BOUND, DEFAULT_MAX_FACES, DEFAULT_MAX_VERTICES, TriangleMesh, mesh_from_arrays
+from .core.mesh import (
+    DEFAULT_BOUND,
+    DEFAULT_MAX_FACES,
+    DEFAULT_MAX_VERTICES,
+    TriangleMesh,
+    mesh_from_arrays,
+    unique_rows,
+)
 from .core.motions import GraspMotion, MotionLimits
 from .core.planner import RequestError, SelectionRequest
 from .core.selection import Selection
@@ -54,7 +61,7 @@ def object_frame_mesh(triangles: np.ndarray, pose: RigidTransform) -> ObjectFram
     """(K, 3, 3) scene-frame triangles of an object at ``pose`` -> an indexed object-frame mesh (coincident
     corners merged)."""
     local = pose.inverse().apply(triangles.reshape(-1, 3))
-    unique, inverse = np.unique(np.round(local, 9), axis=0, return_inverse=True)
+    unique, inverse = unique_rows(np.round(local, 9))
     return ObjectFrameMesh(unique, inverse.reshape(-1, 3).astype(np.uint32))
 
 

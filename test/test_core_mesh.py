@@ -13,7 +13,7 @@ from gra_ros.core.errors import (
     PoseError,
     TooManyFacesError,
 )
-from gra_ros.core.mesh import mesh_from_arrays
+from gra_ros.core.mesh import mesh_from_arrays, unique_rows
 from gra_ros.core.proximity import winding_numbers
 from gra_ros.core.transforms import RigidTransform, matrix_to_quaternion, quaternion_to_matrix
 
@@ -124,3 +124,19 @@ def test_closed_meshes_tell_which_points_are_inside_any_but_the_skipped_one() ->
     np.testing.assert_array_equal(solids.inside(points), [True, True, True, False, False, False])
     np.testing.assert_array_equal(solids.inside(points, skip=1), [True, False, False, False, False, False])
     assert not ClosedMeshes([], np.zeros((0, 2, 3)), 0.0).inside(points).any()
+
+
+def test_unique_rows_equals_numpy_unique_on_rows() -> None:
+    """The reference is numpy's own ``unique(axis=0)``: the same rows in the same order and the same inverse, on
+    rounded corners with many repeats, a signed zero among them (returned as 0.0), and no rows at all."""
+    rng = np.random.default_rng(7)
+    corners = np.round(rng.normal(scale=0.05, size=(400, 3)), 3)
+    corners[::17, 1] = -0.0
+    points = corners[rng.integers(0, len(corners), size=3000)]
+    unique, inverse = unique_rows(points)
+    expected, expected_inverse = np.unique(points + 0.0, axis=0, return_inverse=True)
+    assert np.array_equal(unique, expected) and np.array_equal(inverse, expected_inverse.ravel())
+    assert np.array_equal(unique[inverse], points)
+    assert not (np.signbit(unique) & (unique == 0.0)).any()
+    empty, none = unique_rows(np.empty((0, 3)))
+    assert empty.shape == (0, 3) and none.shape == (0,)

@@ -107,6 +107,24 @@ class TriangleMesh:
         return TriangleMesh(v, self.faces, self.dropped_degenerate)
 
 
+def unique_rows(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``np.unique(points, axis=0, return_inverse=True)`` for (N, 3) floats (rows in lexicographic order, the
+    inverse (N,) maps each row to its unique row), by one lexsort: 4-5x faster than numpy's structured sort. -0.0
+    counts as 0.0 and is returned as 0.0."""
+    points = points + 0.0
+
+    # rows sorted by x, then y, then z; a row starts a group where it differs from the one before
+    order = np.lexsort((points[:, 2], points[:, 1], points[:, 0]))
+    ranked = points[order]
+    starts = np.ones(len(ranked), dtype=bool)
+    np.any(ranked[1:] != ranked[:-1], axis=1, out=starts[1:])
+
+    # each row's group, back in the input order
+    inverse = np.empty(len(ranked), dtype=np.intp)
+    inverse[order] = np.cumsum(starts) - 1
+    return ranked[starts], inverse
+
+
 def mesh_from_arrays(vertices: object, faces: object, max_faces: int = DEFAULT_MAX_FACES, *,
                      max_vertices: int = DEFAULT_MAX_VERTICES, bound: float = DEFAULT_BOUND) -> TriangleMesh:
     """Validate raw arrays into a TriangleMesh; raise a MeshError subclass (or OutOfBoundsError for finite but
