@@ -215,6 +215,27 @@ def test_a_new_object_is_analysed_in_the_background_and_comes_out_as_in_process(
             assert _same(expected.subsurfaces(ee, oid), run.subsurfaces(ee, oid)), (ee, oid)
 
 
+def test_an_in_process_run_stores_the_openings_it_computed_and_a_later_scene_adds_its_own(tmp_path, end_effectors,
+                                                                                          mug_scene) -> None:
+    """Without worker processes, only the openings pruning needed are computed: with the box pushed against the
+    mug, not those of the surfaces it cuts. A later scene (the mug alone on the table, read back from the store by
+    a fresh cache) opens those the box cut, and the record is written again with them."""
+    effector, params, disk = end_effectors[0], GraParameters(), DiskStore(tmp_path, max_bytes=1 << 30)
+    box = mug_scene.objects["box"]
+    pushed = SceneObject("box", box.mesh, RigidTransform(rpy_to_matrix(0, 0, 0.3), [0.075, 0.01, 0.06]))
+    analyze(SceneSnapshot({**mug_scene.objects, "box": pushed}), [effector], cache=ClusteringCache(), disk=disk)
+    skey = records.surfaces_key(mug_scene.objects["mug"].mesh.content_hash, effector.contact_radius,
+                                params.clustering, effector.line_contact_radius)
+    key = records.self_pruned_key(skey, effector.contact_width, params.pruning_tolerance)
+    first = disk.get(key)["opened_present"]
+    assert first.any() and not first.all()
+
+    alone = SceneSnapshot({oid: o for oid, o in mug_scene.objects.items() if oid != "box"}, version=1)
+    analyze(alone, [effector], cache=ClusteringCache(), disk=disk)
+    second = disk.get(key)["opened_present"]
+    assert second.sum() > first.sum() and second[first].all()
+
+
 def test_a_foreign_entry_under_a_key_is_dropped_and_recomputed(tmp_path, end_effectors) -> None:
     """Entries that decode but do not fit (another mesh's surfaces under this key, a damaged solution) are
     reported and recomputed; the analysis is the fresh one."""

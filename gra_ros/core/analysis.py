@@ -352,14 +352,14 @@ def _analyse_object(obj: SceneObject, surface_set: SurfaceSet, all_objects: list
     t0 = time.perf_counter()
     had_self = stored is None or stored.load_self_pruned(surface_set, effector.contact_width,
                                                          params.pruning_tolerance)
-    openings = None if stored is None else records.self_openings(surface_set, effector.contact_width,
-                                                                 params.pruning_tolerance)
+    opened = 0 if stored is None else records.self_openings(surface_set, effector.contact_width,
+                                                            params.pruning_tolerance)
     if pruned is not None and any(p.surface is not surface_set.surfaces[p.surface.index] for p in pruned):
         pruned = None  # pruned ahead on another copy of the surfaces (the cache let it go meanwhile): again
     if pruned is None:  # (else pruned already, on this scene, while the cold work went to worker processes)
         pruned = prune_object(obj, surface_set, all_objects, effector.contact_width, params.pruning_tolerance)
-    if not had_self or (stored is not None and openings < records.self_openings(
-            surface_set, effector.contact_width, params.pruning_tolerance)):  # (new openings: stored with them)
+    if stored is not None and (not had_self or opened < records.self_openings(
+            surface_set, effector.contact_width, params.pruning_tolerance)):  # new openings are stored too
         stored.save_self_pruned(surface_set, effector.contact_width, params.pruning_tolerance)
     t1 = time.perf_counter()
     before = previous.objects.get(key) if previous is not None else None
