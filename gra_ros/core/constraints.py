@@ -743,14 +743,16 @@ def _solve_mode(mode: GraspMode, pruned: Sequence[PrunedSurface], delta: float,
 
     # per assignment, its regions where this object's last run or its mesh solved them; the rest is refined
     known: dict[tuple[int, ...], list[BaseGeometry] | None] = {}
+    keys: dict[tuple[int, ...], tuple] = {}  # the memos' key: (signature, mapping, its regions' ids)
     mesh_keys: dict[tuple[int, ...], tuple] = {}  # on uncut surfaces only: the mesh's key (set indices, samples)
     for mapping, cands in by_mapping.items():
         ids = tuple(id(pruned[i].region) for i in mapping)
+        keys[mapping] = (signature, mapping, ids)
         if shared is not None and all(pruned[i].uncut for i in mapping):
             mesh_keys[mapping] = (signature, tuple(pruned[i].surface.index for i in mapping), ids,
                                   tuple((c.order[0], pruned[c.order[1]].surface.index, *c.order[2:]) for c in cands))
-        if old is not None and (signature, mapping, ids) in old.mappings:
-            known[mapping] = old.mappings[signature, mapping, ids]
+        if old is not None and keys[mapping] in old.mappings:
+            known[mapping] = old.mappings[keys[mapping]]
         elif mapping in mesh_keys and mesh_keys[mapping] in shared.solve.mappings:
             known[mapping] = shared.solve.mappings[mesh_keys[mapping]]
 
@@ -778,7 +780,7 @@ def _solve_mode(mode: GraspMode, pruned: Sequence[PrunedSurface], delta: float,
             if mapping in mesh_keys:
                 shared.solve.remember(mesh_keys[mapping], regions_or_none, [pruned[i].region for i in mapping])
         if new is not None:
-            new.mappings[signature, mapping, tuple(id(pruned[i].region) for i in mapping)] = regions_or_none
+            new.mappings[keys[mapping]] = regions_or_none
         if regions_or_none is not None:
             merged[mapping] = regions_or_none
     return merged
