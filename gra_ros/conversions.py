@@ -13,7 +13,7 @@ from gra_ros_interfaces.msg import EndEffectorReport, GraspableSurface
 from gra_ros_interfaces.msg import Grasp as GraspMsg
 
 from .core.errors import GraError, TooManyFacesError, TooManyVerticesError
-from .core.grasps import Grasp
+from .core.grasps import Grasp, PackedGrasps
 from .core.mesh import (
     DEFAULT_BOUND,
     DEFAULT_MAX_FACES,
@@ -26,7 +26,8 @@ from .core.motions import GraspMotion, MotionLimits
 from .core.planner import RequestError, SelectionRequest
 from .core.selection import Selection
 from .core.surfaces import GraspableSubsurface
-from .core.transforms import RigidTransform
+from .core.transforms import RigidTransform, quaternions_to_matrices
+from .request_values import CandidateArrays, RequestValues, request_values
 
 
 def mesh_from_msg(msg: Mesh, max_faces: int = DEFAULT_MAX_FACES, *, max_vertices: int = DEFAULT_MAX_VERTICES,
@@ -120,42 +121,51 @@ def grasp_to_msg(g: Grasp) -> GraspMsg:
     return msg
 
 
-def grasp_from_msg(m: GraspMsg) -> Grasp:
-    contacts = np.array([[p.x, p.y, p.z] for p in m.contacts], dtype=np.float64).reshape(-1, 3)
-    return Grasp(m.end_effector, m.grasp_mode, pose_from_msg(m.pose), float(m.aperture), contacts, float(m.score))
-
-
-def candidates_from_msgs(msgs) -> tuple[Grasp, ...]:
-    """A request's candidate_grasps; a bad one raises RequestError naming ``candidate_grasps[i]``."""
-    out = []
-    for i, m in enumerate(msgs):
+def candidates_from_arrays(c: CandidateArrays) -> PackedGrasps:
+    """A request's candidate_grasps as packed core grasps (their quaternions normalised, as ``pose_from_msg``
+    does, bit for bit); a bad one raises RequestError naming ``candidate_grasps[i]``."""
+    rotations, ok = quaternions_to_matrices(c.orientations)
+    ok &= np.isfinite(c.positions).all(axis=1)
+    if not ok.all():
+        i = int(np.flatnonzero(~ok)[0])
         try:
-            out.append(grasp_from_msg(m))
+            RigidTransform.from_pose(c.positions[i].tolist(), c.orientations[i].tolist())  # raises its reason
         except GraError as exc:
             raise RequestError(f"request rejected: candidate_grasps[{i}]: {exc}") from exc
-    return tuple(out)
+    labels: dict[tuple[str, str], int] = {}
+    label = np.array([labels.setdefault(pair, len(labels)) for pair in zip(c.end_effectors, c.grasp_modes,
+                                                                            strict=True)], dtype=np.int64)
+    return PackedGrasps(labels=tuple(labels), label=label, rotations=rotations, translations=c.positions,
+                        apertures=c.apertures, scores=c.scores, counts=c.counts, contacts=c.contacts)
+
+
+def _values(msg) -> RequestValues:
+    return msg if isinstance(msg, RequestValues) else request_values(msg)
 
 
 def selection_request(msg, settings) -> SelectionRequest:
-    """A SelectEndEffector request as the planner's plain values (N, Theta, the seed and the number of grasps to
-    return from the parameters where the request leaves them);
+    """A SelectEndEffector request (the message or its ``RequestValues``) as the planner's plain values (N, Theta,
+    the seed and the number of grasps to return from the parameters where the request leaves them);
     RequestError for more candidates than ``max_candidate_grasps``."""
-    limit = settings["max_candidate_grasps"]
-    if len(msg.candidate_grasps) > limit:
-        raise RequestError(f"request rejected: {len(msg.candidate_grasps)} candidate_grasps, more than "
+    values = _values(msg)
+    limit, count = settings["max_candidate_grasps"], len(values.candidate_grasps)
+    if count > limit:
+        raise RequestError(f"request rejected: {count} candidate_grasps, more than "
                            f"max_candidate_grasps={limit}; send them in parts")
     return SelectionRequest(
-        target_id=msg.target_id, end_effectors=tuple(msg.end_effectors),
-        candidates=candidates_from_msgs(msg.candidate_grasps), n_samples=settings["n_samples"],
-        theta=math.radians(settings["theta_deg"]), seed=settings["seed"], limits=motion_limits(msg, settings),
-        max_grasps=msg.max_grasps or settings["max_grasps"])
+        target_id=values.target_id, end_effectors=values.end_effectors,
+        candidates=candidates_from_arrays(values.candidate_grasps), n_samples=settings["n_samples"],
+        theta=math.radians(settings["theta_deg"]), seed=settings["seed"], limits=motion_limits(values, settings),
+        max_grasps=values.max_grasps or settings["max_grasps"])
 
 
 MAX_MOTION_M = 1.0  # a request's approach or retreat distance beyond this is refused (as the parameters' range)
 
 
 def motion_limits(msg, settings) -> MotionLimits:
-    """A request's approach cone and distances (0: the node's parameters); RequestError names a bad field."""
+    """A request's (message or ``RequestValues``) approach cone and distances (0: the node's parameters);
+    RequestError names a bad field."""
+    msg = _values(msg)
     distances = {}
     for name in ("approach_distance", "retreat_distance"):
         value = float(getattr(msg, name))
@@ -166,7 +176,7 @@ def motion_limits(msg, settings) -> MotionLimits:
     cone = float(msg.approach_cone_deg)
     if not (math.isfinite(cone) and 0.0 <= cone <= 180.0):
         raise RequestError(f"request rejected: approach_cone_deg = {cone} must be in [0, 180] (0: no limit)")
-    axis = np.array([msg.approach_axis.x, msg.approach_axis.y, msg.approach_axis.z], dtype=np.float64)
+    axis = np.asarray(msg.approach_axis, dtype=np.float64)
     limited = 0.0 < cone < 180.0
     if limited and not (np.all(np.isfinite(axis)) and 1e-9 < float(np.linalg.norm(axis)) < 1e9):
         raise RequestError(f"request rejected: approach_cone_deg = {cone} needs a finite, non-zero approach_axis "

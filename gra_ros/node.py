@@ -34,6 +34,7 @@ from .intake import ErrorThrottle, Intake, IntakeLimits, Outcome, message_key
 from .markers import grasp_markers
 from .params import SPECS, Settings, coerce_changes, integers_as_doubles, load_scene_file, start_overrides
 from .publishing import OutputPublisher
+from .request_values import RequestValues
 from .scene_model import SceneModel
 from .service_host import ServiceHost
 from .worker import AnalysisWorker, RunLog
@@ -100,8 +101,10 @@ class GraNode(Node):
             self.create_subscription(ObjectMesh, "objects", self._on_object, profile, callback_group=inputs,
                                      event_callbacks=matched)
         self.create_subscription(ObjectPoses, "object_poses", self._on_poses, qos.POSES, callback_group=inputs)
-        # requests are answered on a thread of their own: a long one never holds up intake or parameters
-        self._requests = ServiceHost(self, SelectEndEffector, "select_end_effector", self._on_select)
+        # requests are taken in a process of their own and answered on a thread of their own: a long one never
+        # holds up intake or parameters
+        self._requests = ServiceHost(self, "select_end_effector", self._on_select, self.get_logger().error,
+                                     self.get_logger().info)
         self.create_timer(0.5, self._housekeeping, callback_group=inputs)
         self.create_timer(1.0, lambda: self._diagnostics.publish(self._health.array(
             self.get_clock().now().to_msg(), self._planner.cache_bytes() / 2**20)), callback_group=inputs)
@@ -217,14 +220,14 @@ class GraNode(Node):
         self._failed = failed
 
     # ---------------------------------------------------------------- service
-    def _on_select(self, request: SelectEndEffector.Request, response: SelectEndEffector.Response):
+    def _on_select(self, request: RequestValues) -> SelectEndEffector.Response:
         t0 = time.monotonic()
         try:
-            return self._answer(request, response)
+            return self._answer(request, SelectEndEffector.Response())
         finally:
             self._health.answered(time.monotonic() - t0)
 
-    def _answer(self, request: SelectEndEffector.Request, response: SelectEndEffector.Response):
+    def _answer(self, request: RequestValues, response: SelectEndEffector.Response) -> SelectEndEffector.Response:
         snapshot, settings = self._scene.snapshot(), self._settings
         response.scene_version = snapshot.version
         try:

@@ -14,7 +14,7 @@ from scenes import box_on_table, scene
 
 from gra_ros.core.analysis import analyze
 from gra_ros.core.answers import AnswerError, AnswerPool
-from gra_ros.core.grasps import Grasp
+from gra_ros.core.grasps import Grasp, PackedGrasps
 from gra_ros.core.parallel import ANSWER_PROCESS_NAME
 from gra_ros.core.scene import SceneObject, SceneSnapshot
 from gra_ros.core.selection import Selection, select_end_effector
@@ -65,6 +65,8 @@ def test_answers_in_processes_are_those_of_the_calling_thread(end_effectors, poo
     here, there = both(candidates=database)
     assert here.reports[0].valid_grasp_count > 0 and _digest(there) == _digest(here)
     assert pool.results_sent == 2  # the same results as before: sent by reference
+    packed_here, packed_there = both(candidates=PackedGrasps.of(database))  # as a request's database comes
+    assert _digest(packed_here) == _digest(packed_there) == _digest(here)
 
     # the scene moves (a new version, the same meshes): only poses travel, and the answer follows the move
     moved = _clutter(left_y=0.2)

@@ -18,6 +18,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from gra_ros.conversions import mesh_to_msg, pose_to_msg
 from gra_ros.core.analysis import analyze
+from gra_ros.core.errors import PoseError
 from gra_ros.core.planner import GraspPlanner, RequestError, SelectionRequest
 from gra_ros.core.scene import SceneSnapshot
 from gra_ros.core.scene_files import primitive_mesh
@@ -314,3 +315,103 @@ def test_render_scene_uses_initial_poses_and_survives_remove() -> None:
     meshes.on_object(ObjectMesh(id="never_added", operation=ObjectMesh.REMOVE))
     meshes.on_poses(ObjectPoses(ids=["b"], poses=[pose_to_msg(RigidTransform(np.eye(3), [0, 0.2, 0]))]))
     assert set(meshes.posed()) == {"b"}
+
+
+def _reference_candidate(m):
+    """A candidate Grasp message read field by field (the way the node read them before request values)."""
+    from gra_ros.core.grasps import Grasp
+
+    p, o = m.pose.position, m.pose.orientation
+    contacts = np.array([[c.x, c.y, c.z] for c in m.contacts], dtype=np.float64).reshape(-1, 3)
+    return Grasp(m.end_effector, m.grasp_mode, RigidTransform.from_pose([p.x, p.y, p.z], [o.x, o.y, o.z, o.w]),
+                 float(m.aperture), contacts, float(m.score))
+
+
+def _candidate_msgs(n: int, seed: int) -> list:
+    from geometry_msgs.msg import Point
+
+    from gra_ros_interfaces.msg import Grasp as GraspMsg
+
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(n):
+        m = GraspMsg(end_effector=["", "parallel_gripper", "reflex_hand"][i % 3],
+                     grasp_mode=["pinch", "power", "nope"][i % 2 + (i % 7 == 0)],
+                     aperture=float(rng.uniform(0, 0.1)), score=float(rng.uniform()))
+        m.pose.position.x, m.pose.position.y, m.pose.position.z = (float(v) for v in rng.normal(0, 0.1, 3))
+        q = rng.normal(size=4) * rng.choice([1e-3, 1.0, 1e120])  # any scale: normalised on the way in
+        m.pose.orientation.x, m.pose.orientation.y, m.pose.orientation.z, m.pose.orientation.w = (float(v) for v in q)
+        m.contacts = [Point(x=float(a), y=float(b), z=float(c)) for a, b, c in rng.normal(0, 0.05, (i % 4, 3))]
+        out.append(m)
+    return out
+
+
+def test_request_values_give_the_candidates_of_the_message_bit_for_bit_and_name_a_bad_one() -> None:
+    """The request process sends a request as arrays (``request_values``); the node's candidates from them are
+    those read message by message, and a bad pose is refused with the same words and index."""
+    from gra_ros.conversions import selection_request
+    from gra_ros.request_values import request_values
+    from gra_ros_interfaces.srv import SelectEndEffector
+
+    settings = Settings.create()
+    msgs = _candidate_msgs(300, seed=4)
+    request = SelectEndEffector.Request(target_id="t", end_effectors=["reflex_hand"], candidate_grasps=msgs,
+                                        max_grasps=7, approach_cone_deg=30.0)
+    request.approach_axis.z = -1.0
+    values = request_values(request)
+    assert values.target_id == "t" and values.end_effectors == ("reflex_hand",) and values.max_grasps == 7
+    for plain in (selection_request(request, settings), selection_request(values, settings)):
+        got, want = plain.candidates.grasps(), [_reference_candidate(m) for m in msgs]
+        assert len(got) == len(want) == 300
+        for g, w in zip(got, want, strict=True):
+            assert (g.end_effector, g.grasp_mode, g.aperture, g.score) == (w.end_effector, w.grasp_mode, w.aperture,
+                                                                           w.score)
+            assert g.pose.matrix.tobytes() == w.pose.matrix.tobytes() and g.contacts.tobytes() == w.contacts.tobytes()
+        assert plain.limits.cone_axis.tolist() == [0.0, 0.0, -1.0] and plain.max_grasps == 7
+
+    for index, field, value in ((17, "x", float("nan")), (40, None, 0.0)):
+        bad = _candidate_msgs(60, seed=5)
+        if field:
+            setattr(bad[index].pose.position, field, value)
+        else:
+            o = bad[index].pose.orientation
+            o.x = o.y = o.z = o.w = value
+        with pytest.raises(PoseError) as want:
+            _reference_candidate(bad[index])
+        with pytest.raises(RequestError) as got:
+            selection_request(SelectEndEffector.Request(target_id="t", candidate_grasps=bad), settings)
+        assert str(got.value) == f"request rejected: candidate_grasps[{index}]: {want.value}"
+
+
+def test_packed_candidates_are_screened_as_grasp_by_grasp(end_effectors) -> None:
+    """``candidate_problem`` on a packed database (screened all at once) finds the same first bad grasp, with
+    the same words, as grasp by grasp; ``for_effector`` keeps what the tuple filter kept."""
+    from gra_ros.conversions import selection_request
+    from gra_ros.core.grasps import candidate_problem
+    from gra_ros_interfaces.srv import SelectEndEffector
+
+    settings = Settings.create()
+    rng = np.random.default_rng(9)
+    for trial in range(12):
+        msgs = _candidate_msgs(80, seed=trial)
+        for m in msgs:  # mostly well-formed: fingertip grasps with their 2 contacts near the hand
+            m.grasp_mode, m.end_effector = "fingertip", ["", "parallel_gripper"][trial % 2]
+            p = m.pose.position
+            m.contacts = m.contacts[:0] + [type(p)(x=p.x + 0.01 * k, y=p.y, z=p.z) for k in (1, -1)]
+        spoil = rng.choice(80, size=trial % 4, replace=False)
+        for k, i in enumerate(spoil.tolist()):
+            if k == 0:
+                msgs[i].contacts = msgs[i].contacts[:1]
+            elif k == 1:
+                msgs[i].contacts[0].y = float("inf")
+            else:
+                msgs[i].contacts[1].x += 0.5 + trial
+        packed = selection_request(SelectEndEffector.Request(target_id="t", candidate_grasps=msgs), settings)
+        grasps = packed.candidates.grasps()
+        assert candidate_problem(packed.candidates, end_effectors) == candidate_problem(grasps, end_effectors)
+        assert bool(candidate_problem(grasps, end_effectors)) == (trial % 4 > 0)
+        for e in end_effectors:
+            kept = packed.candidates.for_effector(e.name).grasps()
+            want = [g for g in grasps if g.end_effector in ("", e.name)]
+            assert [g.pose.matrix.tobytes() + g.contacts.tobytes() for g in kept] == \
+                [g.pose.matrix.tobytes() + g.contacts.tobytes() for g in want]

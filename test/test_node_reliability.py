@@ -127,6 +127,7 @@ def test_a_long_request_does_not_stall_intake_or_parameters(gra: GraHarness) -> 
     # serialises 15k candidates, and failed CI at 0.103 s). Its maximum is still missed: while the request's
     # 15k messages become Python objects, one or two calls in 40 wait 0.2-1.2 s on a slow machine (issue 11;
     # CI failed once at 0.78 s against the former bound of 0.5 s), so the bound here is the whole-request stall.
+    print("get_parameters during the request:", [round(x, 3) for x in latencies])
     assert statistics.median(latencies) <= 0.1 and max(latencies) < 2.0, latencies
     assert pose_latency < 2.0, pose_latency  # analysed while the request still runs (it ran 1-3 s here)
     too_many = gra.call(target_id="a", candidate_grasps=(db * 2001)[:20001])
@@ -235,13 +236,13 @@ def test_a_new_mesh_is_analysed_in_the_background_while_the_rest_of_the_scene_go
     assert (True, True) in order, (order, moved_first)  # the move was out while the mug was still being analysed
 
 
-def _spawned_children(pid: int) -> list[int]:
-    """The node's spawned children (multiprocessing's spawn_main; not its resource tracker)."""
+def _spawned_children(pid: int, name: str = "gra_answers") -> list[int]:
+    """The node's child processes shown as ``name`` (the answer processes, the request process)."""
     kids = []
     for task in Path(f"/proc/{pid}/task").iterdir():
         for child in (task / "children").read_text().split():
             with contextlib.suppress(OSError):
-                if b"spawn_main" in Path(f"/proc/{child}/cmdline").read_bytes():
+                if Path(f"/proc/{child}/comm").read_text().strip() == name:
                     kids.append(int(child))
     return kids
 
@@ -268,3 +269,33 @@ def test_a_crashed_answer_process_fails_one_request_and_the_node_answers_the_nex
         assert len(_spawned_children(gra.proc.pid)) == 2
     finally:
         assert gra.close() == 0, gra.log()[-3000:]
+
+
+def test_a_killed_request_process_is_started_again_and_the_service_answers(tmp_path, ros_domain) -> None:
+    """Requests are taken in a process of their own (``gra_requests``): killed outright, the node says so, starts
+    a new one, and the service answers as before; stopping the node stops it."""
+    gra = GraHarness(tmp_path, {"analysis_processes": 0, "answer_processes": 0})
+    try:
+        table_and_boxes(gra, {"a": (0.0, 0.0)})
+        gra.wait_version_covering({"table", "a"})
+        first = gra.call(target_id="a")
+        assert first.success, first.message
+        (old,) = _spawned_children(gra.proc.pid, "gra_requests")
+        os.kill(old, signal.SIGKILL)
+        gra.wait_for(lambda: "request process ended by SIGKILL; starting a new one in 1 s" in gra.log(), 10, "the log")
+        gra.wait_for(lambda: len(_spawned_children(gra.proc.pid, "gra_requests")) == 1
+                     and _spawned_children(gra.proc.pid, "gra_requests") != [old], 10, "a new request process")
+        # a request sent before the client has matched the new server is not delivered (the killed one's endpoint
+        # lingers in the graph for a while): a client retries after its timeout, as here
+        again = None
+        for _ in range(6):
+            with contextlib.suppress(AssertionError):
+                again = gra.call(target_id="a", timeout=5.0)
+                break
+        assert again is not None and again.success, again
+        assert [g.pose for g in again.grasps] == [g.pose for g in first.grasps]
+        assert gra.proc.poll() is None
+        (new,) = _spawned_children(gra.proc.pid, "gra_requests")
+    finally:
+        assert gra.close() == 0, gra.log()[-3000:]
+    assert not Path(f"/proc/{new}").exists() or b"zombie" in Path(f"/proc/{new}/status").read_bytes().lower()

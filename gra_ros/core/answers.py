@@ -32,11 +32,12 @@ import numpy as np
 
 from . import proximity, touch
 from .analysis import ObjectResult
+from .children import name_process, worker_init
 from .collision import BVH_CACHE, SceneCollisionChecker
 from .errors import GraError
-from .grasps import Grasp
+from .grasps import Grasp, PackedGrasps
 from .mesh import TriangleMesh
-from .parallel import ANSWER_PROCESS_NAME, worker_init
+from .parallel import ANSWER_PROCESS_NAME
 from .scene import SceneObject, SceneSnapshot
 from .selection import EndEffectorReport, ReportJob, effector_report
 from .transforms import RigidTransform
@@ -66,43 +67,6 @@ class SceneUpdate:
     frame_id: str
     placements: tuple[Placement, ...]
     meshes: dict[str, tuple[np.ndarray, np.ndarray]]  # content hash -> (vertices, faces) of the new meshes
-
-
-class PackedGrasps(NamedTuple):
-    """Candidate grasps as a few arrays: pickling 15 000 Grasp objects is one call that holds the caller's
-    interpreter for ~0.2 s (the node's intake waits); packing them is Python the interpreter switches out of."""
-
-    labels: tuple[tuple[str, str], ...]  # distinct (end_effector, grasp_mode)
-    label: np.ndarray  # (n,) index into labels
-    rotations: np.ndarray  # (n, 3, 3)
-    translations: np.ndarray  # (n, 3)
-    apertures: np.ndarray  # (n,)
-    scores: np.ndarray  # (n,)
-    counts: np.ndarray  # (n,) contacts per grasp
-    contacts: np.ndarray  # (sum counts, 3)
-
-    @staticmethod
-    def of(grasps: Sequence[Grasp]) -> PackedGrasps | tuple[Grasp, ...]:
-        """Packed, bit for bit; grasps that do not fit the arrays (a motion attached, odd contacts) as they are."""
-        if not grasps or any(g.motion is not None or np.shape(g.contacts)[1:] != (3,)
-                             or np.asarray(g.contacts).dtype != np.float64 for g in grasps):
-            return tuple(grasps)
-        labels: dict[tuple[str, str], int] = {}
-        label = np.array([labels.setdefault((g.end_effector, g.grasp_mode), len(labels)) for g in grasps])
-        return PackedGrasps(
-            labels=tuple(labels), label=label, rotations=np.stack([g.pose.rotation for g in grasps]),
-            translations=np.stack([g.pose.translation for g in grasps]),
-            apertures=np.array([g.aperture for g in grasps], dtype=np.float64),
-            scores=np.array([g.score for g in grasps], dtype=np.float64),
-            counts=np.array([len(g.contacts) for g in grasps]), contacts=np.concatenate([g.contacts for g in grasps]))
-
-    def grasps(self) -> tuple[Grasp, ...]:
-        starts = np.concatenate([[0], np.cumsum(self.counts)])
-        return tuple(
-            Grasp(*self.labels[k], RigidTransform(r, t), float(a), self.contacts[lo:hi], float(sc))
-            for k, r, t, a, sc, lo, hi in zip(self.label.tolist(), self.rotations, self.translations,
-                                              self.apertures.tolist(), self.scores.tolist(), starts[:-1].tolist(),
-                                              starts[1:].tolist(), strict=True))
 
 
 def _unpacked(job: ReportJob, packed: PackedGrasps | tuple[Grasp, ...]) -> ReportJob:
@@ -165,6 +129,7 @@ def serve(conn, parent: int) -> None:
     answered with ("reports", [EndEffectorReport]), ("rejected", message) or ("failed", message); a job comes
     with a reference to its result and its candidates packed beside it."""
     worker_init(parent, niceness=0)
+    name_process(ANSWER_PROCESS_NAME)
     BVH_CACHE.resize(max_bytes=SPARE_BYTES)  # beyond the live scene's (always kept): little, meshes come and go
     touch.SAMPLES.resize(max_bytes=SPARE_BYTES // 4)
     proximity.compile_kernels()

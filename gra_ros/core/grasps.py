@@ -64,6 +64,77 @@ class Grasp:
     motion: GraspMotion | None = None  # how it is executed: mount and pre-grasp poses, approach, retreat
 
 
+@dataclass(frozen=True, kw_only=True, eq=False)
+class PackedGrasps:
+    """Grasps without a motion as a few arrays: how a request's candidate database travels and is checked.
+    15 000 Grasp objects cost the node's interpreter ~0.5 s to build and ~0.2 s to pickle (one call that holds
+    it); these arrays cost milliseconds, and answer processes build the Grasp objects they walk."""
+
+    labels: tuple[tuple[str, str], ...]  # distinct (end_effector, grasp_mode)
+    label: np.ndarray  # (n,) index into labels
+    rotations: np.ndarray  # (n, 3, 3)
+    translations: np.ndarray  # (n, 3)
+    apertures: np.ndarray  # (n,)
+    scores: np.ndarray  # (n,)
+    counts: np.ndarray  # (n,) contacts per grasp
+    contacts: np.ndarray  # (sum counts, 3)
+
+    def __len__(self) -> int:
+        return len(self.label)
+
+    @staticmethod
+    def of(grasps: Sequence[Grasp] | PackedGrasps) -> PackedGrasps | tuple[Grasp, ...]:
+        """Packed, bit for bit; grasps that do not fit the arrays (a motion attached, odd contacts) as they are."""
+        if isinstance(grasps, PackedGrasps):
+            return grasps
+        if not grasps or any(g.motion is not None or np.shape(g.contacts)[1:] != (3,)
+                             or np.asarray(g.contacts).dtype != np.float64 for g in grasps):
+            return tuple(grasps)
+        labels: dict[tuple[str, str], int] = {}
+        label = np.array([labels.setdefault((g.end_effector, g.grasp_mode), len(labels)) for g in grasps])
+        return PackedGrasps(
+            labels=tuple(labels), label=label, rotations=np.stack([g.pose.rotation for g in grasps]),
+            translations=np.stack([g.pose.translation for g in grasps]),
+            apertures=np.array([g.aperture for g in grasps], dtype=np.float64),
+            scores=np.array([g.score for g in grasps], dtype=np.float64),
+            counts=np.array([len(g.contacts) for g in grasps]), contacts=np.concatenate([g.contacts for g in grasps]))
+
+    @property
+    def starts(self) -> np.ndarray:
+        """(n + 1,) where each grasp's contacts start in ``contacts``, then the end."""
+        return np.concatenate([[0], np.cumsum(self.counts)]).astype(np.int64)
+
+    @property
+    def owners(self) -> np.ndarray:
+        """(sum counts,) the grasp each contact belongs to."""
+        return np.repeat(np.arange(len(self)), self.counts)
+
+    def grasps(self) -> tuple[Grasp, ...]:
+        starts = self.starts
+        return tuple(
+            Grasp(*self.labels[k], RigidTransform(r, t), float(a), self.contacts[lo:hi], float(sc))
+            for k, r, t, a, sc, lo, hi in zip(self.label.tolist(), self.rotations, self.translations,
+                                              self.apertures.tolist(), self.scores.tolist(), starts[:-1].tolist(),
+                                              starts[1:].tolist(), strict=True))
+
+    def grasp(self, i: int) -> Grasp:
+        """Grasp ``i`` alone."""
+        lo, hi = (int(v) for v in self.starts[i:i + 2])
+        return Grasp(*self.labels[int(self.label[i])], RigidTransform(self.rotations[i], self.translations[i]),
+                     float(self.apertures[i]), self.contacts[lo:hi].copy(), float(self.scores[i]))
+
+    def for_effector(self, name: str) -> PackedGrasps:
+        """The grasps that apply to end-effector ``name`` (theirs and those naming none), in their order."""
+        wanted = np.array([ee in ("", name) for ee, _ in self.labels] + [False])
+        keep = wanted[self.label] if len(self) else np.zeros(0, dtype=bool)
+        if keep.all():
+            return self
+        return PackedGrasps(
+            labels=self.labels, label=self.label[keep], rotations=self.rotations[keep],
+            translations=self.translations[keep], apertures=self.apertures[keep], scores=self.scores[keep],
+            counts=self.counts[keep], contacts=self.contacts[keep[self.owners]])
+
+
 @dataclass(frozen=True)
 class GraspRun:
     """What one generation run produced and cost."""
@@ -869,21 +940,69 @@ def malformation(g: Grasp, mode: GraspMode) -> str | None:
     return None
 
 
-def candidate_problem(candidates: Sequence[Grasp], effectors: Sequence[EndEffector]) -> str:
+def candidate_problem(candidates: Sequence[Grasp] | PackedGrasps, effectors: Sequence[EndEffector]) -> str:
     """The first candidate grasp that an end-effector it applies to cannot evaluate as the grasp it names ("" if
-    none): a wrong number of contacts or a non-finite number is a client error, not a grasp that happens to fail."""
-    for i, g in enumerate(candidates):
-        for e in effectors:
-            mode = _mode_or_none(e, g) if g.end_effector in ("", e.name) else None
-            why = None if mode is None else malformation(g, mode)
+    none): a wrong number of contacts or a non-finite number is a client error, not a grasp that happens to fail.
+    Packed candidates are screened all at once (``_suspects``), then ``malformation`` decides on each suspect in
+    order: the same answer and message as grasp by grasp."""
+    if isinstance(candidates, PackedGrasps):
+        for i in _suspects(candidates, effectors).tolist():
+            why = _problem_of(candidates.grasp(i), i, effectors)
             if why:
-                return f"candidate_grasps[{i}] ({e.name}, {g.grasp_mode}): {why}"
+                return why
+        return ""
+    for i, g in enumerate(candidates):
+        why = _problem_of(g, i, effectors)
+        if why:
+            return why
     return ""
 
 
+def _problem_of(g: Grasp, i: int, effectors: Sequence[EndEffector]) -> str:
+    for e in effectors:
+        mode = _mode_or_none(e, g) if g.end_effector in ("", e.name) else None
+        why = None if mode is None else malformation(g, mode)
+        if why:
+            return f"candidate_grasps[{i}] ({e.name}, {g.grasp_mode}): {why}"
+    return ""
+
+
+def _suspects(packed: PackedGrasps, effectors: Sequence[EndEffector]) -> np.ndarray:
+    """The indices (ascending) of every packed grasp ``malformation`` may refuse for some end-effector it
+    applies to (a superset: the reach test keeps a margin)."""
+    n = len(packed)
+    owners = packed.owners
+
+    # finiteness per grasp: its contacts, aperture and score
+    bad_contacts = np.bincount(owners, weights=~np.isfinite(packed.contacts).all(axis=1), minlength=n) > 0
+    unfinished = bad_contacts | ~np.isfinite(packed.apertures) | ~np.isfinite(packed.scores)
+
+    # each grasp's farthest contact from its hand frame
+    with np.errstate(over="ignore", invalid="ignore"):
+        distance = np.linalg.norm(packed.contacts - packed.translations[owners], axis=1)
+    far = np.full(n, -np.inf)
+    np.maximum.at(far, owners, np.where(np.isnan(distance), np.inf, distance))
+
+    # per label and end-effector it applies to: the mode's contact count and reach
+    suspect = np.zeros(n, dtype=bool)
+    for k, (name, mode_name) in enumerate(packed.labels):
+        rows = packed.label == k
+        for e in effectors:
+            mode = _mode_named(e, mode_name) if name in ("", e.name) else None
+            if mode is None:
+                continue
+            reach = max(float(np.linalg.norm(c.position)) for c in mode.contacts) + mode.aperture_range[1]
+            suspect |= rows & ((packed.counts != len(mode.contacts)) | unfinished | (far > reach + 0.05 - 1e-9))
+    return np.flatnonzero(suspect)
+
+
 def _mode_or_none(effector: EndEffector, g: Grasp) -> GraspMode | None:
+    return _mode_named(effector, g.grasp_mode)
+
+
+def _mode_named(effector: EndEffector, name: str) -> GraspMode | None:
     try:
-        return effector.mode(g.grasp_mode)
+        return effector.mode(name)
     except KeyError:
         return None
 

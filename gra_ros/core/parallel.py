@@ -24,12 +24,10 @@ that breaks is rebuilt on the next run and that run computes in process.
 from __future__ import annotations
 
 import concurrent.futures as futures
-import contextlib
 import multiprocessing
 import os
 import signal
 import threading
-import time
 from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Callable, Mapping, NamedTuple, Sequence
@@ -37,6 +35,7 @@ from typing import TYPE_CHECKING, Callable, Mapping, NamedTuple, Sequence
 import numpy as np
 
 from . import records
+from .children import worker_init
 from .clustering import ClusteringCache, ClusteringParameters, cluster_mesh
 from .constraints import ConstraintParameters, export_memo, satisfy_constraints
 from .mcg import EndEffector
@@ -112,26 +111,7 @@ class ChainedStore:
 _WORKER_SETS: OrderedDict[str, SurfaceSet] = OrderedDict()  # surfaces key -> the last few a worker used
 
 
-WORKER_NICENESS = 10  # workers yield the cores to the node's own threads (pose intake, publishing, requests)
 ANSWER_PROCESS_NAME = "gra_answers"  # the answer processes' names start so (``answers``): not this pool's workers
-
-
-def worker_init(parent: int, niceness: int = WORKER_NICENESS) -> None:
-    """A worker leaves Ctrl-C to its parent (which stops it), and ends when its parent (pid ``parent``) is gone: a
-    node killed with SIGKILL cannot stop its workers, which would live on, orphaned, holding their memory. It runs
-    at a lower priority than its parent (``niceness``): cold work in the background must not take the CPU from
-    pose intake."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    if niceness:
-        with contextlib.suppress(OSError):
-            os.nice(niceness)
-
-    def watch() -> None:
-        while os.getppid() == parent:
-            time.sleep(0.5)
-        os._exit(0)
-
-    threading.Thread(target=watch, name="gra_parent_watch", daemon=True).start()
 
 
 def _mesh(vertices: np.ndarray, faces: np.ndarray) -> TriangleMesh:

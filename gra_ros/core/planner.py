@@ -19,7 +19,7 @@ from .answers import AnswerError, AnswerPool
 from .clustering import ClusteringCache
 from .collision import BVH_CACHE, SceneCollisionChecker
 from .errors import GraError
-from .grasps import Grasp, candidate_problem
+from .grasps import Grasp, PackedGrasps, candidate_problem
 from .mcg import EndEffector
 from .motions import MotionLimits
 from .parallel import AnalysisPool, Background
@@ -40,7 +40,7 @@ class SelectionRequest:
 
     target_id: str
     end_effectors: tuple[str, ...] = ()
-    candidates: tuple[Grasp, ...] = ()
+    candidates: tuple[Grasp, ...] | PackedGrasps = ()  # a request's database, object frame
     n_samples: int = 500
     theta: float = 0.2617993877991494
     seed: int = 0

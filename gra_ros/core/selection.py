@@ -16,7 +16,7 @@ import numpy as np
 
 from .analysis import AnalysisResult, ObjectResult
 from .collision import SceneCollisionChecker
-from .grasps import Grasp, GraspRun, generate_grasps, prune_database
+from .grasps import Grasp, GraspRun, PackedGrasps, generate_grasps, prune_database
 from .mcg import EndEffector
 from .motions import MotionLimits
 from .scene import SceneSnapshot, boxes_overlap
@@ -56,7 +56,7 @@ class ReportJob:
     effector: EndEffector
     n_samples: int = 500
     theta: float = float(np.deg2rad(15.0))
-    candidates: tuple[Grasp, ...] = ()
+    candidates: tuple[Grasp, ...] | PackedGrasps = ()
     database: bool = False  # the request gave candidates (maybe none for this end-effector): prune, never generate
     seed: int = 0
     normal_tolerance: float = float(np.deg2rad(20.0))
@@ -69,7 +69,8 @@ Reports = Callable[[list[ReportJob]], list[EndEffectorReport]]
 
 def select_end_effector(
     scene: SceneSnapshot, analysis: AnalysisResult, target_id: str, effectors: Sequence[EndEffector], *,
-    n_samples: int = 500, theta: float = np.deg2rad(15.0), candidates: Sequence[Grasp] = (), seed: int = 0,
+    n_samples: int = 500, theta: float = np.deg2rad(15.0), candidates: Sequence[Grasp] | PackedGrasps = (),
+    seed: int = 0,
     checker: SceneCollisionChecker | None = None, normal_tolerance: float = np.deg2rad(20.0),
     limits: MotionLimits | None = MotionLimits(), reports: Reports | None = None, keep: int = 0,
 ) -> Selection:
@@ -92,8 +93,9 @@ def select_end_effector(
         out.append(None)
         jobs.append(ReportJob(
             target_id=target_id, result=result, effector=effector, n_samples=n_samples, theta=float(theta),
-            candidates=tuple(g for g in candidates if g.end_effector in ("", effector.name)),
-            database=bool(candidates), seed=seed, normal_tolerance=float(normal_tolerance), limits=limits,
+            candidates=candidates.for_effector(effector.name) if isinstance(candidates, PackedGrasps)
+            else tuple(g for g in candidates if g.end_effector in ("", effector.name)),
+            database=len(candidates) > 0, seed=seed, normal_tolerance=float(normal_tolerance), limits=limits,
             keep=keep))
     if jobs:
         if reports is None:
@@ -119,7 +121,8 @@ def effector_report(scene: SceneSnapshot, job: ReportJob, checker: SceneCollisio
     result, effector, target = job.result, job.effector, scene.objects[job.target_id]
     area, count = result.graspable_area, len(result.subsurfaces)
     if job.database:
-        run = prune_database(job.candidates, target, result, effector, checker, limits=job.limits)
+        candidates = job.candidates.grasps() if isinstance(job.candidates, PackedGrasps) else job.candidates
+        run = prune_database(candidates, target, result, effector, checker, limits=job.limits)
         why = Counter(reason.value for _, reason in run.rejected)
         grasps = run.kept
         reason_none = (f"none of {len(job.candidates)} candidate grasps lies on a graspable subsurface and is "

@@ -47,6 +47,32 @@ def quaternion_to_matrix(q: Sequence[float]) -> np.ndarray:
     )
 
 
+def quaternions_to_matrices(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``quaternion_to_matrix`` of many quaternions (n, 4) at once, the same numbers bit for bit: (n, 3, 3)
+    rotations and the (n,) mask of the quaternions it accepts (finite, not zero; a refused row's matrix is
+    meaningless: ask ``quaternion_to_matrix`` for its reason)."""
+    qa = np.array(q, dtype=np.float64).reshape(-1, 4)
+    with np.errstate(all="ignore"):
+        # the checks of quaternion_to_matrix; a huge quaternion is scaled down before its norm
+        finite = np.isfinite(qa).all(axis=1)
+        scale = np.abs(qa).max(axis=1, initial=0.0)
+        big = scale >= 1e100
+        qa[big] /= scale[big, None]
+
+        # the norm summed in the order np.linalg.norm sums a 4-vector, then the unit quaternion
+        sq = qa * qa
+        norm = np.sqrt(((sq[:, 0] + sq[:, 1]) + sq[:, 2]) + sq[:, 3])
+        ok = finite & (norm >= 1e-9)
+        x, y, z, w = (qa / norm[:, None]).T
+
+        # the matrix entries, each the same expression as there
+        m = np.empty((len(qa), 3, 3))
+        m[:, 0, 0], m[:, 0, 1], m[:, 0, 2] = 1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)
+        m[:, 1, 0], m[:, 1, 1], m[:, 1, 2] = 2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)
+        m[:, 2, 0], m[:, 2, 1], m[:, 2, 2] = 2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)
+    return m, ok
+
+
 def matrix_to_quaternion(r: np.ndarray) -> np.ndarray:
     """Unit quaternion (x, y, z, w) of a rotation matrix, with w >= 0."""
     m = np.asarray(r, dtype=np.float64)
