@@ -298,4 +298,26 @@ def test_a_killed_request_process_is_started_again_and_the_service_answers(tmp_p
         (new,) = _spawned_children(gra.proc.pid, "gra_requests")
     finally:
         assert gra.close() == 0, gra.log()[-3000:]
-    assert not Path(f"/proc/{new}").exists() or b"zombie" in Path(f"/proc/{new}/status").read_bytes().lower()
+    assert not _alive(new)  # stopped with the node
+
+    # a node killed outright cannot stop it: it sees its parent gone and ends (it is in a group of its own)
+    gra = GraHarness(tmp_path, {"analysis_processes": 0, "answer_processes": 0})
+    try:
+        gra.wait_for(lambda: len(_spawned_children(gra.proc.pid, "gra_requests")) == 1, 30, "the request process")
+        (orphan,) = _spawned_children(gra.proc.pid, "gra_requests")
+        gra.proc.kill()
+        gra.proc.wait(10)
+        deadline = time.monotonic() + 5.0
+        while _alive(orphan) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not _alive(orphan), "the request process outlived its node"
+    finally:
+        gra.close()
+
+
+def _alive(pid: int) -> bool:
+    """Whether process ``pid`` runs (a zombie does not)."""
+    try:
+        return b"State:\tZ" not in Path(f"/proc/{pid}/status").read_bytes()
+    except OSError:
+        return False
