@@ -10,14 +10,14 @@ the same errors. Light imports only (numpy, the message types): the request proc
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import NamedTuple
 
 import numpy as np
 
 
-class CandidateArrays(NamedTuple):
-    """A request's ``candidate_grasps``, field by field; contacts of grasp i are ``contacts[starts[i]:starts[i+1]]``
-    with ``starts`` the running sum of ``counts``."""
+@dataclass(frozen=True, kw_only=True, eq=False)
+class CandidateArrays:
+    """A request's ``candidate_grasps``, field by field; grasp i's contacts follow those of the grasps before it
+    (``counts`` of them each)."""
 
     end_effectors: tuple[str, ...]  # (n,)
     grasp_modes: tuple[str, ...]  # (n,)
@@ -28,13 +28,8 @@ class CandidateArrays(NamedTuple):
     counts: np.ndarray  # (n,) contacts per grasp
     contacts: np.ndarray  # (sum of counts, 3) m
 
-    def __len__(self) -> int:  # the number of candidates, not of fields
+    def __len__(self) -> int:
         return len(self.end_effectors)
-
-    @property
-    def starts(self) -> np.ndarray:
-        """(n + 1,) where each grasp's contacts start, then the end."""
-        return np.concatenate([[0], np.cumsum(self.counts)]).astype(np.int64)
 
 
 @dataclass(frozen=True, kw_only=True)

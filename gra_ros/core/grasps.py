@@ -875,7 +875,7 @@ def _walk(
         ready: dict[GraspMode, list[int]] = {}  # mode -> candidates that passed the cheap checks
         for i in ids:
             g = candidates[i]
-            mode = _mode_or_none(effector, g)
+            mode = _mode_named(effector, g.grasp_mode)
             reason = (RejectReason.UNKNOWN_MODE if mode is None else RejectReason.MALFORMED
                       if malformation(g, mode) is not None else None if _aperture_ok(mode, g)
                       else RejectReason.APERTURE)
@@ -932,12 +932,17 @@ def malformation(g: Grasp, mode: GraspMode) -> str | None:
         return "contacts, aperture and score must be finite numbers"
 
     # the hand must be where its contacts are: no contact farther from the hand frame than the mode can reach
-    reach = max(float(np.linalg.norm(c.position)) for c in mode.contacts) + mode.aperture_range[1]
+    reach = _reach(mode)
     with np.errstate(over="ignore", invalid="ignore"):  # 1e308-sized numbers: inf, refused below
         far = float(np.linalg.norm(g.contacts - g.pose.translation, axis=1).max())
     if far > reach + 0.05:
         return f"a contact lies {far:.3g} m from the hand frame; mode '{mode.name}' reaches {reach:.3f} m"
     return None
+
+
+def _reach(mode: GraspMode) -> float:
+    """How far from the hand frame a contact of ``mode`` can lie, m (the mode's farthest contact, fully open)."""
+    return max(float(np.linalg.norm(c.position)) for c in mode.contacts) + mode.aperture_range[1]
 
 
 def candidate_problem(candidates: Sequence[Grasp] | PackedGrasps, effectors: Sequence[EndEffector]) -> str:
@@ -960,7 +965,7 @@ def candidate_problem(candidates: Sequence[Grasp] | PackedGrasps, effectors: Seq
 
 def _problem_of(g: Grasp, i: int, effectors: Sequence[EndEffector]) -> str:
     for e in effectors:
-        mode = _mode_or_none(e, g) if g.end_effector in ("", e.name) else None
+        mode = _mode_named(e, g.grasp_mode) if g.end_effector in ("", e.name) else None
         why = None if mode is None else malformation(g, mode)
         if why:
             return f"candidate_grasps[{i}] ({e.name}, {g.grasp_mode}): {why}"
@@ -991,13 +996,9 @@ def _suspects(packed: PackedGrasps, effectors: Sequence[EndEffector]) -> np.ndar
             mode = _mode_named(e, mode_name) if name in ("", e.name) else None
             if mode is None:
                 continue
-            reach = max(float(np.linalg.norm(c.position)) for c in mode.contacts) + mode.aperture_range[1]
+            reach = _reach(mode)
             suspect |= rows & ((packed.counts != len(mode.contacts)) | unfinished | (far > reach + 0.05 - 1e-9))
     return np.flatnonzero(suspect)
-
-
-def _mode_or_none(effector: EndEffector, g: Grasp) -> GraspMode | None:
-    return _mode_named(effector, g.grasp_mode)
 
 
 def _mode_named(effector: EndEffector, name: str) -> GraspMode | None:
