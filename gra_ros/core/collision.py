@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import threading
 from dataclasses import dataclass
-from typing import Iterable, NamedTuple, Sequence
+from typing import Callable, Iterable, NamedTuple, Sequence
 
 import fcl
 import numpy as np
@@ -135,6 +135,11 @@ def place_boxes_batch(
     return out
 
 
+def _tests_some(row: np.ndarray, skip: int) -> bool:
+    """Whether a ``near`` row (O,) marks an object other than ``skip``."""
+    return bool(row.any()) and (skip < 0 or not row[skip] or int(np.count_nonzero(row)) > 1)
+
+
 class SceneCollisionChecker:
     """Collision queries of end-effector boxes against every object of one scene snapshot."""
 
@@ -244,6 +249,22 @@ class SceneCollisionChecker:
                 if self._hits_near(shape, row, skip):
                     return True
             return False
+
+    def rows_collide(self, shape_of: Callable[[int], Shape], near: np.ndarray, without: str | None = None) -> bool:
+        """``near_collide`` for S shapes made on demand, ``shape_of(s)`` only where row s of ``near`` (S, O) has an
+        object to test (but ``without``): a sweep's convex hull costs more to make than a test that cannot hit."""
+        skip = self._index.get(without, -1)
+        with self._lock:
+            for s, row in enumerate(near):
+                self.checks += 1
+                if _tests_some(row, skip) and self._hits_near(shape_of(s), row, skip):
+                    return True
+            return False
+
+    def live_rows(self, near: np.ndarray, without: str | None = None) -> list[int]:
+        """The rows of ``near`` (S, O) with an object to test but ``without``: the shapes that can hit anything."""
+        skip = self._index.get(without, -1)
+        return [s for s, row in enumerate(near) if _tests_some(row, skip)]
 
     def placed_collide(self, placed: list[tuple[str, np.ndarray, np.ndarray, np.ndarray]], i: int,
                        near: np.ndarray | None = None) -> bool:

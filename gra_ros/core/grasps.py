@@ -41,7 +41,7 @@ from .motions import GraspMotion, MotionChecker, MotionFailure, MotionLimits
 from .planar import PlaneFrame
 from .proximity import RayTargets, TriangleSet, first_hits
 from .scene import SceneObject
-from .surfaces import GraspableSubsurface
+from .surfaces import GraspableSubsurface, cumulative_shares, draw_index
 from .touch import Touches, close_parallel, line_translations, openings, pad_reach, world_samples
 from .transforms import (
     RigidTransform,
@@ -200,7 +200,7 @@ def _sample_on(sub: GraspableSubsurface, rng: np.random.Generator, tries: int = 
     if sub.contact_region.is_empty or areas.sum() <= 0:
         return None
     for _ in range(tries):
-        t = sub.triangles[rng.choice(len(areas), p=areas / areas.sum())]
+        t = sub.triangles[draw_index(rng, sub.area_cdf)]
         a, b = rng.random(2)
         if a + b > 1:
             a, b = 1 - a, 1 - b
@@ -467,7 +467,7 @@ def generate_grasps(
     while evaluated < n_samples and misses < 50 * n_samples:
         # spend the budget where earlier points of the same subsurface gave valid grasps
         w = weights * (good + 1.0) / (tried + 1.0)
-        pick = rng.choice(len(subs), p=w / w.sum())
+        pick = draw_index(rng, cumulative_shares(w))
         sub = subs[pick]
         mode = effector.mode(sub.grasp_mode)
         point = _sample_on(sub, rng)

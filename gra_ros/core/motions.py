@@ -22,7 +22,7 @@ collides, its mesh is stepped instead, in steps no longer than half the thinnest
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Callable, NamedTuple
 
 import fcl
 import numpy as np
@@ -142,8 +142,9 @@ class Sweeps:
         return Shape(convex(np.concatenate([corners, corners + self.local[b, i]])), self.rotations[b, i],
                      self.centres[b, i], self.bounds[b, i])
 
-    def shapes(self, i: int, boxes: range | list[int] | None = None) -> list[Shape]:
-        return [self.shape(b, i) for b in (range(len(self.sizes)) if boxes is None else boxes)]
+    def maker(self, i: int, boxes: list[int] | None = None) -> Callable[[int], Shape]:
+        """Hand ``i``'s swept box number k (of ``boxes``, default all) on demand: for ``rows_collide``."""
+        return lambda k: self.shape(k if boxes is None else boxes[k], i)
 
 
 def _stacked(placed: list[tuple[str, np.ndarray, np.ndarray, np.ndarray]]) -> tuple[np.ndarray, ...]:
@@ -201,11 +202,10 @@ class MotionChecker:
         away = Sweeps(sizes, rots, closed_centres, np.broadcast_to(retreat * limits.retreat_distance,
                                                                    closed_centres.shape))
         away_near = checker.near(away.bounds)  # (B, R, O)
-        for i in range(r):
-            if outcome[i] is None:
-                shapes = away.shapes(i)
-                if checker.near_collide(shapes, away_near[:, i], without=target.id):
-                    outcome[i] = MotionFailure("retreat", tuple(shapes), target.id)
+        for i in range(r):  # (a sweep's shape is made only where its bounds meet something it may not touch)
+            if outcome[i] is None and checker.rows_collide(away.maker(i), away_near[:, i], target.id):
+                live = checker.live_rows(away_near[:, i], target.id)
+                outcome[i] = MotionFailure("retreat", tuple(map(away.maker(i), live)), target.id)
 
         # the approach of the open hand, then its closing: the widest opening that is free
         fingers = [k for k, b in enumerate(effector.collision_for(mode)) if b.attached_to >= 0]
@@ -226,13 +226,14 @@ class MotionChecker:
             closing = Sweeps(sizes, rots, open_centres, closed_centres - open_centres)
             sweep_near, closing_near = checker.near(sweep.bounds), checker.near(closing.bounds)
             for i in todo:
-                shapes = sweep.shapes(i)
-                if checker.near_collide(shapes, sweep_near[:, i]):
-                    outcome[i] = MotionFailure("approach", tuple(shapes), None)
+                if checker.rows_collide(sweep.maker(i), sweep_near[:, i]):
+                    live = checker.live_rows(sweep_near[:, i])
+                    outcome[i] = MotionFailure("approach", tuple(map(sweep.maker(i), live)), None)
                     continue
-                shapes = closing.shapes(i, fingers)
-                if shapes and checker.near_collide(shapes, closing_near[fingers, i], without=target.id):
-                    outcome[i] = MotionFailure("approach", tuple(shapes), target.id)
+                rows = closing_near[fingers, i]
+                if checker.rows_collide(closing.maker(i, fingers), rows, target.id):
+                    live = checker.live_rows(rows, target.id)
+                    outcome[i] = MotionFailure("approach", tuple(map(closing.maker(i, fingers), live)), target.id)
                     continue
                 pose = RigidTransform(rotations[i], translations[i])
                 outcome[i] = GraspMotion(

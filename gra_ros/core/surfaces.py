@@ -124,6 +124,12 @@ class GraspableSubsurface:
         """(K,) m^2 of each of ``triangles``, once per subsurface (grasp sampling draws points by it)."""
         return read_only(triangle_areas(self.triangles))
 
+    @cached_property
+    def area_cdf(self) -> np.ndarray:
+        """(K,) the cumulative share of ``face_areas``, normalised as ``Generator.choice`` normalises its ``p``:
+        grasp sampling draws a triangle with ``draw_index`` (the same index and random stream), once per point."""
+        return read_only(cumulative_shares(self.face_areas))
+
     def moved(self, motion: RigidTransform, cache: dict[int, np.ndarray] | None = None) -> GraspableSubsurface:
         """The same subsurface after its object moved rigidly by ``motion`` (scene frame): 2-D regions are in the
         surface's own plane frame, which moves with the object, so only the 3-D parts change. ``cache``: arrays
@@ -141,6 +147,19 @@ class GraspableSubsurface:
             frame=self.frame.transformed(motion),
             frame_triangles=None if self.frame_triangles is None else move(self.frame_triangles),
         )
+
+
+def cumulative_shares(weights: np.ndarray) -> np.ndarray:
+    """The cdf ``Generator.choice(len(weights), p=weights / weights.sum())`` searches, built as it builds it."""
+    cdf = (weights / weights.sum()).cumsum()
+    cdf /= cdf[-1]
+    return cdf
+
+
+def draw_index(rng: np.random.Generator, cdf: np.ndarray) -> int:
+    """``rng.choice(len(cdf), p=...)`` for the ``cumulative_shares`` ``cdf``: the same index from the same draw,
+    without its checks of ``p`` (tens of microseconds, paid once per sampled point)."""
+    return int(cdf.searchsorted(rng.random(), side="right"))
 
 
 def read_only(a: np.ndarray) -> np.ndarray:

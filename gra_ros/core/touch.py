@@ -19,16 +19,16 @@ from functools import lru_cache
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
 
 from .cache import BoundedCache
 from .collision import finger_frames
 from .mcg import EndEffector, GraspMode
 from .mesh import TriangleMesh
+from .touch_kernels import TOUCH_DEPTH, exit_depths, first_touch, one_line, pinch
+from .touch_kernels import compile_kernels as compile_kernels  # the callers' name for it
 
 SPACING = 0.004  # m between face samples
 MAX_SAMPLES = 80_000  # per mesh: a larger surface gets a coarser spacing
-TOUCH_DEPTH = 0.001  # m: a rubber pad pressed this far touches every point this close to its first touch
 PATCH_RADIUS = 0.004  # m: a sample's normal is the mean normal of the surface on its side this close to it
 SAMPLE_BYTES = 48  # a point and its normal
 SAMPLES: BoundedCache[tuple[np.ndarray, np.ndarray]] = BoundedCache(256, 128 << 20, "touch_samples")
@@ -70,137 +70,6 @@ def surface_samples(mesh: TriangleMesh) -> tuple[np.ndarray, np.ndarray]:
 
     estimate = SAMPLE_BYTES * (len(mesh.vertices) + max(mesh.face_count, int(mesh.area / SPACING**2)))
     return SAMPLES.get(mesh.content_hash, build, min(estimate, SAMPLE_BYTES * (MAX_SAMPLES + 2 * mesh.face_count)))
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
-def _candidates(points: np.ndarray, origin: np.ndarray, axis: np.ndarray, radius: float, lo: float, hi: float
-                ) -> tuple[np.ndarray, np.ndarray]:
-    """The points (relative to ``origin``) and their indices that some pad of R hands can meet: within ``radius``
-    of the closing line and at a depth in [lo, hi] along it. Where all R lines are one (a point's Θ turns about
-    the normal), that cylinder; else the sphere around ``origin`` that holds every line's cylinder."""
-    r_count, p_count = axis.shape[0], points.shape[0]
-    shared = True
-    for r in range(1, r_count):
-        d = abs(axis[r, 0] - axis[0, 0]) + abs(axis[r, 1] - axis[0, 1]) + abs(axis[r, 2] - axis[0, 2])
-        shared = shared and d < 1e-9
-    ball = radius * radius + max(lo * lo, hi * hi)
-    rel = np.empty((p_count, 3))
-    idx = np.empty(p_count, dtype=np.int64)
-    n = 0
-    for p in range(p_count):
-        dx, dy, dz = points[p, 0] - origin[0], points[p, 1] - origin[1], points[p, 2] - origin[2]
-        d2 = dx * dx + dy * dy + dz * dz
-        if shared and r_count > 0:
-            s = dx * axis[0, 0] + dy * axis[0, 1] + dz * axis[0, 2]
-            keep = lo <= s <= hi and d2 - s * s <= radius * radius
-        else:
-            keep = d2 <= ball
-        if keep:
-            rel[n, 0], rel[n, 1], rel[n, 2] = dx, dy, dz
-            idx[n] = p
-            n += 1
-    return rel[:n], idx[:n]
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
-def _first_touch(points: np.ndarray, nrm: np.ndarray, origin: np.ndarray, axis: np.ndarray, x: np.ndarray,
-                 z: np.ndarray, rect: np.ndarray, begin: np.ndarray, sign: float, anchored: bool, travel: float
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per hand r: the smallest travel ``sign * depth`` (depth along ``axis[r]`` from ``origin``) of a point
-    (P, 3) inside the pad rectangle (x0, x1, z0, z1) and ahead of ``begin[r]`` (the anchor at depth 0 competes
-    when ``anchored``, a pad travelling at most ``travel``); the touching point nearest the pad's centre line (-1:
-    none) and the sum of the touching points' normals."""
-    r_count = axis.shape[0]
-    radius = np.hypot(max(abs(rect[0]), abs(rect[1])), max(abs(rect[2]), abs(rect[3])))  # off the line, at most
-    lo, hi = np.inf, -np.inf  # the depths a pad can travel through, over all hands
-    for r in range(r_count):  # a point farther out would close the hand wider than its opening
-        if np.isfinite(begin[r]):
-            lo, hi = min(lo, begin[r]), max(hi, begin[r])
-    if sign > 0.0:
-        hi += travel
-    else:
-        lo -= travel
-    rel, idx = _candidates(points, origin, axis, radius, lo, hi)
-    p_count = rel.shape[0]
-    first = np.full(r_count, np.inf)
-    pick = np.full(r_count, -1, dtype=np.int64)
-    normal = np.zeros((r_count, 3))
-    for r in range(r_count):
-        ax, ay, az = axis[r, 0], axis[r, 1], axis[r, 2]
-        xx, xy, xz = x[r, 0], x[r, 1], x[r, 2]
-        zx, zy, zz = z[r, 0], z[r, 1], z[r, 2]
-        best = np.inf
-        if anchored and -sign * begin[r] >= 0.0:
-            best = 0.0
-        for p in range(p_count):  # the first point met
-            px, py, pz = rel[p, 0], rel[p, 1], rel[p, 2]
-            travel = sign * (px * ax + py * ay + pz * az)
-            if travel >= best or travel < sign * begin[r]:
-                continue
-            u = px * xx + py * xy + pz * xz
-            w = px * zx + py * zy + pz * zz
-            if rect[0] <= u <= rect[1] and rect[2] <= w <= rect[3]:
-                best = travel
-        first[r] = best
-        if not np.isfinite(best):
-            continue
-        off_best = np.inf
-        for p in range(p_count):  # the points touching with it
-            px, py, pz = rel[p, 0], rel[p, 1], rel[p, 2]
-            travel = sign * (px * ax + py * ay + pz * az)
-            if travel > best + TOUCH_DEPTH or travel < sign * begin[r]:
-                continue
-            u = px * xx + py * xy + pz * xz
-            w = px * zx + py * zy + pz * zz
-            if rect[0] <= u <= rect[1] and rect[2] <= w <= rect[3]:
-                normal[r, 0] += nrm[idx[p], 0]
-                normal[r, 1] += nrm[idx[p], 1]
-                normal[r, 2] += nrm[idx[p], 2]
-                if u * u + w * w < off_best:
-                    off_best = u * u + w * w
-                    pick[r] = idx[p]
-    return first, pick, normal
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
-def _exit_depths(points: np.ndarray, nrm: np.ndarray, origin: np.ndarray, axis: np.ndarray, x: np.ndarray,
-                 z: np.ndarray, rect: np.ndarray, gap: float, limit: float) -> np.ndarray:
-    """Per hand r: the depth (along ``axis[r]`` from ``origin``, in (0, ``limit``]) of the first point inside the pad
-    rectangle where the object is left (its normal faces +axis) with ``gap`` of free space after it: where the far
-    pad of a tight pinch touches (a mug's rim from inside, a box's far face). inf where there is none."""
-    r_count = axis.shape[0]
-    out = np.full(r_count, np.inf)
-    radius = np.hypot(max(abs(rect[0]), abs(rect[1])), max(abs(rect[2]), abs(rect[3])))
-    rel, idx = _candidates(points, origin, axis, radius, TOUCH_DEPTH, limit + gap)
-    p_count = rel.shape[0]
-    if p_count == 0:
-        return out
-
-    depth = np.empty(p_count)
-    facing = np.empty(p_count)
-    for r in range(r_count):
-        n = 0
-        for p in range(p_count):
-            dx, dy, dz = rel[p, 0], rel[p, 1], rel[p, 2]
-            s = dx * axis[r, 0] + dy * axis[r, 1] + dz * axis[r, 2]
-            if s <= TOUCH_DEPTH or s > limit + gap:
-                continue
-            u = dx * x[r, 0] + dy * x[r, 1] + dz * x[r, 2]
-            w = dx * z[r, 0] + dy * z[r, 1] + dz * z[r, 2]
-            if rect[0] <= u <= rect[1] and rect[2] <= w <= rect[3]:
-                q = idx[p]
-                depth[n] = s
-                facing[n] = nrm[q, 0] * axis[r, 0] + nrm[q, 1] * axis[r, 1] + nrm[q, 2] * axis[r, 2]
-                n += 1
-        ranked = np.argsort(depth[:n])
-        for k in range(n):
-            s = depth[ranked[k]]
-            if s > limit:
-                break
-            if facing[ranked[k]] > 0.0 and (k == n - 1 or depth[ranked[k + 1]] - s >= gap):
-                out[r] = s
-                break
-    return out
 
 
 def smoothed_normals(points: np.ndarray, normals: np.ndarray, radius: float) -> np.ndarray:
@@ -274,7 +143,7 @@ def close_parallel(
     rectangle.
 
     ``anchor`` k (a tight pinch at a point sampled on a surface, ``origin``): the other pad starts in the first
-    free space behind the object with room for a finger (``_exit_depths``) and closes first; then pad k closes from
+    free space behind the object with room for a finger (``exit_depths``) and closes first; then pad k closes from
     just outside ``origin`` (which itself competes as a touch). ``anchor`` None: the pads start at the depths
     ``start`` (R,) each (an open hand around a centre, as RAND places it). ``standoff``: the hands sit this far
     back along their approach from that line (their pads' faces shifted with them), below ``pad_reach``."""
@@ -288,11 +157,10 @@ def close_parallel(
     frames = ((x0, z), (-x0, z))  # pad 1 faces the other way: its x is mirrored, its z the same
     origin = np.asarray(origin, dtype=np.float64)
 
-    def close(j: int, begin: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Pad j from depth ``begin`` (R,): its stopping depth (nan: nothing met), contact and normal."""
+    def finish(j: int, first: np.ndarray, pick: np.ndarray, summed: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Pad j's stopping depth (nan: nothing met), contact and normal from its kernel's answer."""
         sign = 1.0 if j == 0 else -1.0
-        first, pick, summed = _first_touch(points, normals, origin, axis, *frames[j], rects[j], begin, sign,
-                                           j == anchor, travel)
         outward = -sign * axis  # the surface normal that opposes this pad
         point = points[np.maximum(pick, 0)] if len(points) else np.tile(origin, (r, 1))
         length = np.linalg.norm(summed, axis=1, keepdims=True)
@@ -303,17 +171,28 @@ def close_parallel(
             normal = np.where((at_anchor & (pick < 0))[:, None], outward, normal)
         return np.where(np.isfinite(first), sign * first, np.nan), point, normal
 
+    def close(j: int, begin: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Pad j from depth ``begin`` (R,)."""
+        return finish(j, *first_touch(points, normals, origin, axis, *frames[j], rects[j], begin,
+                                      1.0 if j == 0 else -1.0, j == anchor, travel))
+
     depths = np.full((r, 2), np.nan)
     contacts = np.zeros((r, 2, 3))
     out_normals = np.zeros((r, 2, 3))
     if anchor is None:
         for j in (0, 1):
             depths[:, j], contacts[:, j], out_normals[:, j] = close(j, start[j])
+    elif one_line(axis):  # a point's Θ turns: the three steps below at once, on one candidate set
+        far = 1 - anchor
+        _, far_touch, anchor_touch = pinch(points, normals, origin, axis, x0, z, rects, anchor, gap,
+                                           mode.aperture_range[1], travel)
+        depths[:, far], contacts[:, far], out_normals[:, far] = finish(far, *far_touch)
+        depths[:, anchor], contacts[:, anchor], out_normals[:, anchor] = finish(anchor, *anchor_touch)
     else:
         far = 1 - anchor
         sign = 1.0 if far == 1 else -1.0
-        exits = _exit_depths(points, normals, origin, sign * axis, *frames[far], rects[far], gap,
-                             mode.aperture_range[1])
+        exits = exit_depths(points, normals, origin, sign * axis, *frames[far], rects[far], gap,
+                            mode.aperture_range[1])
         nothing = -sign * np.inf  # a start with nothing ahead: no free space behind the object
         begin = np.where(np.isfinite(exits), sign * (exits + 2 * TOUCH_DEPTH), nothing)
         depths[:, far], contacts[:, far], out_normals[:, far] = close(far, begin)
@@ -344,10 +223,3 @@ def world_samples(mesh: TriangleMesh, pose) -> tuple[np.ndarray, np.ndarray]:
     points, normals = surface_samples(mesh)
     return pose.apply(points), pose.apply_vectors(normals)
 
-
-def compile_kernels() -> None:
-    """JIT-compile (or load from numba's cache) the touch kernels now, not in the first service call."""
-    one, unit = np.zeros((1, 3)), np.eye(3)[:1]
-    rect = np.array([-0.01, 0.01, -0.01, 0.01])
-    _first_touch(one, unit, np.zeros(3), unit, unit, unit, rect, np.zeros(1), 1.0, True, 0.1)
-    _exit_depths(one, unit, np.zeros(3), unit, unit, unit, rect, 0.01, 0.1)
