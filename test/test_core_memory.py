@@ -32,7 +32,7 @@ def test_memory_stays_flat_under_distinct_mesh_churn() -> None:
         for e in settings.effectors:
             surfaces = planner.cache.get(mesh, e.contact_radius, settings.gra.clustering, e.line_contact_radius)
             for s in surfaces.surfaces:
-                self_pruned_region(s, mesh.triangles, e.contact_width, settings.gra.pruning_tolerance)
+                self_pruned_region(s, mesh, e.contact_width, settings.gra.pruning_tolerance)
         mesh_bvh(mesh)
         if i in (100, 399):
             rss.append(rss_mib())

@@ -45,6 +45,13 @@ class TriangleMesh:
         return self.vertices[self.faces]
 
     @cached_property
+    def triangle_bounds(self) -> np.ndarray:
+        """(F, 2, 3) per-triangle axis-aligned bounds (object frame), once per mesh: every surface's self-pruning
+        picks the triangles near it by them."""
+        t = self.triangles
+        return np.stack([t.min(axis=1), t.max(axis=1)], axis=1)
+
+    @cached_property
     def _cross(self) -> np.ndarray:
         t = self.triangles
         return cross3(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])

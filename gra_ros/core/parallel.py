@@ -128,7 +128,7 @@ def surfaces_job(vertices: np.ndarray, faces: np.ndarray, contact_radius: float,
     mesh = _mesh(vertices, faces)
     surface_set = cluster_mesh(mesh, contact_radius, params, line_radius)
     for s in surface_set.surfaces:
-        self_opened_region(s, mesh.triangles, contact_width, tolerance)
+        self_opened_region(s, mesh, contact_width, tolerance)
     return records.encode_surfaces(surface_set), records.encode_self_pruned(surface_set, contact_width, tolerance)
 
 

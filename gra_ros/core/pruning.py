@@ -22,6 +22,7 @@ from typing import Sequence
 import numpy as np
 from shapely.geometry.base import BaseGeometry
 
+from .mesh import TriangleMesh
 from .planar import EMPTY, PlaneFrame, difference, open_region, slab_shadow
 from .scene import SceneObject, boxes_overlap
 from .surfaces import Surface, SurfaceSet
@@ -60,18 +61,16 @@ def _depth(s: Surface) -> float:
     return _memo(s, ("depth",), lambda: max(0.0, -float(s.frame.to_local(s.triangles)[:, :, 2].min())))
 
 
-def self_pruned_region(s: Surface, mesh_triangles: np.ndarray, contact_width: float, tolerance: float
-                       ) -> BaseGeometry:
+def self_pruned_region(s: Surface, mesh: TriangleMesh, contact_width: float, tolerance: float) -> BaseGeometry:
     """s's region minus what the rest of its own mesh covers within the contact width (object frame, cached)."""
     key = _self_keys(s, contact_width, tolerance)[0]
-    return _memo(s, key, lambda: _self_pruned(s, mesh_triangles, contact_width, tolerance))
+    return _memo(s, key, lambda: _self_pruned(s, mesh, contact_width, tolerance))
 
 
-def self_opened_region(s: Surface, mesh_triangles: np.ndarray, contact_width: float, tolerance: float
-                       ) -> BaseGeometry:
+def self_opened_region(s: Surface, mesh: TriangleMesh, contact_width: float, tolerance: float) -> BaseGeometry:
     """s's self-pruned region opened by s's footprint: its pruned region in any scene no neighbour reaches
     (object frame, cached)."""
-    region = self_pruned_region(s, mesh_triangles, contact_width, tolerance)
+    region = self_pruned_region(s, mesh, contact_width, tolerance)
     return _memo(s, _self_keys(s, contact_width, tolerance)[1], lambda: open_region(region, s.footprint))
 
 
@@ -121,14 +120,18 @@ def _heights_above_surface(s: Surface, local: np.ndarray) -> np.ndarray:
     return out
 
 
-def _self_pruned(s: Surface, mesh_triangles: np.ndarray, contact_width: float, tolerance: float) -> BaseGeometry:
+def _self_pruned(s: Surface, mesh: TriangleMesh, contact_width: float, tolerance: float) -> BaseGeometry:
     depth = _depth(s)
     bounds = np.stack([s.triangles.reshape(-1, 3).min(axis=0), s.triangles.reshape(-1, 3).max(axis=0)])
-    tri_bounds = np.stack([mesh_triangles.min(axis=1), mesh_triangles.max(axis=1)], axis=1)
-    sel = boxes_overlap(bounds, tri_bounds, contact_width + tolerance + depth)
+    sel = boxes_overlap(bounds, mesh.triangle_bounds, contact_width + tolerance + depth)
     sel[s.face_indices] = False
-    local = s.frame.to_local(mesh_triangles[sel])
+    local = s.frame.to_local(mesh.triangles[sel])
     if depth > tolerance and local.shape[0]:  # curved: what is within the width in front of the surface itself
+        # a triangle whose heights above the plane, less any of the surface's own, miss the slab cannot reach it:
+        # left out before the nearest-vertex look-up (the slab would drop it; the same pieces stay, in order)
+        own = s.frame.to_local(s.triangles)[:, :, 2]
+        h = local[:, :, 2]
+        local = local[(h.max(axis=1) - own.min() >= -tolerance) & (h.min(axis=1) - own.max() <= contact_width)]
         shadow = slab_shadow(_heights_above_surface(s, local), -tolerance, contact_width, within=s.reach)
     else:
         shadow = slab_shadow(local, -(tolerance + depth), contact_width, within=s.reach)
@@ -164,13 +167,13 @@ def prune_object(
         frame = s.frame.transformed(target.pose)
         sb = _surface_world_bounds(s, target.pose)
         depth = _depth(s)
-        region = self_pruned_region(s, target.mesh.triangles, contact_width, tolerance)
+        region = self_pruned_region(s, target.mesh, contact_width, tolerance)
         sel = boxes_overlap(sb, tbounds, contact_width + tolerance + depth)
         shadow = slab_shadow(frame.to_local(tris[sel]), -(tolerance + depth), contact_width, within=s.reach) \
             if sel.any() else EMPTY
         uncut = shadow.is_empty or shadow.area <= 0.0
         if uncut:  # the neighbours do not reach it: the cached self-pruned result
-            opened = self_opened_region(s, target.mesh.triangles, contact_width, tolerance)
+            opened = self_opened_region(s, target.mesh, contact_width, tolerance)
         else:
             region = difference(region, shadow)
             opened = open_region(region, radius)
