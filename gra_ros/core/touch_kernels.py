@@ -78,6 +78,18 @@ def _travel_range(begin: np.ndarray, sign: float, travel: float) -> tuple[float,
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
+def _met(rel: np.ndarray, p: int, sign: float, axis: np.ndarray, x: np.ndarray, z: np.ndarray, rect: np.ndarray
+         ) -> tuple[float, bool]:
+    """Candidate p's travel ``sign * depth`` along one hand's ``axis`` (3,), and whether it lies inside the pad
+    rectangle (x0, x1, z0, z1) of that hand's finger frame (x, z (3,))."""
+    px, py, pz = rel[p, 0], rel[p, 1], rel[p, 2]
+    t = sign * (px * axis[0] + py * axis[1] + pz * axis[2])
+    u = px * x[0] + py * x[1] + pz * x[2]
+    w = px * z[0] + py * z[1] + pz * z[2]
+    return t, rect[0] <= u <= rect[1] and rect[2] <= w <= rect[3]
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def first_touch(points: np.ndarray, nrm: np.ndarray, origin: np.ndarray, axis: np.ndarray, x: np.ndarray,
                 z: np.ndarray, rect: np.ndarray, begin: np.ndarray, sign: float, anchored: bool, travel: float
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -92,41 +104,46 @@ def first_touch(points: np.ndarray, nrm: np.ndarray, origin: np.ndarray, axis: n
     first = np.full(r_count, np.inf)
     pick = np.full(r_count, -1, dtype=np.int64)
     normal = np.zeros((r_count, 3))
+    touching = np.empty(p_count, dtype=np.int64)
     for r in range(r_count):
-        ax, ay, az = axis[r, 0], axis[r, 1], axis[r, 2]
-        xx, xy, xz = x[r, 0], x[r, 1], x[r, 2]
-        zx, zy, zz = z[r, 0], z[r, 1], z[r, 2]
         best = np.inf
         if anchored and -sign * begin[r] >= 0.0:
             best = 0.0
         for p in range(p_count):  # the first point met
-            px, py, pz = rel[p, 0], rel[p, 1], rel[p, 2]
-            t = sign * (px * ax + py * ay + pz * az)
-            if t >= best or t < sign * begin[r]:
-                continue
-            u = px * xx + py * xy + pz * xz
-            w = px * zx + py * zy + pz * zz
-            if rect[0] <= u <= rect[1] and rect[2] <= w <= rect[3]:
+            t, inside = _met(rel, p, sign, axis[r], x[r], z[r], rect)
+            if inside and sign * begin[r] <= t < best:
                 best = t
         first[r] = best
         if not np.isfinite(best):
             continue
-        off_best = np.inf
+        m = 0
         for p in range(p_count):  # the points touching with it
-            px, py, pz = rel[p, 0], rel[p, 1], rel[p, 2]
-            t = sign * (px * ax + py * ay + pz * az)
-            if t > best + TOUCH_DEPTH or t < sign * begin[r]:
-                continue
-            u = px * xx + py * xy + pz * xz
-            w = px * zx + py * zy + pz * zz
-            if rect[0] <= u <= rect[1] and rect[2] <= w <= rect[3]:
-                normal[r, 0] += nrm[idx[p], 0]
-                normal[r, 1] += nrm[idx[p], 1]
-                normal[r, 2] += nrm[idx[p], 2]
-                if u * u + w * w < off_best:
-                    off_best = u * u + w * w
-                    pick[r] = idx[p]
+            t, inside = _met(rel, p, sign, axis[r], x[r], z[r], rect)
+            if inside and sign * begin[r] <= t <= best + TOUCH_DEPTH:
+                touching[m] = p
+                m += 1
+        pick[r] = _press(rel, idx, nrm, touching[:m], x[r], z[r], normal[r])
     return first, pick, normal
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _press(rel: np.ndarray, idx: np.ndarray, nrm: np.ndarray, hits: np.ndarray, x: np.ndarray, z: np.ndarray,
+           normal: np.ndarray) -> int:
+    """One pad pressed onto the candidates ``hits`` (positions in ``rel``, in candidate order): their normals are
+    summed into ``normal`` (3,), in that order; returns the index of the one nearest the pad's centre line."""
+    off_best, pick = np.inf, -1
+    for k in range(hits.shape[0]):
+        p = hits[k]
+        px, py, pz = rel[p, 0], rel[p, 1], rel[p, 2]
+        u = px * x[0] + py * x[1] + pz * x[2]
+        w = px * z[0] + py * z[1] + pz * z[2]
+        normal[0] += nrm[idx[p], 0]
+        normal[1] += nrm[idx[p], 1]
+        normal[2] += nrm[idx[p], 2]
+        if u * u + w * w < off_best:
+            off_best = u * u + w * w
+            pick = idx[p]
+    return pick
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -291,9 +308,6 @@ def _first_touch_on(line, nrm: np.ndarray, axis: np.ndarray, x: np.ndarray, z: n
     normal = np.zeros((r_count, 3))
     touching = np.empty(n, dtype=np.int64)
     for r in range(r_count):
-        ax, ay, az = axis[r, 0], axis[r, 1], axis[r, 2]
-        xx, xy, xz = x[r, 0], x[r, 1], x[r, 2]
-        zx, zy, zz = z[r, 0], z[r, 1], z[r, 2]
         floor, e = sign * begin[r], _slack(axis, r, big)
         best = np.inf
         if anchored and -sign * begin[r] >= 0.0:
@@ -307,16 +321,10 @@ def _first_touch_on(line, nrm: np.ndarray, axis: np.ndarray, x: np.ndarray, z: n
             if _deepest(b, sign, lows, highs) + e < floor:
                 continue
             for p in range(starts[b], starts[b + 1]):
-                if not own[p]:
-                    continue
-                px, py, pz = rel[p, 0], rel[p, 1], rel[p, 2]
-                t = sign * (px * ax + py * ay + pz * az)
-                if t >= best or t < floor:
-                    continue
-                u = px * xx + py * xy + pz * xz
-                w = px * zx + py * zy + pz * zz
-                if rect[0] <= u <= rect[1] and rect[2] <= w <= rect[3]:
-                    best = t
+                if own[p]:
+                    t, inside = _met(rel, p, sign, axis[r], x[r], z[r], rect)
+                    if inside and floor <= t < best:
+                        best = t
         first[r] = best
         if not np.isfinite(best):
             continue
@@ -330,30 +338,13 @@ def _first_touch_on(line, nrm: np.ndarray, axis: np.ndarray, x: np.ndarray, z: n
             if _deepest(b, sign, lows, highs) + e < floor:
                 continue
             for p in range(starts[b], starts[b + 1]):
-                if not own[p]:
-                    continue
-                px, py, pz = rel[p, 0], rel[p, 1], rel[p, 2]
-                t = sign * (px * ax + py * ay + pz * az)
-                if t > best + TOUCH_DEPTH or t < floor:
-                    continue
-                u = px * xx + py * xy + pz * xz
-                w = px * zx + py * zy + pz * zz
-                if rect[0] <= u <= rect[1] and rect[2] <= w <= rect[3]:
-                    touching[m] = p
-                    m += 1
+                if own[p]:
+                    t, inside = _met(rel, p, sign, axis[r], x[r], z[r], rect)
+                    if inside and floor <= t <= best + TOUCH_DEPTH:
+                        touching[m] = p
+                        m += 1
         hits = touching[:m][np.argsort(idx[touching[:m]])]  # in candidate order
-        off_best = np.inf
-        for k in range(m):
-            p = hits[k]
-            px, py, pz = rel[p, 0], rel[p, 1], rel[p, 2]
-            u = px * xx + py * xy + pz * xz
-            w = px * zx + py * zy + pz * zz
-            normal[r, 0] += nrm[idx[p], 0]
-            normal[r, 1] += nrm[idx[p], 1]
-            normal[r, 2] += nrm[idx[p], 2]
-            if u * u + w * w < off_best:
-                off_best = u * u + w * w
-                pick[r] = idx[p]
+        pick[r] = _press(rel, idx, nrm, hits, x[r], z[r], normal[r])
     return first, pick, normal
 
 
