@@ -360,6 +360,52 @@ def test_the_sweep_pre_test_bounds_every_sweep_it_lets_through_and_only_drops_em
     assert checked > 30 and empty > 30, (checked, empty)
 
 
+def test_the_per_pair_sweep_test_agrees_with_the_batched_one_and_never_drops_a_sweep_that_meets() -> None:
+    """``refine_assignment``'s per-pair test (plain floats) and the batched one (numpy) decide alike on random
+    planes, regions, slacks and ranges, and a pair they drop has an exact sweep (widened by the slack) that misses
+    the destination region."""
+    import shapely
+
+    from gra_ros.core.constraints import _boxes_miss, _corners, _misses, sweep_map, sweep_onto, swept_bounds
+    from gra_ros.core.planar import PlaneFrame
+
+    rng = np.random.default_rng(12)
+    dropped = kept = 0
+    for _ in range(1000):
+        src = PlaneFrame.from_normal(rng.normal(0, 0.05, 3), rng.normal(size=3))
+        dst = PlaneFrame.from_normal(rng.normal(0, 0.05, 3), rng.normal(size=3))
+        direction = rng.normal(size=3)
+        direction /= np.linalg.norm(direction)
+        region = shapely.Polygon(rng.uniform(-0.04, 0.04, (3, 2)))
+        target = shapely.box(*(c := rng.uniform(-0.08, 0.04, 2)), *(c + rng.uniform(0.005, 0.08, 2)))
+        lo = rng.uniform(-0.1, 0.05)
+        hi = lo + rng.uniform(0.0, 0.2)
+        slack = float(rng.choice([0.0, rng.uniform(0.0, 0.01)]))
+        mapping = sweep_map(src, dst, direction)
+        if mapping is None:
+            continue
+        if rng.random() < 0.5:  # a target just beside the image's box, on a random side, within about the slack
+            box = swept_bounds(mapping, region.bounds)
+            gap, axis = rng.uniform(0.0, 2.0 * slack + 4e-6), int(rng.integers(2))
+            low = box[0].copy()
+            low[axis] = box[1][axis] + gap
+            if rng.random() < 0.5:
+                low[axis] = box[0][axis] - gap - 0.01
+            target = shapely.box(*low, *(low + 0.01))
+        one = _misses(mapping, region, target, slack, (lo, hi))
+        batched = _boxes_miss(np.array([mapping.alpha]), mapping.beta[None], mapping.matrix[None],
+                              mapping.offset[None], _corners(region.bounds)[None], np.array([target.bounds]),
+                              np.array([slack]), (lo, hi))[0]
+        assert one == bool(batched)
+        if one:
+            swept = sweep_onto(src, region, dst, direction, lo, hi)
+            assert swept.is_empty or not swept.buffer(slack).intersects(target)
+            dropped += 1
+        else:
+            kept += 1
+    assert dropped > 100 and kept > 50, (dropped, kept)
+
+
 def test_candidates_dropped_by_the_batched_sweep_test_are_rejected_by_the_exact_refinement(end_effectors) -> None:
     """Alg. 2 drops, in one array pass, the MATCH candidates whose sweeps certainly miss (``sweeps_miss``), and
     refines only the rest with polygons. Every candidate it drops must also fail the exact refinement, for both

@@ -39,6 +39,7 @@ from .planar import (
     EMPTY,
     PlaneFrame,
     clip_triangles_to_region,
+    content_key,
     intersection,
     open_region,
     snap,
@@ -507,10 +508,12 @@ def scene_candidates(mode: GraspMode, hits: MatchHits, pruned: Sequence[PrunedSu
 
 
 def refine_assignment(mode: GraspMode, cand: Candidate, pruned: Sequence[PrunedSurface],
-                      params: ConstraintParameters, sweeps: dict | None = None) -> list[BaseGeometry] | None:
+                      params: ConstraintParameters, sweeps: dict | None = None,
+                      opened: dict | None = None) -> list[BaseGeometry] | None:
     """Pairwise SWEEP + INTERSECT until stable; None when some contact has nowhere left to go.
 
-    ``sweeps`` caches first-pass sweeps of whole pruned surfaces, which many assignments share.
+    ``sweeps`` caches first-pass sweeps of whole pruned surfaces, which many assignments share; ``opened`` the
+    openings by region content (the rotations of one assignment often reach equal regions).
     """
     k = len(mode.contacts)
     surf = [pruned[s] for s in cand.mapping]
@@ -550,12 +553,23 @@ def refine_assignment(mode: GraspMode, cand: Candidate, pruned: Sequence[PrunedS
             if regions[i].is_empty:
                 return None
         # only places where a whole contact disk fits count (opening shrinks, so checking per pass is exact)
-        regions = [open_region(r, s.surface.footprint) for r, s in zip(regions, surf, strict=True)]
+        regions = [_opened(r, s.surface.footprint, opened) for r, s in zip(regions, surf, strict=True)]
         if any(r.is_empty for r in regions):
             return None
         if all(abs(r.area - b) <= 1e-12 for r, b in zip(regions, before, strict=False)):
             break
     return regions
+
+
+def _opened(region: BaseGeometry, radius: float, memo: dict | None) -> BaseGeometry:
+    """``open_region(region, radius)``, once per region content and radius in ``memo`` (None: no memo)."""
+    if memo is None:
+        return open_region(region, radius)
+    key = (content_key(region), radius)
+    hit = memo.get(key)
+    if hit is None:
+        hit = memo[key] = open_region(region, radius)
+    return hit
 
 
 BOUNDS_MARGIN = 1e-6  # m added around a sweep's bounding box (snapping to the precision grid moves vertices)
@@ -582,9 +596,19 @@ def _misses(mapping: SweepMap | None, src_region: BaseGeometry, dst_region: Base
     most MATCH candidates fail."""
     if mapping is None or src_region.is_empty or dst_region.is_empty:
         return False  # left to the exact path
-    return bool(_boxes_miss(np.array([mapping.alpha]), mapping.beta[None], mapping.matrix[None],
-                            mapping.offset[None], _corners(src_region.bounds)[None],
-                            np.array([dst_region.bounds]), np.array([slack]), distances)[0])
+    # ``_boxes_miss`` for one sweep in plain floats: it runs per refined pair, where numpy's call overhead on
+    # 4 corners costs 10x the arithmetic
+    x0, y0, x1, y1 = src_region.bounds
+    corners = ((x0, y0), (x1, y0), (x0, y1), (x1, y1))
+    (bx, by), ((a, b), (d, e)), (ox, oy) = mapping.beta.tolist(), mapping.matrix.tolist(), mapping.offset.tolist()
+    travel = [mapping.alpha + x * bx + y * by for x, y in corners]
+    if max(travel) < distances[0] - BOUNDS_MARGIN or min(travel) > distances[1] + BOUNDS_MARGIN:
+        return True
+    xs = [a * x + b * y + ox for x, y in corners]
+    ys = [d * x + e * y + oy for x, y in corners]
+    grow = slack + BOUNDS_MARGIN
+    dx0, dy0, dx1, dy1 = dst_region.bounds
+    return min(xs) - grow > dx1 or min(ys) - grow > dy1 or max(xs) + grow < dx0 or max(ys) + grow < dy0
 
 
 def sweeps_miss(mode: GraspMode, candidates: Sequence[Candidate], pruned: Sequence[PrunedSurface],
@@ -763,6 +787,7 @@ def _solve_mode(mode: GraspMode, pruned: Sequence[PrunedSurface], delta: float,
     # refine the rest, in MATCH's order
     merged: dict[tuple[int, ...], list[BaseGeometry]] = {}
     sweeps: dict = {}
+    opened: dict = {}
     for mapping, cands in by_mapping.items():
         if mapping in known:
             regions_or_none = known[mapping]
@@ -771,7 +796,7 @@ def _solve_mode(mode: GraspMode, pruned: Sequence[PrunedSurface], delta: float,
             for cand in cands:
                 if id(cand) in dead:
                     continue
-                regions = refine_assignment(mode, cand, pruned, params, sweeps)
+                regions = refine_assignment(mode, cand, pruned, params, sweeps, opened)
                 if regions is None:
                     continue
                 if regions_or_none is not None:
@@ -820,6 +845,7 @@ def satisfy_constraints(
     if n_set and all(p.surface.index < n_set and p.surface is surfaces.surfaces[p.surface.index] for p in pruned):
         shared = _Shared(mesh_solve(surfaces, effector, params), surfaces.surfaces, pose.rotation)
     parents: dict[int, np.ndarray] = {}
+    by_content: dict[tuple[int, bytes], _Clipped] = {}  # clipped this run, by surface and region content
     out: list[GraspableSubsurface] = []
     solved: dict[tuple, dict[tuple[int, ...], list[BaseGeometry]]] = {}
     for mode in effector.modes:
@@ -837,6 +863,10 @@ def satisfy_constraints(
                     found = old.clipped.get(clip_key)
                 if found is None and mesh_held:
                     found = shared.solve.clipped.get(clip_key)
+                content = None  # an equal region of another assignment may have been clipped this run
+                if found is None:
+                    content = (id(p.surface), content_key(region))
+                    found = by_content.get(content)
                 if found is None:  # clipped in the object frame: a move only re-poses it
                     local = clip_triangles_to_region(p.surface.tri2d, p.surface.triangles, region,
                                                      p.surface.polygons)
@@ -845,6 +875,8 @@ def satisfy_constraints(
                 if mesh_held and clip_key not in shared.solve.clipped:
                     shared.solve.clipped[clip_key] = replace(found, posed_for=None, triangles=None, parent=None)
                 new.keep.append(region)  # its id is in the key
+                if content is not None:
+                    by_content[content] = found
                 if found.local.shape[0] == 0:
                     new.clipped[clip_key] = found
                     continue
@@ -855,6 +887,8 @@ def satisfy_constraints(
                     found = replace(found, posed_for=pose_key, triangles=read_only(pose.apply(found.local)),
                                     parent=parent)
                 new.clipped[clip_key] = found
+                if content is not None:
+                    by_content[content] = found
                 tris, parent, area, contact_region = found.triangles, found.parent, found.area, found.contact_region
                 out.append(GraspableSubsurface(
                     object_id=object_id, end_effector=effector.name, grasp_mode=mode.name, contact_index=ci,

@@ -8,6 +8,7 @@ lies on the mesh, curved or flat.
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass
 
 import numpy as np
@@ -20,6 +21,12 @@ EMPTY = shapely.Polygon()
 MIN_PIECE_AREA = 1e-12  # m^2, 2-D pieces smaller than this are numerical dust
 SIMPLIFY_TOLERANCE = 2e-4  # m: opened regions are simplified to this; keeps scan boundaries cheap to process
 GRID = 1e-6  # m: 2-D results computed from scene-frame data are snapped to this grid (see ``snap``)
+
+
+def content_key(geom: BaseGeometry) -> bytes:
+    """A digest of a geometry's exact content (its WKB): equal keys are equal coordinates, so every region operation
+    (deterministic in GEOS) gives equal results on them. For memos of results within one computation."""
+    return hashlib.blake2b(shapely.to_wkb(geom), digest_size=16).digest()
 
 
 def snap(geom: BaseGeometry) -> BaseGeometry:
