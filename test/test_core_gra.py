@@ -44,6 +44,22 @@ def test_narrow_strips_are_removed() -> None:
     assert len(s.surfaces) == 2 and all(abs(x.normal[2]) > 0.99 for x in s.surfaces)
 
 
+@pytest.mark.parametrize("spec", [{"cylinder": {"radius": 0.012, "height": 0.1, "sections": 48}},
+                                  {"cylinder": {"radius": 0.03, "height": 0.1, "sections": 64}},
+                                  {"box": [0.06, 0.05, 0.1]}])
+def test_a_convex_solid_prunes_nothing_of_its_own_surfaces(spec) -> None:
+    """Self-pruning (Alg. 1 against the object's own mesh) takes nothing from a convex solid: no part of it is in
+    front of any of its surfaces. The neighbouring triangles only touch a surface's boundary; they must not bite
+    sub-micron slivers off it once the shadow is snapped to the grid (they did on the curved strips: 3-6e-5)."""
+    from gra_ros.core.pruning import self_pruned_region
+
+    mesh = primitive_mesh(spec)
+    surfaces = cluster_mesh(mesh, 0.008, ClusteringParameters(), line_radius=0.0015).surfaces
+    assert len(surfaces) >= 6
+    for x in surfaces:
+        assert self_pruned_region(x, mesh, 0.02, 5e-4).area >= x.region.area * (1 - 1e-12), (x.index, x.curved)
+
+
 def test_clustering_cached_by_mesh_not_pose(end_effectors) -> None:
     cache = ClusteringCache()
     a = box_on_table("a", (0.06, 0.06, 0.1))

@@ -200,9 +200,13 @@ def clip_convex_by_halfspace(
 
 
 def slab_shadow(local_triangles: np.ndarray, low: float, high: float,
-                within: BaseGeometry | None = None) -> BaseGeometry:
+                within: BaseGeometry | None = None, interior: bool = False) -> BaseGeometry:
     """2-D footprint (x, y) of the parts of triangles, given in a plane frame, whose height h is in [low, high];
-    with ``within``, only the pieces that touch that region (the rest cannot change a difference with it)."""
+    with ``within``, only the pieces that touch that region (the rest cannot change a difference with it).
+
+    ``interior``: only the pieces whose interior meets ``within``'s. A piece that merely touches its boundary
+    (a neighbouring triangle of the same mesh) cannot change the difference either, yet it costs the union most
+    of its work, and snapped to the grid it bites sub-micron slivers off the region's edge."""
     t = np.asarray(local_triangles, dtype=np.float64)
     if t.shape[0] == 0:
         return EMPTY
@@ -220,6 +224,8 @@ def slab_shadow(local_triangles: np.ndarray, low: float, high: float,
         if not shapely.is_prepared(within):
             shapely.prepare(within)
         pieces = pieces[shapely.intersects(within, pieces)]
+        if interior and len(pieces):
+            pieces = pieces[~shapely.touches(within, pieces)]
     return snap(union(pieces))
 
 

@@ -9,9 +9,12 @@ boxes, grown by upsilon) keeps the cost to the neighbourhood, not all pairs of t
 s' is the raw triangles of every object near s, its own object included (concavities), minus s itself, so a
 strip too narrow to be a surface still blocks a finger. For the object's own mesh on a curved surface, heights
 are measured from the surface itself rather than from its mean plane, so a thin shell's back wall (a bowl, a
-spoon) does not prune its front. The part cut by the object's own mesh does not depend on
-its pose: it is computed once per surface in the object frame and cached, so a pose update only sweeps the
-neighbours.
+spoon) does not prune its front. Of the object's own mesh only pieces whose interior meets s's region count:
+the triangles around s only touch its boundary, cut nothing exactly, and snapped to the grid would bite
+sub-micron slivers off it (that matters on narrow strips, which the opening then halves or drops); pieces of the
+scene's neighbours keep the test on the grown ``reach``, which a pose's rounding noise cannot flip. The part cut
+by the object's own mesh does not depend on its pose: it is computed once per surface in the object frame and
+cached, so a pose update only sweeps the neighbours.
 """
 
 from __future__ import annotations
@@ -132,9 +135,10 @@ def _self_pruned(s: Surface, mesh: TriangleMesh, contact_width: float, tolerance
         own = s.frame.to_local(s.triangles)[:, :, 2]
         h = local[:, :, 2]
         local = local[(h.max(axis=1) - own.min() >= -tolerance) & (h.min(axis=1) - own.max() <= contact_width)]
-        shadow = slab_shadow(_heights_above_surface(s, local), -tolerance, contact_width, within=s.reach)
+        shadow = slab_shadow(_heights_above_surface(s, local), -tolerance, contact_width,
+                             within=s.prepared_region, interior=True)
     else:
-        shadow = slab_shadow(local, -(tolerance + depth), contact_width, within=s.reach)
+        shadow = slab_shadow(local, -(tolerance + depth), contact_width, within=s.prepared_region, interior=True)
     return s.region if shadow.is_empty else difference(s.region, shadow)
 
 

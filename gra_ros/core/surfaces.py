@@ -63,6 +63,15 @@ class Surface:
         return grown
 
     @cached_property
+    def prepared_region(self) -> BaseGeometry:
+        """A prepared copy of the region for predicates (the region itself is shared and left as it is)."""
+        import shapely
+
+        copy = shapely.from_wkb(shapely.to_wkb(self.region))
+        shapely.prepare(copy)
+        return copy
+
+    @cached_property
     def centroid_tree(self):
         """A KD-tree (scipy cKDTree) over the 2-D triangles' centroids, built once: every display triangulation of
         a region on this surface looks up the triangles under its vertices (``planar.display_triangles``)."""
