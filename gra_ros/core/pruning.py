@@ -111,12 +111,13 @@ def _memo(s: Surface, key: tuple, compute):
     return hit
 
 
-def _heights_above_surface(s: Surface, local: np.ndarray) -> np.ndarray:
-    """Plane-frame points (..., 3) with their height measured from the surface itself (its nearest vertex in 2-D)
-    instead of from its plane: a curved surface's own back wall (a bowl's or a spoon's thin shell) is behind it."""
+def _heights_above_surface(own: np.ndarray, local: np.ndarray) -> np.ndarray:
+    """Plane-frame points (..., 3) with their height measured from the surface itself (its nearest vertex in 2-D,
+    of its triangles ``own`` (T, 3, 3) in the same frame) instead of from its plane: a curved surface's own back
+    wall (a bowl's or a spoon's thin shell) is behind it."""
     from scipy.spatial import cKDTree
 
-    surface_local = s.frame.to_local(s.triangles).reshape(-1, 3)
+    surface_local = own.reshape(-1, 3)
     _, nearest = cKDTree(surface_local[:, :2]).query(local[..., :2].reshape(-1, 2))
     out = np.array(local, dtype=np.float64)
     out[..., 2] -= surface_local[nearest, 2].reshape(local.shape[:-1])
@@ -132,10 +133,10 @@ def _self_pruned(s: Surface, mesh: TriangleMesh, contact_width: float, tolerance
     if depth > tolerance and local.shape[0]:  # curved: what is within the width in front of the surface itself
         # a triangle whose heights above the plane, less any of the surface's own, miss the slab cannot reach it:
         # left out before the nearest-vertex look-up (the slab would drop it; the same pieces stay, in order)
-        own = s.frame.to_local(s.triangles)[:, :, 2]
-        h = local[:, :, 2]
-        local = local[(h.max(axis=1) - own.min() >= -tolerance) & (h.min(axis=1) - own.max() <= contact_width)]
-        shadow = slab_shadow(_heights_above_surface(s, local), -tolerance, contact_width,
+        own = s.frame.to_local(s.triangles)
+        h, own_h = local[:, :, 2], own[:, :, 2]
+        local = local[(h.max(axis=1) - own_h.min() >= -tolerance) & (h.min(axis=1) - own_h.max() <= contact_width)]
+        shadow = slab_shadow(_heights_above_surface(own, local), -tolerance, contact_width,
                              within=s.prepared_region, interior=True)
     else:
         shadow = slab_shadow(local, -(tolerance + depth), contact_width, within=s.prepared_region, interior=True)
