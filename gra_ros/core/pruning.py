@@ -130,6 +130,13 @@ def _self_pruned(s: Surface, mesh: TriangleMesh, contact_width: float, tolerance
     sel = boxes_overlap(bounds, mesh.triangle_bounds, contact_width + tolerance + depth)
     sel[s.face_indices] = False
     local = s.frame.to_local(mesh.triangles[sel])
+
+    # a triangle whose 2-D box misses the region's gives no piece that meets it: left out before any slab work
+    # (the slab would drop it; the same pieces stay, in order)
+    x0, y0, x1, y1 = s.region.bounds
+    lo, hi = local[:, :, :2].min(axis=1), local[:, :, :2].max(axis=1)
+    local = local[(hi[:, 0] >= x0) & (lo[:, 0] <= x1) & (hi[:, 1] >= y0) & (lo[:, 1] <= y1)]
+
     if depth > tolerance and local.shape[0]:  # curved: what is within the width in front of the surface itself
         # a triangle whose heights above the plane, less any of the surface's own, miss the slab cannot reach it:
         # left out before the nearest-vertex look-up (the slab would drop it; the same pieces stay, in order)
