@@ -1,7 +1,7 @@
 """``touch_kernels.pinch`` (one candidate set, buckets walked by depth) against the full scans it replaces
 (``exit_depths`` then ``first_touch`` twice, as ``touch.close_parallel`` called them): the same bits on real meshes'
 surface samples, on grids whose points tie in depth, with axes a rounding apart, and with a gap too small for the
-bucket walk (the full-scan path)."""
+bucket walk (the full-scan path); and per hand, for re-aimed hands whose axes are no longer one line."""
 
 from __future__ import annotations
 
@@ -100,3 +100,28 @@ def test_pinch_with_nothing_near_answers_as_the_scans_do() -> None:
     check(points, normals, np.zeros(3), np.array([0.0, 0.0, 1.0]), PAD, np.random.default_rng(0))
     empty = np.zeros((0, 3))
     check(empty, empty, np.zeros(3), np.array([0.0, 1.0, 0.0]), TIP, np.random.default_rng(1))
+
+
+def test_re_aimed_hands_each_on_their_own_line_give_the_scans_bits() -> None:
+    # re-aimed pinches: hands through one sampled point whose closing axes turned apart (onto the bisector of the
+    # normals they touched); close_parallel runs pinch per hand, the scans ran all of them at once on one sphere
+    points, normals = surface_samples(load_mesh(MESHES / "ycb_025_mug.obj"))
+    points, normals = np.ascontiguousarray(points), np.ascontiguousarray(normals)
+    rng = np.random.default_rng(11)
+    gap, limit = 0.014, 0.085
+    for k in rng.choice(len(points), 30, replace=False):
+        axis, x0, z = hands(normals[k], 5, rng)
+        tilt = rotations_between(axis, axis + rng.uniform(-0.3, 0.3, axis.shape))  # up to ~20 deg apart
+        axis = np.ascontiguousarray(np.einsum("rij,rj->ri", tilt, axis))
+        x0 = np.ascontiguousarray(np.einsum("rij,rj->ri", tilt, x0))
+        z = np.ascontiguousarray(np.einsum("rij,rj->ri", tilt, z))
+        assert not one_line(axis)
+        for rects in (PAD, TIP):
+            for anchor in (0, 1):
+                want = scans(points, normals, points[k], axis, x0, z, rects, anchor, gap, limit, limit + gap)
+                for r in range(len(axis)):
+                    got = pinch(points, normals, points[k], axis[r:r + 1], x0[r:r + 1], z[r:r + 1], rects, anchor,
+                                gap, limit, limit + gap)
+                    assert same(got[0], want[0][r:r + 1]), (k, r, anchor)
+                    assert same(got[1], [w[r:r + 1] for w in want[1]]), (k, r, anchor)
+                    assert same(got[2], [w[r:r + 1] for w in want[2]]), (k, r, anchor)

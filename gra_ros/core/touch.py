@@ -24,7 +24,7 @@ from .cache import BoundedCache
 from .collision import finger_frames
 from .mcg import EndEffector, GraspMode
 from .mesh import TriangleMesh
-from .touch_kernels import TOUCH_DEPTH, exit_depths, first_touch, one_line, pinch
+from .touch_kernels import TOUCH_DEPTH, first_touch, one_line, pinch
 from .touch_kernels import compile_kernels as compile_kernels  # the callers' name for it
 
 SPACING = 0.004  # m between face samples
@@ -182,22 +182,18 @@ def close_parallel(
     if anchor is None:
         for j in (0, 1):
             depths[:, j], contacts[:, j], out_normals[:, j] = close(j, start[j])
-    elif one_line(axis):  # a point's Θ turns: the three steps below at once, on one candidate set
+    else:
+        # the far pad's start, its first touch and the anchor pad's (``pinch``), per closing line on its candidate
+        # cylinder: a point's Θ turns share one line, re-aimed hands have one each (the same bits as the scans)
         far = 1 - anchor
-        _, far_touch, anchor_touch = pinch(points, normals, origin, axis, x0, z, rects, anchor, gap,
-                                           mode.aperture_range[1], travel)
+        lines = [slice(0, r)] if r == 0 or one_line(axis) else [slice(i, i + 1) for i in range(r)]
+        parts = [pinch(points, normals, origin, axis[s], x0[s], z[s], rects, anchor, gap, mode.aperture_range[1],
+                       travel)[1:] for s in lines]
+
+        # (first, pick, summed) of each pad over all hands, in the hands' order
+        far_touch, anchor_touch = ([np.concatenate([p[k][i] for p in parts]) for i in range(3)] for k in (0, 1))
         depths[:, far], contacts[:, far], out_normals[:, far] = finish(far, *far_touch)
         depths[:, anchor], contacts[:, anchor], out_normals[:, anchor] = finish(anchor, *anchor_touch)
-    else:
-        far = 1 - anchor
-        sign = 1.0 if far == 1 else -1.0
-        exits = exit_depths(points, normals, origin, sign * axis, *frames[far], rects[far], gap,
-                            mode.aperture_range[1])
-        nothing = -sign * np.inf  # a start with nothing ahead: no free space behind the object
-        begin = np.where(np.isfinite(exits), sign * (exits + 2 * TOUCH_DEPTH), nothing)
-        depths[:, far], contacts[:, far], out_normals[:, far] = close(far, begin)
-        begin = np.where(np.isfinite(depths[:, far]), -sign * gap, np.inf if anchor == 0 else -np.inf)
-        depths[:, anchor], contacts[:, anchor], out_normals[:, anchor] = close(anchor, begin)
     gap_between = depths[:, 1] - depths[:, 0]
     ok = np.isfinite(gap_between) & (gap_between > 1e-4)
     return Touches(ok, contacts, out_normals, depths)
