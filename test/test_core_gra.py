@@ -337,6 +337,16 @@ def test_display_triangles_cover_the_region_just_above_the_mesh(end_effectors) -
             assert np.all((radial > 0.0325) & (radial < 0.0345)) or np.all(pts[:, 2] > 0.06), obj.object_id
 
 
+def _random_sweep(rng: np.random.Generator):
+    """A sweep's setting at random: source and destination plane frames near the origin and a unit direction."""
+    from gra_ros.core.planar import PlaneFrame
+
+    src = PlaneFrame.from_normal(rng.normal(0, 0.05, 3), rng.normal(size=3))
+    dst = PlaneFrame.from_normal(rng.normal(0, 0.05, 3), rng.normal(size=3))
+    direction = rng.normal(size=3)
+    return src, dst, direction / np.linalg.norm(direction)
+
+
 def test_the_sweep_pre_test_bounds_every_sweep_it_lets_through_and_only_drops_empty_ones() -> None:
     """Alg. 2's pre-test drops a candidate without the polygon sweep when the sweep's box misses the other region
     or no source point travels a distance in range. Checked against the exact ``sweep_onto`` on random planes,
@@ -345,15 +355,11 @@ def test_the_sweep_pre_test_bounds_every_sweep_it_lets_through_and_only_drops_em
     import shapely
 
     from gra_ros.core.constraints import sweep_map, sweep_onto, swept_bounds
-    from gra_ros.core.planar import PlaneFrame
 
     rng = np.random.default_rng(11)
     checked = empty = 0
     for _ in range(300):
-        src = PlaneFrame.from_normal(rng.normal(0, 0.05, 3), rng.normal(size=3))
-        dst = PlaneFrame.from_normal(rng.normal(0, 0.05, 3), rng.normal(size=3))
-        direction = rng.normal(size=3)
-        direction /= np.linalg.norm(direction)
+        src, dst, direction = _random_sweep(rng)
         corners = rng.uniform(-0.04, 0.04, (3, 2))
         region = shapely.Polygon(corners) if rng.random() < 0.5 else shapely.box(*corners[0], *(corners[0] + 0.01))
         lo = rng.uniform(-0.1, 0.1)
@@ -383,15 +389,11 @@ def test_the_per_pair_sweep_test_agrees_with_the_batched_one_and_never_drops_a_s
     import shapely
 
     from gra_ros.core.constraints import _boxes_miss, _corners, _misses, sweep_map, sweep_onto, swept_bounds
-    from gra_ros.core.planar import PlaneFrame
 
     rng = np.random.default_rng(12)
     dropped = kept = 0
     for _ in range(1000):
-        src = PlaneFrame.from_normal(rng.normal(0, 0.05, 3), rng.normal(size=3))
-        dst = PlaneFrame.from_normal(rng.normal(0, 0.05, 3), rng.normal(size=3))
-        direction = rng.normal(size=3)
-        direction /= np.linalg.norm(direction)
+        src, dst, direction = _random_sweep(rng)
         region = shapely.Polygon(rng.uniform(-0.04, 0.04, (3, 2)))
         target = shapely.box(*(c := rng.uniform(-0.08, 0.04, 2)), *(c + rng.uniform(0.005, 0.08, 2)))
         lo = rng.uniform(-0.1, 0.05)
