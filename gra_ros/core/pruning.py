@@ -133,9 +133,8 @@ def _self_pruned(s: Surface, mesh: TriangleMesh, contact_width: float, tolerance
 
     # a triangle whose 2-D box misses the region's gives no piece that meets it: left out before any slab work
     # (the slab would drop it; the same pieces stay, in order)
-    x0, y0, x1, y1 = s.region.bounds
-    lo, hi = local[:, :, :2].min(axis=1), local[:, :, :2].max(axis=1)
-    local = local[(hi[:, 0] >= x0) & (lo[:, 0] <= x1) & (hi[:, 1] >= y0) & (lo[:, 1] <= y1)]
+    boxes_2d = np.stack([local[:, :, :2].min(axis=1), local[:, :, :2].max(axis=1)], axis=1)  # (T, 2, 2)
+    local = local[boxes_overlap(np.reshape(s.region.bounds, (2, 2)), boxes_2d)]
 
     if depth > tolerance and local.shape[0]:  # curved: what is within the width in front of the surface itself
         # a triangle whose heights above the plane, less any of the surface's own, miss the slab cannot reach it:

@@ -75,5 +75,5 @@ class SceneSnapshot:
 
 
 def boxes_overlap(a: np.ndarray, b: np.ndarray, margin: float = 0.0) -> np.ndarray:
-    """Whether axis-aligned boxes overlap once grown by ``margin``; a is (2, 3), b is (..., 2, 3)."""
+    """Whether axis-aligned boxes overlap once grown by ``margin``; a is (2, D), b is (..., 2, D) (D = 3 or 2)."""
     return np.all((b[..., 0, :] <= a[1] + margin) & (b[..., 1, :] >= a[0] - margin), axis=-1)

@@ -186,7 +186,7 @@ def close_parallel(
         # the far pad's start, its first touch and the anchor pad's (``pinch``), per closing line on its candidate
         # cylinder: a point's Θ turns share one line, re-aimed hands have one each (the same bits as the scans)
         far = 1 - anchor
-        lines = [slice(0, r)] if r == 0 or one_line(axis) else [slice(i, i + 1) for i in range(r)]
+        lines = [slice(0, r)] if one_line(axis) else [slice(i, i + 1) for i in range(r)]
         parts = [pinch(points, normals, origin, axis[s], x0[s], z[s], rects, anchor, gap, mode.aperture_range[1],
                        travel)[1:] for s in lines]
 
