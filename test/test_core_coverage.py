@@ -9,15 +9,17 @@ import numpy as np
 import shapely
 import trimesh
 import trimesh.creation as tc
+from conftest import shared_mesh
 from scenes import box_on_table, scene
+from shapely import affinity
 from test_core_grasps import assert_edges_hold, fcl_objects, independent_boxes, independent_collision, on_mesh_distance
 
 from gra_ros.core.analysis import analyze
-from gra_ros.core.clustering import ClusteringCache
+from gra_ros.core.clustering import ClusteringCache, ClusteringParameters, cluster_mesh
 from gra_ros.core.collision import SceneCollisionChecker
 from gra_ros.core.grasps import anchor_in_solids, diverse_order
-from gra_ros.core.mesh import mesh_from_arrays
-from gra_ros.core.planar import difference, intersection, union
+from gra_ros.core.mesh import load_mesh, mesh_from_arrays
+from gra_ros.core.planar import difference, erode, holds_disk, intersection, union
 from gra_ros.core.scene import SceneObject
 from gra_ros.core.selection import select_end_effector
 from gra_ros.core.transforms import RigidTransform, rpy_to_matrix
@@ -101,6 +103,114 @@ def test_union_keeps_both_disjoint_polygons_of_the_real_case() -> None:
     assert abs(u.area - (a.area + b.area)) < 1e-9, (u.area, a.area, b.area)
     assert abs(difference(u, a).area - b.area) < 1e-9
     assert abs(intersection(u, b).area - b.area) < 1e-9
+
+
+# a region of a real scene (paper_dense_dvd, the crayons) with 7 vertices and an 8.24 mm inscribed circle that
+# GEOS 3.14's negative buffer erases already at 7.5 mm
+SMALL_RING = ("POLYGON ((0.002035867 -0.017564547, 0.001836974 -0.017500273, -0.013204782 0.008413183, "
+              "-0.007390694 0.009476349, 0.004300331 0.009615643, 0.010271347 0.006469441, "
+              "0.011267173 0.006040766, 0.002035867 -0.017564547))")
+
+
+def _clearances(ring: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """(P,) each point's distance to a simple polygon's boundary (vertices (M, 2), closed), 0 outside: numpy's own
+    ray casting and point-segment distances, no GEOS."""
+    a, b = ring[:-1], ring[1:]
+
+    # inside: an odd number of edges crosses the ray to +x
+    crosses = (a[:, 1] > p[:, None, 1]) != (b[:, 1] > p[:, None, 1])
+    rise = np.where(b[:, 1] == a[:, 1], 1.0, b[:, 1] - a[:, 1])
+    x_at = a[:, 0] + (p[:, None, 1] - a[:, 1]) * (b[:, 0] - a[:, 0]) / rise
+    inside = (crosses & (x_at > p[:, None, 0])).sum(axis=1) % 2 == 1
+
+    # distance to the nearest edge
+    ab = b - a
+    t = np.clip(np.einsum("pkx,kx->pk", p[:, None] - a, ab) / np.einsum("kx,kx->k", ab, ab), 0.0, 1.0)
+    return np.where(inside, np.linalg.norm(p[:, None] - (a + t[..., None] * ab), axis=2).min(axis=1), 0.0)
+
+
+def _brute_clearance(ring: np.ndarray, n: int = 120) -> float:
+    """The inscribed circle's radius of a simple polygon, brute force: the best of an n x n grid over its box, then
+    of a finer grid around that point (to well under 1 % of the radius)."""
+    lo, hi = ring.min(axis=0), ring.max(axis=0)
+    best = 0.0
+    for _ in range(3):
+        gx, gy = np.meshgrid(np.linspace(lo[0], hi[0], n), np.linspace(lo[1], hi[1], n))
+        p = np.c_[gx.ravel(), gy.ravel()]
+        d = _clearances(ring, p)
+        centre, best = p[np.argmax(d)], float(d.max())
+        step = (hi - lo) / (n - 1)
+        lo, hi = centre - 2 * step, centre + 2 * step
+    return best
+
+
+def test_erosion_keeps_small_regions_that_hold_the_disk() -> None:
+    """GEOS's inverted-ring heuristic must not erase a small region's erosion: the real case and random small
+    polygons with a short edge at a sharp corner, against a brute-force inscribed circle."""
+    rng = np.random.default_rng(5)
+    shapes = [shapely.from_wkt(SMALL_RING)]
+    for _ in range(30):
+        k = int(rng.integers(4, 8))
+        angles = np.sort(rng.uniform(0, 2 * np.pi, k))
+        pts = np.c_[np.cos(angles), np.sin(angles)] * rng.uniform(0.01, 0.03, (k, 1))
+        cut = pts[0] + rng.uniform(0.005, 0.05) * (pts[1] - pts[0])  # a short edge next to a vertex
+        shapes.append(shapely.Polygon(np.vstack([pts[:1], cut, pts[1:]])).buffer(0))
+    for g in shapes:
+        if g.geom_type != "Polygon":
+            continue
+        c = _brute_clearance(np.asarray(g.exterior.coords))
+        for share in (0.5, 0.8, 0.95):
+            assert not erode(g, share * c).is_empty, (g.wkt, share, c)
+            assert holds_disk(g, share * c)
+        assert erode(g, 1.01 * c).is_empty and not holds_disk(g, 1.01 * c)
+    real = shapely.from_wkt(SMALL_RING)
+    assert erode(real, 0.008).area > 1e-7  # the case: a disk of 8 mm fits, with room
+    far = shapely.union(real, shapely.box(1.0, 1.0, 1.1, 1.1))  # a part of a multipolygon is kept too
+    assert abs(erode(far, 0.008).area - erode(real, 0.008).area - 0.084 ** 2) < 1e-9
+
+
+def _disk_test_regions(radius: float, rng: np.random.Generator) -> list:
+    """Regions around the size where a disk of ``radius`` stops fitting: strips, annuli, L shapes, ragged disks
+    with holes (scan-like boundaries of many vertices), pairs of them."""
+    out = []
+    for _ in range(25):
+        w = radius * rng.uniform(1.8, 2.2)  # a strip's width about the disk's diameter
+        strip = shapely.box(0.0, 0.0, rng.uniform(3, 20) * radius, w)
+        out.append(affinity.rotate(strip, rng.uniform(0, 180)))
+        outer = radius * rng.uniform(1.5, 4.0)  # an annulus whose ring is about a diameter wide
+        out.append(shapely.Point(0, 0).buffer(outer, 32).difference(
+            shapely.Point(0, 0).buffer(outer - radius * rng.uniform(1.8, 2.2), 32)))
+        arm = radius * rng.uniform(1.6, 2.0)
+        out.append(shapely.union(shapely.box(0, 0, 8 * radius, arm), shapely.box(0, 0, arm, 8 * radius)))
+        n = int(rng.integers(40, 150))  # a ragged blob: a wavy, jittered circle about the disk's size, maybe holed
+        angles = np.sort(rng.uniform(0, 2 * np.pi, n))
+        wave = 0.05 * np.sin(int(rng.integers(2, 7)) * angles + rng.uniform(0, 6))
+        r = radius * rng.uniform(0.9, 1.2) * (1 + wave + 0.003 * rng.standard_normal(n))
+        blob = shapely.Polygon(np.c_[r * np.cos(angles), r * np.sin(angles)]).buffer(0)
+        if rng.uniform() < 0.3:
+            blob = blob.difference(shapely.Point(rng.normal(0, 0.3 * radius, 2)).buffer(0.2 * radius))
+        out.append(blob)
+        out.append(shapely.union(out[-1], affinity.translate(out[-4], 5 * radius)))
+    return out
+
+
+def test_holds_disk_answers_as_the_erosion_does() -> None:
+    """The clustering's disk test (an inscribed-circle search, the buffer only near the limit) against the
+    erosion itself: on shapes at the limit and on every cluster region of a scanned mesh, both radii."""
+    rng = np.random.default_rng(3)
+    regions = _disk_test_regions(0.008, rng) + _disk_test_regions(0.003, rng)
+    radii = [0.008] * (len(regions) // 2) + [0.003] * (len(regions) // 2)
+    mug = load_mesh(shared_mesh("ycb_025_mug.obj"))
+    surfaces = cluster_mesh(mug, 0.002, ClusteringParameters()).surfaces
+    assert len(surfaces) > 20
+    for s in surfaces:
+        regions += [s.region, s.region]
+        radii += [0.008, 0.003]
+    answers = [holds_disk(g, r) for g, r in zip(regions, radii, strict=True)]
+    erosion = [not erode(g, r).is_empty for g, r in zip(regions, radii, strict=True)]
+    assert answers == erosion
+    assert 0.2 < np.mean(erosion) < 0.8  # the shapes straddle the limit
+    assert not holds_disk(shapely.Polygon(), 0.008)
 
 
 def test_reasons_name_what_stopped_the_end_effector(end_effectors) -> None:

@@ -24,7 +24,7 @@ from numba import njit
 from . import records
 from .cache import BoundedCache
 from .mesh import TriangleMesh
-from .planar import PlaneFrame, coverage_union, polygons_from_coords
+from .planar import PlaneFrame, coverage_union, holds_disk, polygons_from_coords
 from .store import RecordStore
 from .surfaces import Surface, SurfaceSet
 
@@ -207,7 +207,7 @@ def cluster_mesh(mesh: TriangleMesh, contact_radius: float, params: ClusteringPa
                 face_idx = order[lo:hi]
                 candidate = _make_surface(len(surfaces), mesh, face_idx, epsilon, footprint, line)
                 # the exact requirement (and the final narrow-strip test): a contact disk fits in the 2-D region
-                if candidate.region.buffer(-fit_radius, quad_segs=4).is_empty:
+                if not holds_disk(candidate.region, fit_radius):
                     continue
                 final_labels[face_idx] = candidate.index
                 surfaces.append(candidate)

@@ -40,6 +40,7 @@ from .planar import (
     PlaneFrame,
     clip_triangles_to_region,
     content_key,
+    erode,
     intersection,
     open_region,
     snap,
@@ -871,7 +872,7 @@ def satisfy_constraints(
                     local = clip_triangles_to_region(p.surface.tri2d, p.surface.triangles, region,
                                                      p.surface.polygons)
                     found = _Clipped(local, float(triangle_areas(local).sum()),
-                                     region.buffer(-p.surface.footprint, quad_segs=4))
+                                     erode(region, p.surface.footprint))
                 if mesh_held and clip_key not in shared.solve.clipped:
                     shared.solve.clipped[clip_key] = replace(found, posed_for=None, triangles=None, parent=None)
                 new.keep.append(region)  # its id is in the key

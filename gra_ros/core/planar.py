@@ -238,11 +238,76 @@ def open_region(region: BaseGeometry, radius: float) -> BaseGeometry:
     """
     if region.is_empty:
         return EMPTY
-    eroded = region.buffer(-radius, quad_segs=4)
+    eroded = erode(region, radius)
     if eroded.is_empty:
         return EMPTY
     opened = snap(eroded).simplify(SIMPLIFY_TOLERANCE).buffer(radius, quad_segs=4)
     return EMPTY if opened.is_empty else snap(opened)
+
+
+ERASED_TEST_TOLERANCE = 0.25  # share of the radius: the first, coarse inscribed-circle search of ``erode``'s check
+DISK_TEST_TOLERANCE = 0.01  # share of the radius: how close the inscribed-circle search gets to the largest circle
+
+
+def erode(region: BaseGeometry, radius: float) -> BaseGeometry:
+    """``region.buffer(-radius, quad_segs=4)``, checked: GEOS 3.14 sometimes erases the erosion of a part that holds
+    the disk. Found on real scenes: a 7-vertex region with an 8.24 mm inscribed circle eroded to nothing at 7.5 mm
+    (a heuristic for inverted offset curves of small shells), and a 22-vertex strip whose erosion was empty while
+    a copy rebuilt from its WKB eroded fine. A part that could hold the disk (area and box) and keeps nothing is
+    checked with the inscribed-circle search; when a disk fits it, the region is eroded again from a rebuilt copy
+    with densified rings, which both failures leave alone. Every other erosion is GEOS's as it is."""
+    eroded = region.buffer(-radius, quad_segs=4)
+    if radius <= 0.0 or region.is_empty:
+        return eroded
+
+    # the polygons that could hold the disk, and of those the ones the erosion left nothing of
+    parts = shapely.get_parts(region)
+    parts = parts[shapely.get_type_id(parts) == shapely.GeometryType.POLYGON]
+    box = shapely.bounds(parts)
+    able = parts[(shapely.area(parts) >= np.pi * radius**2)
+                 & (np.minimum(box[:, 2] - box[:, 0], box[:, 3] - box[:, 1]) >= 2.0 * radius)]
+    if len(able) and not eroded.is_empty:
+        if len(parts) == 1:
+            return eroded
+        able = able[~shapely.intersects(eroded, able)]
+    if not len(able):
+        return eroded
+
+    # erased although a disk fits: a coarse search first, a fine one where the coarse cannot tell
+    try:
+        coarse = shapely.length(shapely.maximum_inscribed_circle(able, ERASED_TEST_TOLERANCE * radius))
+        unsure = (coarse < radius * (1.0 + 1e-6)) & (coarse + ERASED_TEST_TOLERANCE * radius >= radius)
+        fine = shapely.length(shapely.maximum_inscribed_circle(able[unsure], DISK_TEST_TOLERANCE * radius))
+    except shapely.errors.GEOSException:
+        return eroded
+    if not ((coarse >= radius * (1.0 + 1e-6)).any() or (fine >= radius * (1.0 + 1e-6)).any()):
+        return eroded
+    step = float(shapely.length(shapely.get_exterior_ring(able)).min()) / 16.0
+    return shapely.from_wkb(shapely.to_wkb(shapely.segmentize(region, step))).buffer(-radius, quad_segs=4)
+
+
+DISK_TEST_CHORD = 1.0 - float(np.cos(np.pi / 16))  # share of a radius by which 4 chords a quadrant cut an arc
+
+
+def holds_disk(region: BaseGeometry, radius: float) -> bool:
+    """Whether ``erode(region, radius)`` is non-empty (a contact disk fits), mostly without the buffer.
+
+    The maximum inscribed circle search (GEOS) finds a centre whose clearance ``c`` is within its tolerance of the
+    largest: with ``c >= radius`` the erosion keeps that centre (its chords cut arcs short, so it only keeps more);
+    with ``c`` plus the tolerance below the radius less a chord's depth, even GEOS's wider erosion is empty. Only
+    the cases in between run the buffer, several times dearer than the search on a scanned surface's region."""
+    if region.is_empty:
+        return False
+    tolerance = DISK_TEST_TOLERANCE * radius
+    try:
+        clearance = float(shapely.maximum_inscribed_circle(region, tolerance).length)
+    except shapely.errors.GEOSException:
+        clearance = None
+    if clearance is not None and clearance >= radius * (1.0 + 1e-6):
+        return True
+    if clearance is not None and clearance + 2.0 * tolerance < radius * (1.0 - DISK_TEST_CHORD):
+        return False
+    return not erode(region, radius).is_empty
 
 
 def clip_triangles_to_region(
