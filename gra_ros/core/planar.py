@@ -259,6 +259,12 @@ def erode(region: BaseGeometry, radius: float) -> BaseGeometry:
     eroded = region.buffer(-radius, quad_segs=4)
     if radius <= 0.0 or region.is_empty:
         return eroded
+    if region.geom_type == "Polygon":  # the common case, in plain floats: kept, or too small or narrow for a disk
+        if not eroded.is_empty or region.area < np.pi * radius**2:
+            return eroded
+        x0, y0, x1, y1 = region.bounds
+        if min(x1 - x0, y1 - y0) < 2.0 * radius:
+            return eroded
 
     # the polygons that could hold the disk, and of those the ones the erosion left nothing of
     parts = shapely.get_parts(region)
