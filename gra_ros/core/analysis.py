@@ -27,6 +27,7 @@ from .constraints import ConstraintParameters, SolveMemo, export_memo, import_me
 from .errors import UnknownObjectError
 from .mcg import EndEffector
 from .parallel import AnalysisPool, Background, ChainedStore, prefetch
+from .planar import erode
 from .pruning import PrunedSurface, prune_object
 from .scene import SceneObject, SceneSnapshot, boxes_overlap
 from .store import DiskStore, RecordStore
@@ -131,7 +132,7 @@ def _same_region(x: PrunedSurface, y: PrunedSurface, width: float) -> bool:
     if x.region is y.region or x.region.equals_exact(y.region, 1e-9):
         return True
     try:
-        return bool(x.region.symmetric_difference(y.region).buffer(-width / 2, quad_segs=1).is_empty)
+        return bool(erode(x.region.symmetric_difference(y.region), width / 2, quad_segs=1).is_empty)
     except shapely.errors.GEOSException:  # GEOS could not compare them: treat them as different (solve again)
         return False
 

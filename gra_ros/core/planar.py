@@ -249,14 +249,14 @@ ERASED_TEST_TOLERANCE = 0.25  # share of the radius: the first, coarse inscribed
 DISK_TEST_TOLERANCE = 0.01  # share of the radius: how close the inscribed-circle search gets to the largest circle
 
 
-def erode(region: BaseGeometry, radius: float) -> BaseGeometry:
-    """``region.buffer(-radius, quad_segs=4)``, checked: GEOS 3.14 sometimes erases the erosion of a part that holds
-    the disk. Found on real scenes: a 7-vertex region with an 8.24 mm inscribed circle eroded to nothing at 7.5 mm
-    (a heuristic for inverted offset curves of small shells), and a 22-vertex strip whose erosion was empty while
-    a copy rebuilt from its WKB eroded fine. A part that could hold the disk (area and box) and keeps nothing is
-    checked with the inscribed-circle search; when a disk fits it, the region is eroded again from a rebuilt copy
-    with densified rings, which both failures leave alone. Every other erosion is GEOS's as it is."""
-    eroded = region.buffer(-radius, quad_segs=4)
+def erode(region: BaseGeometry, radius: float, quad_segs: int = 4) -> BaseGeometry:
+    """``region.buffer(-radius, quad_segs=quad_segs)``, checked: GEOS 3.14 sometimes erases the erosion of a part
+    that holds the disk. Found on real scenes: a 7-vertex region with an 8.24 mm inscribed circle eroded to nothing
+    at 7.5 mm (a heuristic for inverted offset curves of small shells), and a 22-vertex strip whose erosion was
+    empty while a copy rebuilt from its WKB eroded fine. A part that could hold the disk (area and box) and keeps
+    nothing is checked with the inscribed-circle search; when a disk fits it, the region is eroded again from a
+    rebuilt copy with densified rings, which both failures leave alone. Every other erosion is GEOS's as it is."""
+    eroded = region.buffer(-radius, quad_segs=quad_segs)
     if radius <= 0.0 or region.is_empty:
         return eroded
     if region.geom_type == "Polygon":  # the common case, in plain floats: kept, or too small or narrow for a disk
@@ -289,7 +289,8 @@ def erode(region: BaseGeometry, radius: float) -> BaseGeometry:
     if not ((coarse >= radius * (1.0 + 1e-6)).any() or (fine >= radius * (1.0 + 1e-6)).any()):
         return eroded
     step = float(shapely.length(shapely.get_exterior_ring(able)).min()) / 16.0
-    return shapely.from_wkb(shapely.to_wkb(shapely.segmentize(region, step))).buffer(-radius, quad_segs=4)
+    rebuilt = shapely.from_wkb(shapely.to_wkb(shapely.segmentize(region, step)))
+    return rebuilt.buffer(-radius, quad_segs=quad_segs)
 
 
 DISK_TEST_CHORD = 1.0 - float(np.cos(np.pi / 16))  # share of a radius by which 4 chords a quadrant cut an arc
