@@ -19,7 +19,7 @@ from gra_ros.core.clustering import ClusteringCache, ClusteringParameters, clust
 from gra_ros.core.collision import SceneCollisionChecker
 from gra_ros.core.grasps import anchor_in_solids, diverse_order
 from gra_ros.core.mesh import load_mesh, mesh_from_arrays
-from gra_ros.core.planar import difference, erode, holds_disk, intersection, union
+from gra_ros.core.planar import difference, dilate, erode, holds_disk, intersection, union
 from gra_ros.core.scene import SceneObject
 from gra_ros.core.selection import select_end_effector
 from gra_ros.core.transforms import RigidTransform, rpy_to_matrix
@@ -129,11 +129,11 @@ def _clearances(ring: np.ndarray, p: np.ndarray) -> np.ndarray:
     return np.where(inside, np.linalg.norm(p[:, None] - (a + t[..., None] * ab), axis=2).min(axis=1), 0.0)
 
 
-def _brute_clearance(ring: np.ndarray, n: int = 120) -> float:
-    """The inscribed circle's radius of a simple polygon, brute force: the best of an n x n grid over its box, then
-    of a finer grid around that point (to well under 1 % of the radius)."""
+def _brute_circle(ring: np.ndarray, n: int = 120) -> tuple[float, np.ndarray]:
+    """The inscribed circle of a simple polygon, brute force: radius and centre (2,), the best of an n x n grid
+    over its box, then of finer grids around that point (to well under 1 % of the radius)."""
     lo, hi = ring.min(axis=0), ring.max(axis=0)
-    best = 0.0
+    best, centre = 0.0, lo
     for _ in range(3):
         gx, gy = np.meshgrid(np.linspace(lo[0], hi[0], n), np.linspace(lo[1], hi[1], n))
         p = np.c_[gx.ravel(), gy.ravel()]
@@ -141,24 +141,26 @@ def _brute_clearance(ring: np.ndarray, n: int = 120) -> float:
         centre, best = p[np.argmax(d)], float(d.max())
         step = (hi - lo) / (n - 1)
         lo, hi = centre - 2 * step, centre + 2 * step
-    return best
+    return best, centre
+
+
+def _small_polygons(rng: np.random.Generator, count: int) -> list:
+    """The real region and ``count`` random small polygons (4-7 vertices) with a short edge next to a vertex."""
+    shapes = [shapely.from_wkt(SMALL_RING)]
+    for _ in range(count):
+        k = int(rng.integers(4, 8))
+        angles = np.sort(rng.uniform(0, 2 * np.pi, k))
+        pts = np.c_[np.cos(angles), np.sin(angles)] * rng.uniform(0.01, 0.03, (k, 1))
+        cut = pts[0] + rng.uniform(0.005, 0.05) * (pts[1] - pts[0])
+        shapes.append(shapely.Polygon(np.vstack([pts[:1], cut, pts[1:]])).buffer(0))
+    return [g for g in shapes if g.geom_type == "Polygon"]
 
 
 def test_erosion_keeps_small_regions_that_hold_the_disk() -> None:
     """GEOS's inverted-ring heuristic must not erase a small region's erosion: the real case and random small
     polygons with a short edge at a sharp corner, against a brute-force inscribed circle."""
-    rng = np.random.default_rng(5)
-    shapes = [shapely.from_wkt(SMALL_RING)]
-    for _ in range(30):
-        k = int(rng.integers(4, 8))
-        angles = np.sort(rng.uniform(0, 2 * np.pi, k))
-        pts = np.c_[np.cos(angles), np.sin(angles)] * rng.uniform(0.01, 0.03, (k, 1))
-        cut = pts[0] + rng.uniform(0.005, 0.05) * (pts[1] - pts[0])  # a short edge next to a vertex
-        shapes.append(shapely.Polygon(np.vstack([pts[:1], cut, pts[1:]])).buffer(0))
-    for g in shapes:
-        if g.geom_type != "Polygon":
-            continue
-        c = _brute_clearance(np.asarray(g.exterior.coords))
+    for g in _small_polygons(np.random.default_rng(5), 30):
+        c, _ = _brute_circle(np.asarray(g.exterior.coords))
         for share in (0.5, 0.8, 0.95):
             assert not erode(g, share * c).is_empty, (g.wkt, share, c)
             assert holds_disk(g, share * c)
@@ -167,6 +169,18 @@ def test_erosion_keeps_small_regions_that_hold_the_disk() -> None:
     assert erode(real, 0.008).area > 1e-7  # the case: a disk of 8 mm fits, with room
     far = shapely.union(real, shapely.box(1.0, 1.0, 1.1, 1.1))  # a part of a multipolygon is kept too
     assert abs(erode(far, 0.008).area - erode(real, 0.008).area - 0.084 ** 2) < 1e-9
+
+
+def test_dilation_keeps_small_holes_that_hold_the_disk() -> None:
+    """The same heuristic on holes: a hole that a disk fits in stays a hole when the region around it grows by
+    the disk's radius (an obstacle's cut must not become graspable), against the brute-force inscribed circle."""
+    for g in _small_polygons(np.random.default_rng(6), 20):
+        holed = shapely.box(-0.2, -0.2, 0.2, 0.2).difference(g)
+        c, centre = _brute_circle(np.asarray(g.exterior.coords))
+        for share in (0.5, 0.8, 0.95):
+            grown = dilate(holed, share * c)
+            assert len(grown.interiors) >= 1 and not grown.covers(shapely.Point(centre)), (g.wkt, share, c)
+        assert len(dilate(holed, 1.03 * c).interiors) == 0  # beyond the 1.9 % a chord of an arc leaves
 
 
 def _disk_test_regions(radius: float, rng: np.random.Generator) -> list:

@@ -241,7 +241,7 @@ def open_region(region: BaseGeometry, radius: float) -> BaseGeometry:
     eroded = erode(region, radius)
     if eroded.is_empty:
         return EMPTY
-    opened = snap(eroded).simplify(SIMPLIFY_TOLERANCE).buffer(radius, quad_segs=4)
+    opened = dilate(snap(eroded).simplify(SIMPLIFY_TOLERANCE), radius)
     return EMPTY if opened.is_empty else snap(opened)
 
 
@@ -291,6 +291,42 @@ def erode(region: BaseGeometry, radius: float, quad_segs: int = 4) -> BaseGeomet
     step = float(shapely.length(shapely.get_exterior_ring(able)).min()) / 16.0
     rebuilt = shapely.from_wkb(shapely.to_wkb(shapely.segmentize(region, step)))
     return rebuilt.buffer(-radius, quad_segs=quad_segs)
+
+
+def dilate(region: BaseGeometry, radius: float, quad_segs: int = 4) -> BaseGeometry:
+    """``region.buffer(radius, quad_segs=quad_segs)``, checked as ``erode`` is: GEOS's heuristic erases a small hole
+    ring the way it erases a small shell (the crayons' region as a hole in a box disappears at 7.5 mm). A hole that
+    a disk of ``radius`` fits in must keep the centre of that disk out of the result; where it does not, the region
+    is dilated again from a rebuilt copy with densified rings."""
+    dilated = region.buffer(radius, quad_segs=quad_segs)
+    if radius <= 0.0 or region.is_empty:
+        return dilated
+    if region.geom_type == "Polygon" and not shapely.get_num_interior_rings(region):  # the common case
+        return dilated
+    if not shapely.get_num_interior_rings(shapely.get_parts(region)).any():
+        return dilated
+
+    # the holes that could hold the disk (area and box)
+    parts = shapely.get_parts(region)
+    rings = [shapely.get_interior_ring(p, i) for p in parts for i in range(shapely.get_num_interior_rings(p))]
+    holes = shapely.polygons(np.array(rings, dtype=object))
+    box = shapely.bounds(holes)
+    able = holes[(shapely.area(holes) >= np.pi * radius**2)
+                 & (np.minimum(box[:, 2] - box[:, 0], box[:, 3] - box[:, 1]) >= 2.0 * radius)]
+    if not len(able):
+        return dilated
+
+    # a hole whose inscribed disk's centre the dilation covered (an island in it may do so too: then the same again)
+    try:
+        circles = shapely.maximum_inscribed_circle(able, DISK_TEST_TOLERANCE * radius)
+    except shapely.errors.GEOSException:
+        return dilated
+    clear = shapely.length(circles) >= radius * (1.0 + 1e-6)
+    if not clear.any() or not shapely.intersects(dilated, shapely.get_point(circles[clear], 0)).any():
+        return dilated
+    step = float(shapely.length(shapely.get_exterior_ring(able[clear])).min()) / 16.0
+    rebuilt = shapely.from_wkb(shapely.to_wkb(shapely.segmentize(region, step)))
+    return rebuilt.buffer(radius, quad_segs=quad_segs)
 
 
 DISK_TEST_CHORD = 1.0 - float(np.cos(np.pi / 16))  # share of a radius by which 4 chords a quadrant cut an arc
