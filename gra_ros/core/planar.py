@@ -249,6 +249,27 @@ ERASED_TEST_TOLERANCE = 0.25  # share of the radius: the first, coarse inscribed
 DISK_TEST_TOLERANCE = 0.01  # share of the radius: how close the inscribed-circle search gets to the largest circle
 
 
+def _fits(clearance, radius: float):
+    """Whether an inscribed circle of radius ``clearance`` (a float or an array) holds a disk of ``radius``."""
+    return clearance >= radius * (1.0 + 1e-6)
+
+
+def _could_hold(polygons: np.ndarray, radius: float) -> np.ndarray:
+    """(N,) whether each polygon is large and wide enough (area, box) that a disk of ``radius`` might fit in it."""
+    box = shapely.bounds(polygons)
+    wide = np.minimum(box[:, 2] - box[:, 0], box[:, 3] - box[:, 1]) >= 2.0 * radius
+    return (shapely.area(polygons) >= np.pi * radius**2) & wide
+
+
+def _buffered_again(region: BaseGeometry, failed: np.ndarray, distance: float, quad_segs: int) -> BaseGeometry:
+    """``region.buffer(distance)`` from a copy rebuilt from its WKB with rings densified so that each of the
+    polygons ``failed`` has 16 segments or more: the two GEOS failures ``erode`` and ``dilate`` guard against
+    leave such a copy alone."""
+    step = float(shapely.length(shapely.get_exterior_ring(failed)).min()) / 16.0
+    rebuilt = shapely.from_wkb(shapely.to_wkb(shapely.segmentize(region, step)))
+    return rebuilt.buffer(distance, quad_segs=quad_segs)
+
+
 def erode(region: BaseGeometry, radius: float, quad_segs: int = 4) -> BaseGeometry:
     """``region.buffer(-radius, quad_segs=quad_segs)``, checked: GEOS 3.14 sometimes erases the erosion of a part
     that holds the disk. Found on real scenes: a 7-vertex region with an 8.24 mm inscribed circle eroded to nothing
@@ -259,22 +280,16 @@ def erode(region: BaseGeometry, radius: float, quad_segs: int = 4) -> BaseGeomet
     eroded = region.buffer(-radius, quad_segs=quad_segs)
     if radius <= 0.0 or region.is_empty:
         return eroded
-    if region.geom_type == "Polygon":  # the common case, in plain floats: kept, or too small or narrow for a disk
-        if not eroded.is_empty or region.area < np.pi * radius**2:
-            return eroded
+    if region.geom_type == "Polygon":  # the common case: ``_could_hold`` in plain floats, or something was kept
         x0, y0, x1, y1 = region.bounds
-        if min(x1 - x0, y1 - y0) < 2.0 * radius:
+        if not eroded.is_empty or region.area < np.pi * radius**2 or min(x1 - x0, y1 - y0) < 2.0 * radius:
             return eroded
 
     # the polygons that could hold the disk, and of those the ones the erosion left nothing of
     parts = shapely.get_parts(region)
     parts = parts[shapely.get_type_id(parts) == shapely.GeometryType.POLYGON]
-    box = shapely.bounds(parts)
-    able = parts[(shapely.area(parts) >= np.pi * radius**2)
-                 & (np.minimum(box[:, 2] - box[:, 0], box[:, 3] - box[:, 1]) >= 2.0 * radius)]
+    able = parts[_could_hold(parts, radius)]
     if len(able) and not eroded.is_empty:
-        if len(parts) == 1:
-            return eroded
         able = able[~shapely.intersects(eroded, able)]
     if not len(able):
         return eroded
@@ -282,15 +297,13 @@ def erode(region: BaseGeometry, radius: float, quad_segs: int = 4) -> BaseGeomet
     # erased although a disk fits: a coarse search first, a fine one where the coarse cannot tell
     try:
         coarse = shapely.length(shapely.maximum_inscribed_circle(able, ERASED_TEST_TOLERANCE * radius))
-        unsure = (coarse < radius * (1.0 + 1e-6)) & (coarse + ERASED_TEST_TOLERANCE * radius >= radius)
+        unsure = ~_fits(coarse, radius) & (coarse + ERASED_TEST_TOLERANCE * radius >= radius)
         fine = shapely.length(shapely.maximum_inscribed_circle(able[unsure], DISK_TEST_TOLERANCE * radius))
     except shapely.errors.GEOSException:
         return eroded
-    if not ((coarse >= radius * (1.0 + 1e-6)).any() or (fine >= radius * (1.0 + 1e-6)).any()):
+    if not (_fits(coarse, radius).any() or _fits(fine, radius).any()):
         return eroded
-    step = float(shapely.length(shapely.get_exterior_ring(able)).min()) / 16.0
-    rebuilt = shapely.from_wkb(shapely.to_wkb(shapely.segmentize(region, step)))
-    return rebuilt.buffer(-radius, quad_segs=quad_segs)
+    return _buffered_again(region, able, -radius, quad_segs)
 
 
 def dilate(region: BaseGeometry, radius: float, quad_segs: int = 4) -> BaseGeometry:
@@ -303,16 +316,15 @@ def dilate(region: BaseGeometry, radius: float, quad_segs: int = 4) -> BaseGeome
         return dilated
     if region.geom_type == "Polygon" and not shapely.get_num_interior_rings(region):  # the common case
         return dilated
-    if not shapely.get_num_interior_rings(shapely.get_parts(region)).any():
-        return dilated
 
     # the holes that could hold the disk (area and box)
     parts = shapely.get_parts(region)
-    rings = [shapely.get_interior_ring(p, i) for p in parts for i in range(shapely.get_num_interior_rings(p))]
+    counts = shapely.get_num_interior_rings(parts)
+    if not counts.any():
+        return dilated
+    rings = [shapely.get_interior_ring(p, i) for p, n in zip(parts, counts.tolist(), strict=True) for i in range(n)]
     holes = shapely.polygons(np.array(rings, dtype=object))
-    box = shapely.bounds(holes)
-    able = holes[(shapely.area(holes) >= np.pi * radius**2)
-                 & (np.minimum(box[:, 2] - box[:, 0], box[:, 3] - box[:, 1]) >= 2.0 * radius)]
+    able = holes[_could_hold(holes, radius)]
     if not len(able):
         return dilated
 
@@ -321,12 +333,10 @@ def dilate(region: BaseGeometry, radius: float, quad_segs: int = 4) -> BaseGeome
         circles = shapely.maximum_inscribed_circle(able, DISK_TEST_TOLERANCE * radius)
     except shapely.errors.GEOSException:
         return dilated
-    clear = shapely.length(circles) >= radius * (1.0 + 1e-6)
+    clear = _fits(shapely.length(circles), radius)
     if not clear.any() or not shapely.intersects(dilated, shapely.get_point(circles[clear], 0)).any():
         return dilated
-    step = float(shapely.length(shapely.get_exterior_ring(able[clear])).min()) / 16.0
-    rebuilt = shapely.from_wkb(shapely.to_wkb(shapely.segmentize(region, step)))
-    return rebuilt.buffer(radius, quad_segs=quad_segs)
+    return _buffered_again(region, able[clear], radius, quad_segs)
 
 
 DISK_TEST_CHORD = 1.0 - float(np.cos(np.pi / 16))  # share of a radius by which 4 chords a quadrant cut an arc
@@ -345,10 +355,10 @@ def holds_disk(region: BaseGeometry, radius: float) -> bool:
     try:
         clearance = float(shapely.maximum_inscribed_circle(region, tolerance).length)
     except shapely.errors.GEOSException:
-        clearance = None
-    if clearance is not None and clearance >= radius * (1.0 + 1e-6):
+        return not erode(region, radius).is_empty
+    if _fits(clearance, radius):
         return True
-    if clearance is not None and clearance + 2.0 * tolerance < radius * (1.0 - DISK_TEST_CHORD):
+    if clearance + 2.0 * tolerance < radius * (1.0 - DISK_TEST_CHORD):
         return False
     return not erode(region, radius).is_empty
 
