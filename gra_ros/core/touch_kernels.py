@@ -1,9 +1,11 @@
 """The numba kernels of ``touch``: where a closing pad first touches the object's surface samples.
 
 ``first_touch`` and ``exit_depths`` scan every candidate point for every hand. ``pinch`` answers the three calls
-of an anchored pinch (the far pad's start, its touch, the anchor pad's touch) at once when all its hands close
-along one line (a sampled point's Θ turns about the normal), with the same bits: one candidate set for the three,
-ordered coarsely by depth (``BUCKET``), so a pad stops walking where no nearer touch can be.
+of an anchored pinch (the far pad's start, its touch, the anchor pad's touch) at once for hands that close along
+one line (a sampled point's Θ turns about the normal; a re-aimed hand on its own), with the same bits: one
+candidate set for the three, ordered coarsely by depth (``BUCKET``), so a pad stops walking where no nearer touch
+can be. ``touch`` calls ``first_touch`` for open hands and ``pinch`` for pinches; ``exit_depths`` is the full scan
+that ``pinch``'s far-pad start is tested against (not compiled at start-up: nothing in a service call runs it).
 
 Why: these scans were a fifth of a service call's grasp generation; most of it was reading the same few
 thousand points three times and sorting them for every hand.
@@ -463,5 +465,4 @@ def compile_kernels() -> None:
     one, unit = np.zeros((1, 3)), np.eye(3)[:1]
     rect = np.array([-0.01, 0.01, -0.01, 0.01])
     first_touch(one, unit, np.zeros(3), unit, unit, unit, rect, np.zeros(1), 1.0, True, 0.1)
-    exit_depths(one, unit, np.zeros(3), unit, unit, unit, rect, 0.01, 0.1)
     pinch(one, unit, np.zeros(3), unit, unit, unit, np.stack([rect, rect]), 0, 0.01, 0.1, 0.1)
