@@ -1,4 +1,5 @@
-"""Publishing the large outputs (GraspableSurfaceArray, MarkerArray) without re-serialising what did not change.
+"""Publishing the large outputs (GraspableSurfaceArray, MarkerArray) without re-serialising what did not change;
+reading the large input (ObjectMesh) without a Python object per vertex.
 
 rclpy converts every geometry_msgs/Point of a message from Python to C on each publish: for the default scene's
 ~/surfaces (165k vertices) that is ~0.3 s per analysis, even when one object moved. The array's CDR encoding is
@@ -13,18 +14,27 @@ Point objects. This relies on the RMW's CDR layout, so ``SurfaceArrayAssembler``
 themselves on the node's first real output
 (the assembled bytes must decode to exactly what the ordinary serialisation decodes to; bytes are not compared:
 the serializer leaves padding uninitialised) and falls back to ordinary serialisation if they do not.
+
+The other way, ``ObjectMeshDecoder`` reads an incoming ObjectMesh's vertices and faces as numpy views of its bytes
+(no Point and MeshTriangle objects), checked against rclpy's deserialisation in the same way.
 """
 
 from __future__ import annotations
 
+import math
 import struct
 from typing import Callable
 
 import numpy as np
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import Point, Pose, Quaternion
 from rclpy.serialization import deserialize_message, serialize_message
+from std_msgs.msg import Header
 from visualization_msgs.msg import Marker, MarkerArray
 
-from gra_ros_interfaces.msg import GraspableSurface, GraspableSurfaceArray
+from gra_ros_interfaces.msg import GraspableSurface, GraspableSurfaceArray, ObjectMesh
+
+from .conversions import ObjectMeshInput, object_input
 
 _FIELDS = list(GraspableSurfaceArray.get_fields_and_field_types())
 _SEQUENCES_AFTER_SURFACES = len(_FIELDS) - _FIELDS.index("surfaces") - 1  # object_ids, pending_ids (string[])
@@ -222,6 +232,70 @@ def marker_tail(m: Marker) -> bytes:
     return serialize_message(m)[4 + len(_MarkerHeads().encode(m, 0)):]
 
 
+def _marker_tail_bytes(m: Marker, points: np.ndarray) -> bytes:
+    """``marker_tail`` of ``m`` with ``points`` (N, 3) as its points, from its scale, colour and text (every other
+    field after the pose at its default). The tail starts 8-aligned, so its own offsets give the padding."""
+    out = bytearray()
+
+    def u32(*values: int) -> None:
+        out.extend(_pad(len(out), 4) + struct.pack(f"<{len(values)}I", *values))
+
+    def string(text: str) -> None:
+        out.extend(_pad(len(out), 4) + _cdr_string(text))
+
+    c = m.color
+    out.extend(struct.pack("<3d4fiIB", m.scale.x, m.scale.y, m.scale.z, c.r, c.g, c.b, c.a, 0, 0, 0))
+    u32(len(points))  # (scale, colour, lifetime, frame_locked before them)
+    if len(points):
+        out.extend(_pad(len(out), 8) + np.ascontiguousarray(points, dtype="<f8").tobytes())
+    u32(0)  # colors
+    string("")  # texture_resource
+    u32(0, 0)  # texture: its header's stamp, frame_id, its format, data
+    string("")
+    string("")
+    u32(0)
+    u32(0)  # uv_coordinates
+    string(m.text)
+    string("")  # mesh_resource
+    string("")  # mesh_file: filename, data
+    u32(0)
+    out.append(0)  # mesh_use_embedded_materials
+    return bytes(out)
+
+
+def _plain_tail_fields(m: Marker) -> bool:
+    """Whether every field after the pose other than scale, colour, points and text is at its default."""
+    t = m.texture
+    return not (m.lifetime.sec or m.lifetime.nanosec or m.frame_locked or m.colors or m.texture_resource
+                or t.header.frame_id or t.header.stamp.sec or t.header.stamp.nanosec or t.format or len(t.data)
+                or m.uv_coordinates or m.mesh_resource or m.mesh_file.filename or len(m.mesh_file.data)
+                or m.mesh_use_embedded_materials)
+
+
+class MarkerTailEncoder:
+    """``marker_tail`` of a subsurface's marker (thousands of points) without a Point object per point, nor
+    rclpy's serialisation: the tail written from the marker's scale, colour and text and the points' array.
+    Trusted after its first tail decodes to exactly the ordinary marker's; otherwise ``tail`` returns None and
+    the caller converts."""
+
+    def __init__(self) -> None:
+        self.trusted: bool | None = None if serialize_message(Marker())[1] == 1 else False
+
+    def tail(self, marker: Marker, points: np.ndarray, reference: Callable[[], Marker]) -> bytes | None:
+        """``marker`` (no points) with ``points`` (N, 3); ``reference()``: the ordinary marker, built only for the
+        check."""
+        if self.trusted is False or marker.points or not _plain_tail_fields(marker):
+            return None
+        data = _marker_tail_bytes(marker, points)
+        if self.trusted is None:
+            ordinary = reference()
+            head = serialize_message(ordinary)[:4] + _MarkerHeads().encode(ordinary, 0)
+            self.trusted = _decoded(head + data, Marker) == _decoded(head + marker_tail(ordinary), Marker)
+            if not self.trusted:
+                return None
+        return data
+
+
 def assemble_marker_array(markers: list[Marker], tails: list[bytes]) -> bytes:
     """The CDR bytes of MarkerArray(markers), given each marker's ``marker_tail``."""
     parts = [serialize_message(MarkerArray())[:4], struct.pack("<I", len(markers))]
@@ -243,3 +317,102 @@ class MarkerArrayAssembler(CheckedFastPath):
 
     def serialize_array(self, markers: list[Marker], tails: list[bytes]) -> tuple[bytes, str | None]:
         return self.serialize(lambda: assemble_marker_array(markers, tails), lambda: MarkerArray(markers=markers))
+
+
+# ---------------------------------------------------------------------------------------------- ObjectMesh (input)
+# rclpy turns an ObjectMesh into one Point object per vertex and one MeshTriangle per face as it takes it (a 16k-
+# triangle mug: ~0.05 s), and the intake turned those back into numpy (~0.06 s more). Its CDR encoding is the
+# header, id, operation, is_obstacle, the triangles (uint32[3] each), the vertices (float64[3] each, 8-aligned),
+# has_initial_pose and the pose (float64[7], 8-aligned); the decoder reads the two arrays as numpy views.
+
+
+class _Reader:
+    """Little-endian CDR fields of one message, offsets relative to the end of the encapsulation header; raises
+    ValueError when the bytes end early."""
+
+    def __init__(self, data: bytes) -> None:
+        self.data, self.at = memoryview(data)[4:], 0
+
+    def take(self, size: int, alignment: int) -> int:
+        self.at += (-self.at) % alignment
+        start, self.at = self.at, self.at + size
+        if self.at > len(self.data):
+            raise ValueError(f"the message ends at byte {len(self.data)}, before byte {self.at}")
+        return start
+
+    def unpack(self, fmt: str, alignment: int) -> tuple:
+        return struct.unpack_from(fmt, self.data, self.take(struct.calcsize(fmt), alignment))
+
+    def string(self) -> str:
+        (size,) = self.unpack("<I", 4)
+        start = self.take(size, 1)
+        if size == 0 or self.data[start + size - 1] != 0:
+            raise ValueError("a string without its terminating NUL")
+        return bytes(self.data[start:start + size - 1]).decode("utf-8")
+
+    def array(self, dtype: str, count: int, width: int, alignment: int) -> np.ndarray:
+        """``count`` rows of ``width`` values, copied out of the message's bytes (which sit 4 bytes off an 8-byte
+        boundary: a view would be a misaligned float64 array)."""
+        start = self.take(count * width * np.dtype(dtype).itemsize, alignment) if count else self.at
+        return np.frombuffer(self.data, dtype=dtype, count=count * width, offset=start).reshape(count, width).copy()
+
+
+def _object_input(data: bytes) -> ObjectMeshInput | None:
+    """The ObjectMesh in ``data`` read as arrays; None for one without vertices (a REMOVE), which rclpy decodes
+    cheaply and whose empty sequences' alignment is not worth assuming. Raises ValueError on bytes that do not fit
+    the layout."""
+    read = _Reader(data)
+    sec, nanosec = read.unpack("<iI", 4)
+    frame_id = read.string()
+    oid = read.string()
+    operation, is_obstacle = read.unpack("<BB", 1)
+    (n_faces,) = read.unpack("<I", 4)
+    faces = read.array("<u4", n_faces, 3, 4)
+    (n_vertices,) = read.unpack("<I", 4)
+    if not n_vertices:
+        return None
+    vertices = read.array("<f8", n_vertices, 3, 8)
+    (has_pose,) = read.unpack("<B", 1)
+    x, y, z, qx, qy, qz, qw = read.unpack("<7d", 8)
+    pose = Pose(position=Point(x=x, y=y, z=z), orientation=Quaternion(x=qx, y=qy, z=qz, w=qw))
+    header = Header(stamp=Time(sec=sec, nanosec=nanosec), frame_id=frame_id)
+    return ObjectMeshInput(header=header, id=oid, operation=operation, is_obstacle=bool(is_obstacle),
+                           vertices=vertices, faces=faces, has_initial_pose=bool(has_pose), initial_pose=pose)
+
+
+def _same_input(a: ObjectMeshInput, b: ObjectMeshInput) -> bool:
+    return (a.header == b.header and a.id == b.id and a.operation == b.operation and a.is_obstacle == b.is_obstacle
+            and a.has_initial_pose == b.has_initial_pose and a.initial_pose == b.initial_pose
+            and np.array_equal(a.vertices, b.vertices) and np.array_equal(a.faces, b.faces))
+
+
+class ObjectMeshDecoder:
+    """ObjectMesh bytes (a ``raw=True`` subscription's) -> ``ObjectMeshInput``, from numpy views of the arrays.
+    Trusted once a message with a mesh decoded to exactly what rclpy's deserialisation gives; until then each
+    such message is also deserialised and compared, and on a mismatch rclpy decodes every message from then on
+    (``warning`` says so, once). A message the layout does not fit (or one without vertices) is deserialised by
+    rclpy; bytes rclpy cannot decode either raise its error."""
+
+    def __init__(self) -> None:
+        usable = serialize_message(ObjectMesh())[1] == 1  # CDR_LE: the layout read here
+        self.trusted: bool | None = None if usable else False
+        self.warning: str | None = None
+
+    def decode(self, data: bytes) -> ObjectMeshInput | ObjectMesh:
+        """The message as arrays, or as rclpy's message where the fast path does not apply (the intake takes
+        both)."""
+        fast = None
+        if self.trusted is not False:
+            try:
+                fast = _object_input(data)
+            except (ValueError, struct.error, UnicodeDecodeError):
+                fast = None
+        if fast is not None and self.trusted:
+            return fast
+        plain = deserialize_message(data, ObjectMesh)
+        if fast is not None:  # the first messages with a mesh: checked against rclpy
+            self.trusted = _same_input(fast, object_input(plain, max_faces=math.inf, max_vertices=math.inf))
+            if not self.trusted:
+                self.warning = ("this RMW does not encode ObjectMesh in the CDR layout the fast path assumes; "
+                                "meshes are decoded the ordinary way from now on (slower, same content)")
+        return plain

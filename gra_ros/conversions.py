@@ -8,18 +8,17 @@ from dataclasses import dataclass
 import numpy as np
 from geometry_msgs.msg import Point, Pose, Vector3
 from shape_msgs.msg import Mesh, MeshTriangle
+from std_msgs.msg import Header
 
-from gra_ros_interfaces.msg import EndEffectorReport, GraspableSurface
+from gra_ros_interfaces.msg import EndEffectorReport, GraspableSurface, ObjectMesh
 from gra_ros_interfaces.msg import Grasp as GraspMsg
 
 from .core.errors import GraError, TooManyFacesError, TooManyVerticesError
 from .core.grasps import Grasp, PackedGrasps
 from .core.mesh import (
-    DEFAULT_BOUND,
     DEFAULT_MAX_FACES,
     DEFAULT_MAX_VERTICES,
     TriangleMesh,
-    mesh_from_arrays,
     unique_rows,
 )
 from .core.motions import GraspMotion, MotionLimits
@@ -30,17 +29,41 @@ from .core.transforms import RigidTransform, quaternions_to_matrices
 from .request_values import CandidateArrays, RequestValues, request_values
 
 
-def mesh_from_msg(msg: Mesh, max_faces: int = DEFAULT_MAX_FACES, *, max_vertices: int = DEFAULT_MAX_VERTICES,
-                  bound: float = DEFAULT_BOUND) -> TriangleMesh:
-    """Validate a shape_msgs/Mesh (raises a MeshError subclass or OutOfBoundsError naming the problem); the counts
-    are checked before any conversion."""
+def mesh_arrays(msg: Mesh, max_faces: float = DEFAULT_MAX_FACES, *,
+                max_vertices: float = DEFAULT_MAX_VERTICES) -> tuple[np.ndarray, np.ndarray]:
+    """A shape_msgs/Mesh's vertices (V, 3) float64 and faces (F, 3) int64, unchecked but for the counts, which are
+    checked before any conversion (a TooManyFacesError or TooManyVerticesError)."""
     if len(msg.triangles) > max_faces:
         raise TooManyFacesError(f"mesh has {len(msg.triangles)} faces, more than max_faces={max_faces}")
     if len(msg.vertices) > max_vertices:
         raise TooManyVerticesError(f"mesh has {len(msg.vertices)} vertices, more than max_vertices={max_vertices}")
     vertices = np.array([[p.x, p.y, p.z] for p in msg.vertices], dtype=np.float64).reshape(-1, 3)
     faces = np.array([list(t.vertex_indices) for t in msg.triangles], dtype=np.int64).reshape(-1, 3)
-    return mesh_from_arrays(vertices, faces, max_faces, max_vertices=max_vertices, bound=bound)
+    return vertices, faces
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class ObjectMeshInput:
+    """An ObjectMesh with its mesh as arrays: decoded straight from its CDR bytes (``cdr.ObjectMeshDecoder``: no
+    Point objects for a 16k-triangle mesh), or read from a message (``object_input``). Same field names."""
+
+    header: Header
+    id: str
+    operation: int
+    is_obstacle: bool
+    vertices: np.ndarray  # (V, 3) float64, object frame, m
+    faces: np.ndarray  # (F, 3) integer vertex indices
+    has_initial_pose: bool
+    initial_pose: Pose
+
+
+def object_input(msg: ObjectMesh, max_faces: float = DEFAULT_MAX_FACES, *,
+                 max_vertices: float = DEFAULT_MAX_VERTICES) -> ObjectMeshInput:
+    """An ObjectMesh message as ``ObjectMeshInput`` (its mesh's counts checked first, as ``mesh_arrays`` does)."""
+    vertices, faces = mesh_arrays(msg.mesh, max_faces, max_vertices=max_vertices)
+    return ObjectMeshInput(header=msg.header, id=msg.id, operation=msg.operation, is_obstacle=msg.is_obstacle,
+                           vertices=vertices, faces=faces, has_initial_pose=msg.has_initial_pose,
+                           initial_pose=msg.initial_pose)
 
 
 @dataclass(frozen=True, eq=False)

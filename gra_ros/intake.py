@@ -2,12 +2,15 @@
 
 Each call returns an ``Outcome``: whether the analysed scene changed (and whether to wait for the rest of a burst),
 and the rejections, each one line for ``~/input_errors`` and the log. A rejected input changes nothing; the last
-good scene stays. ``objects`` arrives on two subscriptions (latched and volatile, see ``qos.py``): a message seen on
-both is applied once (``seen``), keyed by its publisher-side timestamp and sequence number. No DDS here.
+good scene stays. A mesh whose arrays were validated before (a second instance of a model) is the same mesh
+object again, from a bounded cache keyed by content. ``objects`` arrives on two subscriptions (latched and
+volatile, see ``qos.py``): a message seen on both is applied once (``seen``), keyed by its publisher-side timestamp
+and sequence number. No DDS here.
 """
 
 from __future__ import annotations
 
+import hashlib
 from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Any, Callable, Mapping
@@ -17,10 +20,14 @@ from std_msgs.msg import Header
 
 from gra_ros_interfaces.msg import ObjectMesh, ObjectPoses
 
-from .conversions import mesh_from_msg, pose_from_msg
+from .conversions import ObjectMeshInput, object_input, pose_from_msg
+from .core.cache import BoundedCache
 from .core.errors import GraError, OutOfBoundsError
-from .core.mesh import outward
+from .core.mesh import TriangleMesh, mesh_from_arrays, outward
 from .scene_model import SceneModel
+
+MESHES_HELD = 64  # validated meshes kept by content (the live scene's and recently removed ones), at most
+MESH_BYTES_HELD = 128 << 20  # and at most this many bytes of their arrays
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -79,6 +86,8 @@ class Intake:
         self._limits = limits
         self._seen: OrderedDict[tuple, None] = OrderedDict()
         self._max_seen = max_seen
+        self._meshes: BoundedCache[tuple[TriangleMesh, float]] = BoundedCache(MESHES_HELD, MESH_BYTES_HELD,
+                                                                             "intake meshes")
 
     def _frame_error(self, header: Header, what: str) -> str:
         frame = header.frame_id or self.scene.frame_id
@@ -98,7 +107,7 @@ class Intake:
             self._seen.popitem(last=False)
         return False
 
-    def object(self, msg: ObjectMesh) -> Outcome:
+    def object(self, msg: ObjectMesh | ObjectMeshInput) -> Outcome:
         if not msg.id:
             return Outcome(errors=("ObjectMesh with an empty id",))
         if msg.operation == ObjectMesh.REMOVE:
@@ -114,16 +123,30 @@ class Intake:
                 return Outcome(errors=(wrong,))
         limits = self._limits()
         try:
-            mesh = mesh_from_msg(msg.mesh, limits.max_faces, max_vertices=limits.max_vertices, bound=limits.bound)
+            if isinstance(msg, ObjectMesh):
+                msg = object_input(msg, limits.max_faces, max_vertices=limits.max_vertices)
+            mesh, volume = self._mesh(msg.vertices, msg.faces, limits)
             pose = self._pose(msg.initial_pose, limits) if msg.has_initial_pose else None
         except GraError as exc:
             return Outcome(errors=(f"ObjectMesh '{msg.id}': {exc}; the previous scene is kept",))
-        mesh, volume = outward(mesh)
         notes = (f"ObjectMesh '{msg.id}': every face was wound inward (closed mesh, volume {volume:.3g} m^3); "
                  "faces flipped to face outward",) if volume < 0 else ()
         what = self.scene.add(msg.id, mesh, msg.is_obstacle, pose)
         return Outcome(changed=what in ("added", "replaced"), errors=notes,
                        note=f"object '{msg.id}' {what} ({mesh.face_count} faces)")
+
+    def _mesh(self, vertices: np.ndarray, faces: np.ndarray, limits: IntakeLimits) -> tuple[TriangleMesh, float]:
+        """The validated mesh of these arrays wound outward, and its volume (``outward``). Arrays sent before (a
+        second instance of a model, a scene sent again) give the same mesh object, neither checked nor oriented
+        again: what the analysis caches on it (its hash, its edges) stays too."""
+        faces = np.ascontiguousarray(faces, dtype=np.int64)
+        digest = hashlib.blake2b(digest_size=16)
+        digest.update(np.ascontiguousarray(vertices, dtype=np.float64).tobytes())
+        digest.update(faces.tobytes())
+        key = (digest.hexdigest(), vertices.shape, faces.shape, limits)
+        return self._meshes.get(key, lambda: outward(mesh_from_arrays(
+            vertices, faces, limits.max_faces, max_vertices=limits.max_vertices, bound=limits.bound)),
+            size=int(vertices.nbytes + 2 * faces.nbytes))
 
     @staticmethod
     def _pose(p, limits: IntakeLimits):

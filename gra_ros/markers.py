@@ -46,15 +46,17 @@ def marker_triangles(s: GraspableSubsurface, simplify: float = DISPLAY_SIMPLIFY)
 
 
 def subsurface_marker(s: GraspableSubsurface, ee_index: int, simplify: float = DISPLAY_SIMPLIFY,
-                      triangles: np.ndarray | None = None) -> Marker:
+                      triangles: np.ndarray | None = None, *, with_points: bool = True) -> Marker:
     """One TRIANGLE_LIST with points in the object frame (header, ns, id and pose are set by the caller, so a
-    cached marker can be reused while the object moves); ``triangles``: ``marker_triangles(s)`` if known."""
+    cached marker can be reused while the object moves); ``triangles``: ``marker_triangles(s)`` if known.
+    ``with_points`` False: the points are left out (the caller encodes them from the triangles)."""
     m = Marker(type=Marker.TRIANGLE_LIST, action=Marker.ADD)
     m.pose.orientation.w = 1.0
     m.scale.x = m.scale.y = m.scale.z = 1.0
     m.color = end_effector_colour(ee_index, s.contact_index)
-    tris = marker_triangles(s, simplify) if triangles is None else triangles
-    m.points = [Point(x=x, y=y, z=z) for x, y, z in tris.reshape(-1, 3).tolist()]
+    if with_points:
+        tris = marker_triangles(s, simplify) if triangles is None else triangles
+        m.points = [Point(x=x, y=y, z=z) for x, y, z in tris.reshape(-1, 3).tolist()]
     m.text = f"{s.object_id} assignment {s.assignment_id} contact {s.contact_index}"
     return m
 

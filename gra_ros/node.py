@@ -24,6 +24,7 @@ from std_msgs.msg import Header, String
 from visualization_msgs.msg import MarkerArray
 
 from . import qos, runtime
+from .cdr import ObjectMeshDecoder
 from .conversions import fill_response, selection_request
 from .core import proximity, touch
 from .core.analysis import AnalysisResult
@@ -69,6 +70,7 @@ class GraNode(Node):
         self._intake = Intake(self._scene, lambda: IntakeLimits(
             max_faces=self._settings["max_faces"], max_vertices=self._settings["max_vertices"],
             bound=self._settings["workspace_bound_m"]))
+        self._mesh_decoder = ObjectMeshDecoder()  # ``objects`` arrives as bytes (two subscriptions, one thread)
         self._throttle = ErrorThrottle()
         self._planner = GraspPlanner()
         self._planner.limit_memory(s["cache_mb"])
@@ -99,7 +101,7 @@ class GraNode(Node):
                                              and self._worker.expect_burst(BURST_QUIET_S))
         for profile in (qos.OBJECTS_LATCHED, qos.OBJECTS_VOLATILE):
             self.create_subscription(ObjectMesh, "objects", self._on_object, profile, callback_group=inputs,
-                                     event_callbacks=matched)
+                                     event_callbacks=matched, raw=True)
         self.create_subscription(ObjectPoses, "object_poses", self._on_poses, qos.POSES, callback_group=inputs)
         # requests are taken in a process of their own and answered on a thread of their own: a long one never
         # holds up intake or parameters
@@ -168,7 +170,16 @@ class GraNode(Node):
         if summary:
             self._input_errors.publish(String(data=summary))
 
-    def _on_object(self, msg: ObjectMesh, info) -> None:
+    def _on_object(self, data: bytes, info) -> None:
+        try:
+            msg = self._mesh_decoder.decode(data)  # its mesh as arrays (cdr.py), or rclpy's message
+        except Exception as exc:  # bytes no decoder reads: an input error, never a dead callback
+            self._report(Outcome(errors=(f"ObjectMesh could not be decoded ({type(exc).__name__}: {exc}); the "
+                                         "previous scene is kept",)))
+            return
+        if self._mesh_decoder.warning:
+            self.get_logger().warning(self._mesh_decoder.warning)
+            self._mesh_decoder.warning = None
         if self._intake.seen(message_key(info, msg)):  # the same message on the second subscription: once
             return
         with self._worker.holding():  # an analysis waiting for the burst to settle waits for this mesh too

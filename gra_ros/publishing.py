@@ -19,7 +19,14 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from gra_ros_interfaces.msg import GraspableSurfaceArray
 
-from .cdr import ElementBytes, MarkerArrayAssembler, SurfaceArrayAssembler, SurfaceEncoder, marker_tail
+from .cdr import (
+    ElementBytes,
+    MarkerArrayAssembler,
+    MarkerTailEncoder,
+    SurfaceArrayAssembler,
+    SurfaceEncoder,
+    marker_tail,
+)
 from .conversions import ObjectFrameMesh, object_frame_mesh, subsurface_to_msg
 from .core.analysis import AnalysisResult
 from .core.surfaces import GraspableSubsurface
@@ -70,6 +77,7 @@ class OutputBuilder:
         self._surfaces = SurfaceArrayAssembler()
         self._encoder = SurfaceEncoder()
         self._markers = MarkerArrayAssembler()
+        self._tails = MarkerTailEncoder()
 
     def __len__(self) -> int:
         return len(self._cache)
@@ -92,7 +100,14 @@ class OutputBuilder:
         hit = self._cache.get(key)
         if hit is None or hit.region is not s.region:
             shared = self._shared_part(s, simplify)
-            hit = _Converted(s.region, subsurface_marker(s, ee_index, simplify, shared.triangles))
+            marker, tail = None, None
+            if self._markers.trusted:  # the array assembler checked: the points go from numpy to the tail bytes
+                marker = subsurface_marker(s, ee_index, simplify, with_points=False)
+                tail = self._tails.tail(marker, shared.triangles.reshape(-1, 3),
+                                        lambda: subsurface_marker(s, ee_index, simplify, shared.triangles))
+            if tail is None:
+                marker = subsurface_marker(s, ee_index, simplify, shared.triangles)
+            hit = _Converted(s.region, marker, tail=tail)
             self._cache[key] = hit
         return hit
 

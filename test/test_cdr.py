@@ -3,15 +3,18 @@ any number of surfaces, any frame id), and the self-check accepts them."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
-from geometry_msgs.msg import Vector3
+from geometry_msgs.msg import Point, Vector3
 from rclpy.serialization import deserialize_message, serialize_message
+from shape_msgs.msg import MeshTriangle
 from std_msgs.msg import Header
 
-from gra_ros.cdr import ElementBytes, SurfaceArrayAssembler, assemble_surface_array
+from gra_ros.cdr import ElementBytes, ObjectMeshDecoder, SurfaceArrayAssembler, assemble_surface_array
 from gra_ros.conversions import indexed_mesh_msg
-from gra_ros_interfaces.msg import GraspableSurface, GraspableSurfaceArray
+from gra_ros_interfaces.msg import GraspableSurface, GraspableSurfaceArray, ObjectMesh
 
 
 def _surface(i: int, rng: np.random.Generator) -> GraspableSurface:
@@ -120,3 +123,98 @@ def test_an_encoder_whose_bytes_decode_differently_is_not_used() -> None:
     encoder = SurfaceEncoder()
     assert encoder.element(wrong, *_arrays(surface), lambda: surface) is None and encoder.trusted is False
     assert encoder.element(_fields(surface), *_arrays(surface), lambda: surface) is None
+
+
+def _object_mesh(rng: np.random.Generator, oid: str, frame: str, n_vertices: int, n_faces: int) -> ObjectMesh:
+    msg = ObjectMesh(id=oid, operation=int(rng.integers(0, 2)), is_obstacle=bool(rng.integers(0, 2)),
+                     has_initial_pose=bool(rng.integers(0, 2)))
+    msg.header.frame_id, msg.header.stamp.sec, msg.header.stamp.nanosec = frame, int(rng.integers(-9, 9)), 17
+    msg.mesh.vertices = [Point(x=x, y=y, z=z) for x, y, z in rng.normal(size=(n_vertices, 3)).tolist()]
+    msg.mesh.triangles = [MeshTriangle(vertex_indices=t) for t in rng.integers(0, 2**32, (n_faces, 3)).tolist()]
+    p, q = msg.initial_pose.position, msg.initial_pose.orientation
+    p.x, p.y, p.z, q.x, q.y, q.z, q.w = rng.normal(size=7).tolist()
+    return msg
+
+
+@pytest.mark.parametrize("oid,frame", [("", ""), ("a", "w"), ("mug_2", "world"), ("bécher", "camera_link")])
+@pytest.mark.parametrize("n_vertices,n_faces", [(1, 0), (1, 1), (3, 2), (8, 12)])
+def test_object_meshes_decode_as_rclpy_decodes_them(oid: str, frame: str, n_vertices: int, n_faces: int) -> None:
+    """Every field of an ObjectMesh read from its bytes equals rclpy's deserialisation of them (string lengths
+    move every later field's alignment; counts move the pose's)."""
+    decoder = ObjectMeshDecoder()
+    rng = np.random.default_rng(len(oid) + 10 * n_vertices + n_faces)
+    for _ in range(3):
+        msg = _object_mesh(rng, oid, frame, n_vertices, n_faces)
+        data = serialize_message(msg)
+        expected = deserialize_message(data, ObjectMesh)
+        got = decoder.decode(data)
+        assert decoder.trusted and decoder.warning is None
+        if isinstance(got, ObjectMesh):  # the first one: checked, so given as rclpy decoded it
+            assert got == expected
+            continue
+        assert (got.header, got.id, got.operation, got.is_obstacle) == (expected.header, expected.id,
+                                                                       expected.operation, expected.is_obstacle)
+        assert (got.has_initial_pose, got.initial_pose) == (expected.has_initial_pose, expected.initial_pose)
+        assert got.vertices.dtype == np.float64 and got.vertices.flags.aligned and got.vertices.shape == (n_vertices, 3)
+        assert got.vertices.tolist() == [[v.x, v.y, v.z] for v in expected.mesh.vertices]
+        assert got.faces.reshape(-1, 3).tolist() == [t.vertex_indices.tolist() for t in expected.mesh.triangles]
+
+
+def test_object_meshes_the_fast_path_cannot_read_are_rclpys() -> None:
+    """A REMOVE (no vertices) is rclpy's message; bytes cut short raise rclpy's error, and the decoder goes on."""
+    decoder = ObjectMeshDecoder()
+    remove = ObjectMesh(id="a", operation=ObjectMesh.REMOVE)
+    assert decoder.decode(serialize_message(remove)) == remove and decoder.trusted is None
+    data = serialize_message(_object_mesh(np.random.default_rng(1), "a", "world", 5, 4))
+    with pytest.raises(Exception):  # noqa: B017 - whatever rclpy raises for bytes that end early
+        decoder.decode(data[: len(data) // 2])
+    assert isinstance(decoder.decode(data), ObjectMesh) and decoder.trusted
+
+
+def test_an_object_mesh_decoder_that_reads_differently_is_not_used(monkeypatch) -> None:
+    import gra_ros.cdr as cdr
+
+    msg = _object_mesh(np.random.default_rng(2), "a", "world", 5, 4)
+    data = serialize_message(msg)
+    decoder = ObjectMeshDecoder()
+    right = cdr._object_input(data)
+    monkeypatch.setattr(cdr, "_object_input", lambda raw: replace(right, vertices=right.vertices + 1e-9))
+    assert decoder.decode(data) == deserialize_message(data, ObjectMesh)
+    assert decoder.trusted is False and "ordinary way" in decoder.warning
+    monkeypatch.undo()
+    assert isinstance(decoder.decode(data), ObjectMesh)  # from then on: rclpy's
+
+
+@pytest.mark.parametrize("count", [0, 1, 2, 9])
+def test_marker_tails_from_arrays_decode_to_the_ordinary_marker(count: int) -> None:
+    """A tail with its points spliced in from numpy, behind any head, decodes to the marker rclpy serialises
+    (text lengths move the fields after the points by any multiple of 1 byte)."""
+    from visualization_msgs.msg import Marker
+
+    from gra_ros.cdr import MarkerTailEncoder, marker_tail
+
+    rng = np.random.default_rng(count)
+    encoder = MarkerTailEncoder()
+    for i in range(4):
+        points = rng.normal(size=(3 * count, 3))
+        bare = Marker(type=Marker.TRIANGLE_LIST, ns="n" * i, id=i, text="t" * (i + count))
+        bare.color.r, bare.color.a, bare.scale.x = 0.3 * i, 0.85, 1.0
+        bare.pose.position.x, bare.pose.orientation.w = 0.1 * i, 1.0
+        full = deserialize_message(serialize_message(bare), Marker)
+        full.points = [Point(x=x, y=y, z=z) for x, y, z in points.tolist()]
+        tail = encoder.tail(bare, points, lambda full=full: full)
+        assert encoder.trusted and tail is not None
+        head = serialize_message(full)[: len(serialize_message(full)) - len(marker_tail(full))]
+        assert deserialize_message(head + tail, Marker) == deserialize_message(serialize_message(full), Marker)
+
+
+def test_a_marker_tail_encoder_that_encodes_differently_is_not_used() -> None:
+    from visualization_msgs.msg import Marker
+
+    from gra_ros.cdr import MarkerTailEncoder
+
+    encoder = MarkerTailEncoder()
+    bare = Marker(type=Marker.TRIANGLE_LIST, text="x")
+    other = Marker(type=Marker.TRIANGLE_LIST, text="x", points=[Point(x=1.0)])  # not what the points say
+    assert encoder.tail(bare, np.zeros((1, 3)), lambda: other) is None and encoder.trusted is False
+    assert encoder.tail(bare, np.zeros((1, 3)), lambda: other) is None

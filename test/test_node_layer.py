@@ -11,11 +11,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 from geometry_msgs.msg import Pose
-from rclpy.serialization import deserialize_message
+from rclpy.serialization import deserialize_message, serialize_message
 from scenes import box_on_table, scene
 from std_msgs.msg import Header
 from visualization_msgs.msg import Marker, MarkerArray
 
+from gra_ros.cdr import ObjectMeshDecoder
 from gra_ros.conversions import mesh_to_msg, pose_to_msg
 from gra_ros.core.analysis import analyze
 from gra_ros.core.errors import PoseError
@@ -235,6 +236,32 @@ def test_held_pose_expires_on_time_and_is_never_applied_late() -> None:
     assert "late2" not in model.snapshot().objects
 
 
+def test_a_mesh_sent_again_is_the_same_mesh_and_limits_still_apply() -> None:
+    """A second instance of a model (and the fast decoder's arrays of it) is the mesh object the first one made;
+    a tighter limit still rejects it, and an inward-wound mesh is reported each time it is sent."""
+    limit = [IntakeLimits()]
+    model = SceneModel()
+    intake = Intake(model, lambda: limit[0])
+    assert intake.object(_add("a", at=[0, 0, 0])).changed and intake.object(_add("b", at=[0.2, 0, 0])).changed
+    decoded = ObjectMeshDecoder()
+    for _ in range(2):  # checked against rclpy, then decoded as arrays
+        assert intake.object(decoded.decode(serialize_message(_add("c", at=[0.4, 0, 0])))).changed
+        model.remove("c")
+    assert decoded.trusted
+    objects = model.snapshot().objects
+    assert objects["a"].mesh is objects["b"].mesh
+    assert intake.object(_add("c", at=[0.4, 0, 0])).changed and model.snapshot().objects["c"].mesh is objects["a"].mesh
+    inward = _add("d", at=[0.6, 0, 0])
+    for t in inward.mesh.triangles:
+        t.vertex_indices = t.vertex_indices[::-1].copy()
+    for _ in range(2):
+        out = intake.object(inward)
+        assert "wound inward" in out.errors[0]
+        model.remove("d")
+    limit[0] = IntakeLimits(max_faces=5)
+    assert "more than max_faces=5" in intake.object(_add("e", at=[0, 0, 0])).errors[0]
+
+
 def test_intake_rejections_name_the_problem() -> None:
     intake = Intake(SceneModel(), lambda: IntakeLimits(max_faces=5))
     assert "more than max_faces=5" in intake.object(_add("big")).errors[0]
@@ -260,6 +287,23 @@ def test_output_builder_serialises_and_keeps_only_live_regions(end_effectors) ->
     smaller = analyze(scene(box_on_table("a", [0.06, 0.06, 0.1])), end_effectors)
     out.markers(smaller, header, 0.001)
     assert len(out) == len(smaller.subsurfaces()) < len(result.subsurfaces())
+
+
+def test_new_objects_markers_from_numpy_decode_as_the_ordinary_ones(end_effectors) -> None:
+    """After the first output, a new object's markers are encoded from its triangles (no Point objects); the
+    array decodes to what rclpy serialises of the plainly built markers."""
+    from gra_ros.markers import result_to_markers
+
+    out = OutputBuilder()
+    header = Header(frame_id="world")
+    out.markers(analyze(scene(box_on_table("a", [0.06, 0.06, 0.1])), end_effectors), header, 0.001)
+    bigger = analyze(scene(box_on_table("a", [0.06, 0.06, 0.1]), box_on_table("c", [0.05, 0.07, 0.03], x=0.3)),
+                     end_effectors)
+    fast = out.markers(bigger, header, 0.001)
+    assert fast.warning is None and out._tails.trusted
+    plain = serialize_message(result_to_markers(bigger, header))
+    assert deserialize_message(fast.data, MarkerArray) == deserialize_message(plain, MarkerArray)
+    assert any(m.text.startswith("c ") for m in deserialize_message(fast.data, MarkerArray).markers)
 
 
 def test_planner_refuses_bad_requests_with_typed_errors(end_effectors) -> None:
