@@ -19,7 +19,7 @@ from gra_ros.core.clustering import ClusteringCache, ClusteringParameters, clust
 from gra_ros.core.collision import SceneCollisionChecker
 from gra_ros.core.grasps import anchor_in_solids, diverse_order
 from gra_ros.core.mesh import load_mesh, mesh_from_arrays
-from gra_ros.core.planar import difference, dilate, erode, holds_disk, intersection, union
+from gra_ros.core.planar import difference, dilate, erode, holds_disk, intersection, slab_shadow, union
 from gra_ros.core.scene import SceneObject
 from gra_ros.core.selection import select_end_effector
 from gra_ros.core.transforms import RigidTransform, rpy_to_matrix
@@ -225,6 +225,30 @@ def test_holds_disk_answers_as_the_erosion_does() -> None:
     assert answers == erosion
     assert 0.2 < np.mean(erosion) < 0.8  # the shapes straddle the limit
     assert not holds_disk(shapely.Polygon(), 0.008)
+
+
+def test_slab_shadows_are_the_triangles_parts_between_the_heights() -> None:
+    """Pruning's slab shadow of a triangle (its part with height in [low, high], seen from above) against shapely
+    cutting the triangle's footprint with the strip where its plane's height lies in the slab."""
+    rng = np.random.default_rng(11)
+    checked = 0
+    for _ in range(300):
+        tri = rng.normal(size=(3, 3)) * 0.05
+        a, b, c = np.linalg.solve(np.c_[tri[:, :2], np.ones(3)], tri[:, 2])  # the plane: h = a x + b y + c
+        footprint = shapely.Polygon(tri[:, :2])
+        if footprint.area < 1e-6 or np.hypot(a, b) < 1e-3:
+            continue  # a triangle seen edge-on, or level: no strip to cut by
+        low, high = np.sort(rng.uniform(tri[:, 2].min() - 0.01, tri[:, 2].max() + 0.01, 2))
+
+        # the strip low <= a x + b y + c <= high, long enough to cross the footprint
+        along, across = np.array([-b, a]) / np.hypot(a, b), np.array([a, b]) / np.hypot(a, b) ** 2
+        base = -c * np.array([a, b]) / np.hypot(a, b) ** 2
+        ends = [base + h * across + s * along for h, s in ((low, -9), (low, 9), (high, 9), (high, -9))]
+        expected = footprint.intersection(shapely.Polygon(ends)).area
+        got = slab_shadow(tri[None], low, high).area
+        assert abs(got - expected) <= 1e-6 * footprint.length, (got, expected)  # the 1 um grid it snaps to
+        checked += 1
+    assert checked > 200
 
 
 def test_reasons_name_what_stopped_the_end_effector(end_effectors) -> None:

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import shapely
+from numba import njit
 from shapely.geometry.base import BaseGeometry
 
 from .transforms import RigidTransform, cross3
@@ -166,37 +167,36 @@ def coverage_union(polygons: np.ndarray) -> BaseGeometry:
     return out
 
 
+@njit(cache=True, nogil=True, error_model="numpy")
 def clip_convex_by_halfspace(
     poly: np.ndarray, count: np.ndarray, value: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """Sutherland-Hodgman for many convex polygons at once: keep the part where the affine ``value`` >= 0.
 
     poly (N, M, D) vertices, count (N,) vertices used, value (N, M) the half-space function at each vertex.
-    Returns (N, M + 1, D) vertices and counts; polygons wholly outside get count 0.
-    """
+    Returns (N, M + 1, D) vertices and counts; polygons wholly outside get count 0, unused slots repeat the last
+    vertex kept (zeros when none), so every ring is a valid (degenerate-padded) ring. A loop per polygon: a few
+    hundred triangles per call, where numpy's per-slot passes cost 0.2 ms of temporaries a call."""
     n, m, d = poly.shape
     out = np.zeros((n, m + 1, d))
-    out_val_count = np.zeros(n, dtype=np.int64)
-    rows = np.arange(n)
-    for i in range(m):
-        active = i < count
-        j = np.where(active, (i + 1) % np.maximum(count, 1), 0)
-        vi, vj = poly[rows, i], poly[rows, j]
-        si, sj = value[rows, i], value[rows, j]
-        inside_i, inside_j = si >= 0, sj >= 0
-        emit_i = active & inside_i
-        out[rows[emit_i], out_val_count[emit_i]] = vi[emit_i]
-        out_val_count += emit_i
-        cross = active & (inside_i != inside_j)
-        if cross.any():
-            t = (si[cross] / (si[cross] - sj[cross]))[:, None]
-            out[rows[cross], out_val_count[cross]] = vi[cross] + t * (vj[cross] - vi[cross])
-            out_val_count += cross
-    # pad unused slots with the last emitted vertex so every ring is a valid (degenerate-padded) ring
-    last = out[rows, np.maximum(out_val_count - 1, 0)]
-    slot = np.arange(m + 1)[None, :]
-    out = np.where((slot >= out_val_count[:, None])[..., None], last[:, None, :], out)
-    return out, out_val_count
+    kept = np.zeros(n, dtype=np.int64)
+    for r in range(n):
+        used, k = count[r], 0
+        for i in range(used):
+            j = (i + 1) % used
+            si, sj = value[r, i], value[r, j]
+            if si >= 0:
+                out[r, k] = poly[r, i]
+                k += 1
+            if (si >= 0) != (sj >= 0):  # the edge crosses the boundary: its crossing point
+                t = si / (si - sj)
+                for q in range(d):
+                    out[r, k, q] = poly[r, i, q] + t * (poly[r, j, q] - poly[r, i, q])
+                k += 1
+        kept[r] = k
+        for slot in range(k, m + 1):
+            out[r, slot] = out[r, max(k - 1, 0)]
+    return out, kept
 
 
 def slab_shadow(local_triangles: np.ndarray, low: float, high: float,
