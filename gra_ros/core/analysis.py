@@ -379,10 +379,8 @@ def _analyse_object(obj: SceneObject, surface_set: SurfaceSet, all_objects: list
             subs, solved_with = before.subsurfaces, before.solved_pruned
         else:  # moved: the solved regions, in this pose's frames (the memo turns with them when used)
             motion = obj.pose.compose(before_pose.inverse())
-            moved: dict[int, np.ndarray] = {}  # shared arrays are moved once
-            subs = tuple(s.moved(motion, moved) for s in before.subsurfaces)
-            if before.object_id != oid:
-                subs = tuple(replace(s, object_id=oid) for s in subs)
+            moved: dict[int, object] = {}  # shared frames and arrays are moved once
+            subs = tuple(s.moved(motion, moved, object_id=oid) for s in before.subsurfaces)
             solved_with = tuple(replace(now, region=then.region)
                                 for now, then in zip(pruned, before.solved_pruned, strict=True))
     else:

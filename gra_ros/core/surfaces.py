@@ -139,10 +139,12 @@ class GraspableSubsurface:
         grasp sampling draws a triangle with ``draw_index`` (the same index and random stream), once per point."""
         return read_only(cumulative_shares(self.face_areas))
 
-    def moved(self, motion: RigidTransform, cache: dict[int, np.ndarray] | None = None) -> GraspableSubsurface:
+    def moved(self, motion: RigidTransform, cache: dict[int, object] | None = None,
+              object_id: str | None = None) -> GraspableSubsurface:
         """The same subsurface after its object moved rigidly by ``motion`` (scene frame): 2-D regions are in the
-        surface's own plane frame, which moves with the object, so only the 3-D parts change. ``cache``: arrays
-        already moved, by id (subsurfaces of one surface share their parent's triangles), for one motion."""
+        surface's own plane frame, which moves with the object, so only the 3-D parts change. ``cache``: what was
+        already moved, by id (subsurfaces of one surface share their parent's frame and triangles), for one
+        motion. ``object_id``: the object it now belongs to (another instance of the mesh), if not its own."""
         cache = {} if cache is None else cache
 
         def move(a: np.ndarray) -> np.ndarray:
@@ -151,10 +153,13 @@ class GraspableSubsurface:
                 out = cache[id(a)] = read_only(motion.apply(a))
             return out
 
+        frame = cache.get(id(self.frame))
+        if frame is None:
+            frame = cache[id(self.frame)] = self.frame.transformed(motion)
         return replace(
-            self, normal=motion.apply_vectors(self.normal), triangles=move(self.triangles),
-            frame=self.frame.transformed(motion),
+            self, normal=motion.apply_vectors(self.normal), triangles=move(self.triangles), frame=frame,
             frame_triangles=None if self.frame_triangles is None else move(self.frame_triangles),
+            object_id=self.object_id if object_id is None else object_id,
         )
 
 
