@@ -15,8 +15,9 @@ themselves on the node's first real output
 (the assembled bytes must decode to exactly what the ordinary serialisation decodes to; bytes are not compared:
 the serializer leaves padding uninitialised) and falls back to ordinary serialisation if they do not.
 
-The other way, ``ObjectMeshDecoder`` reads an incoming ObjectMesh's vertices and faces as numpy views of its bytes
-(no Point and MeshTriangle objects), checked against rclpy's deserialisation in the same way.
+A new marker's tail is written from its numpy points (``MarkerTailEncoder``), checked the same way on its first
+marker. The other way, ``ObjectMeshDecoder`` reads an incoming ObjectMesh's vertices and faces as arrays from its
+bytes (no Point and MeshTriangle objects), checked against rclpy's deserialisation until a mesh matched.
 """
 
 from __future__ import annotations

@@ -25,7 +25,7 @@ from typing import Sequence
 import numpy as np
 from shapely.geometry.base import BaseGeometry
 
-from .mesh import TriangleMesh
+from .mesh import TriangleMesh, unique_rows
 from .planar import EMPTY, PlaneFrame, difference, open_region, slab_shadow
 from .scene import SceneObject, boxes_overlap
 from .surfaces import Surface, SurfaceSet
@@ -47,7 +47,8 @@ class PrunedSurface:
 
 
 def _surface_world_bounds(surface: Surface, pose: RigidTransform) -> np.ndarray:
-    pts = pose.apply(surface.triangles.reshape(-1, 3))
+    """(2, 3) scene-frame bounds of the surface's triangles, from their distinct corners (a third of them)."""
+    pts = pose.apply(_memo(surface, ("corners",), lambda: unique_rows(surface.triangles.reshape(-1, 3))[0]))
     return np.stack([pts.min(axis=0), pts.max(axis=0)])
 
 
