@@ -114,21 +114,30 @@ class OutputBuilder:
     def markers(self, result: AnalysisResult, header: Header, simplify: float) -> Serialised:
         """The MarkerArray of ``result`` (a DELETEALL, then one TRIANGLE_LIST per subsurface); prunes the cache."""
         entries: dict[int, _Converted] = {}
+        made: list[Marker] = []
+        checked: list[str | None] = [None]  # the sample check's warning
 
-        def make(s: GraspableSubsurface, ee_index: int) -> Marker:
-            entry = self._entry(s, ee_index, simplify)
-            entries[id(entry.marker)] = entry
-            return entry.marker
-
-        markers = result_to_markers(result, header, make).markers
-
-        # the tail bytes of every marker after its pose: cached per region
-        tails = [marker_tail(markers[0])]
-        for m in markers[1:]:
+        def tail(m: Marker) -> bytes:
+            """A marker's bytes after its pose: cached per region."""
             entry = entries[id(m)]
             if entry.tail is None:
                 entry.tail = marker_tail(m)
-            tails.append(entry.tail)
+            return entry.tail
+
+        def make(s: GraspableSubsurface, ee_index: int) -> Marker:
+            if self._markers.trusted is None and len(made) == CHECK_SAMPLE:
+                # the array is checked on the first markers (made the ordinary way; their heads are set by now):
+                # once trusted, the rest take their points from numpy, a first output's thousands of them too
+                first = Marker(header=header, action=Marker.DELETEALL)
+                _, checked[0] = self._markers.serialize_array([first, *made], [marker_tail(first)]
+                                                              + [tail(m) for m in made])
+            entry = self._entry(s, ee_index, simplify)
+            entries[id(entry.marker)] = entry
+            made.append(entry.marker)
+            return entry.marker
+
+        markers = result_to_markers(result, header, make).markers
+        tails = [marker_tail(markers[0])] + [tail(m) for m in markers[1:]]
 
         # entries of regions gone from the result are released here
         keep = {self._key(s, simplify) for s in result.subsurfaces()}
@@ -137,9 +146,7 @@ class OutputBuilder:
         live = {(id(s.region), simplify) for s in result.subsurfaces()}
         for key in [k for k in self._shared if k not in live]:
             del self._shared[key]
-        warning = None
-        if self._markers.trusted is None and len(markers) > CHECK_SAMPLE + 1:  # check on the first few only
-            _, warning = self._markers.serialize_array(markers[:CHECK_SAMPLE + 1], tails[:CHECK_SAMPLE + 1])
+        warning = checked[0]
         data, late = self._markers.serialize_array(markers, tails)
         warning = warning or late
         if self._markers.trusted:  # checked: a marker's points live on in its tail bytes only (no objects for gc)

@@ -27,7 +27,7 @@ from gra_ros.core.transforms import RigidTransform
 from gra_ros.diagnostics import Health
 from gra_ros.intake import Intake, IntakeLimits
 from gra_ros.params import BY_NAME, ParameterError, Settings, coerce_changes
-from gra_ros.publishing import OutputBuilder
+from gra_ros.publishing import CHECK_SAMPLE, OutputBuilder
 from gra_ros.scene_model import SceneModel
 from gra_ros.tools.render_markers import SceneMeshes
 from gra_ros.worker import AnalysisWorker
@@ -290,12 +290,18 @@ def test_output_builder_serialises_and_keeps_only_live_regions(end_effectors) ->
 
 
 def test_new_objects_markers_from_numpy_decode_as_the_ordinary_ones(end_effectors) -> None:
-    """After the first output, a new object's markers are encoded from its triangles (no Point objects); the
-    array decodes to what rclpy serialises of the plainly built markers."""
+    """A first output past its checked sample, and after it a new object's markers, are encoded from their
+    triangles (no Point objects); the arrays decode to what rclpy serialises of the plainly built markers."""
     from gra_ros.markers import result_to_markers
 
-    out = OutputBuilder()
     header = Header(frame_id="world")
+    boxes = analyze(scene(*(box_on_table(f"b{i}", [0.05, 0.06, 0.08], x=0.2 * i) for i in range(4))), end_effectors)
+    first = OutputBuilder().markers(boxes, header, 0.001)  # checked on its first markers, the rest from numpy
+    assert first.warning is None and len(boxes.subsurfaces()) > CHECK_SAMPLE + 1
+    plain = serialize_message(result_to_markers(boxes, header))
+    assert deserialize_message(first.data, MarkerArray) == deserialize_message(plain, MarkerArray)
+
+    out = OutputBuilder()
     out.markers(analyze(scene(box_on_table("a", [0.06, 0.06, 0.1])), end_effectors), header, 0.001)
     bigger = analyze(scene(box_on_table("a", [0.06, 0.06, 0.1]), box_on_table("c", [0.05, 0.07, 0.03], x=0.3)),
                      end_effectors)
