@@ -7,6 +7,7 @@ from __future__ import annotations
 import multiprocessing
 import os
 import signal
+import time
 
 import numpy as np
 import pytest
@@ -134,3 +135,25 @@ def test_fewer_processes_wanted_stop_at_the_next_prime(pool: AnswerPool) -> None
     pool.resize(0)
     pool.prime(snap)
     assert not _answer_processes() and not pool.enabled
+
+
+def test_closing_while_a_scene_is_being_sent_garbles_nothing(capfd) -> None:
+    """A node stopped (Ctrl-C) while the analysis thread still sends a new scene to the answer processes: the stop
+    must not be written into the pipe beside the scene (the process read garbage and died with a traceback)."""
+    import threading
+
+    import trimesh
+
+    from gra_ros.core.mesh import mesh_from_arrays
+
+    sphere = trimesh.creation.icosphere(subdivisions=7, radius=0.05)  # 328k faces: ~12 MB through each pipe
+    big = SceneObject("big", mesh_from_arrays(sphere.vertices, sphere.faces), RigidTransform.identity())
+    answers = AnswerPool(2)
+    sending = threading.Thread(target=answers.prime, args=(SceneSnapshot.of([big]),))
+    sending.start()
+    time.sleep(0.3)  # the processes are still starting: the scene waits in the pipes
+    answers.close()
+    sending.join(10.0)
+    assert not sending.is_alive() and not _answer_processes()
+    err = capfd.readouterr().err
+    assert "Traceback" not in err and "UnpicklingError" not in err, err

@@ -43,6 +43,7 @@ from .selection import EndEffectorReport, ReportJob, effector_report
 from .transforms import RigidTransform
 
 SPARE_BYTES = 128 << 20  # an answer process's BVHs of meshes no longer in its scene, at most (estimated)
+CLOSE_WAIT_S = 0.2  # how long ``close`` waits for a prime or a request to finish writing before terminating
 RESULTS_HELD = 8  # target results an answer process keeps (a few MB each), least recently used first out
 
 
@@ -217,9 +218,13 @@ class _Answerer:
         return f"ended with exit status {code}"
 
 
-def _close_all(answerers: Sequence[_Answerer]) -> None:
-    """Ask every process to stop, then wait for them together (briefly; one that does not stop is killed)."""
+def _close_all(answerers: Sequence[_Answerer], ask: bool = True) -> None:
+    """Ask every process to stop (``ask`` False: terminate them, as when another thread may be writing to their
+    pipes), then wait for them together (briefly; one that does not stop is killed)."""
     for a in answerers:
+        if not ask:
+            a.process.terminate()
+            continue
         with contextlib.suppress(OSError, ValueError):
             a.conn.send(("stop",))
     for a in answerers:
@@ -255,10 +260,17 @@ class AnswerPool:
         self.processes = processes
 
     def close(self) -> None:
-        """Stop the processes (a request being answered fails: its process is gone)."""
+        """Stop the processes (a request being answered fails: its process is gone). A "stop" is only written
+        while no prime or request writes to the pipes: written beside a scene, it garbled both (the process read
+        garbage and died with a traceback, on a Ctrl-C right after a start); otherwise they are terminated."""
         self._closed = True
         answerers, self._answerers = self._answerers, []
-        _close_all(answerers)
+        quiet = self._busy.acquire(timeout=CLOSE_WAIT_S)
+        try:
+            _close_all(answerers, ask=quiet)
+        finally:
+            if quiet:
+                self._busy.release()
 
     def _ready(self) -> list[_Answerer]:
         """(busy held) The processes, started or stopped to match ``processes``."""
