@@ -18,6 +18,7 @@ from contextlib import contextmanager
 from typing import Callable, Iterator
 
 MAX_SETTLE_S = 1.0  # a settling run waits at most this long (or 4 quiet periods) for its burst to end
+BURST_WINDOW_S = 2.0  # an expected burst raises the quiet period this long (or 4 of its quiet periods) at most
 
 
 class AnalysisWorker:
@@ -30,6 +31,7 @@ class AnalysisWorker:
         self._stop = False
         self._busy = 0  # inputs being converted right now
         self._quiet = 0.0  # the current burst's quiet period when longer than the debounce
+        self._quiet_until = 0.0  # monotonic time until which ``_quiet`` applies
         self._urgent = False  # a pose is waiting: stop waiting for quiet
         self._last = 0.0  # monotonic time of the last settling request or finished conversion
         self._thread = threading.Thread(target=self._loop, name=name, daemon=True)
@@ -47,10 +49,12 @@ class AnalysisWorker:
             self._wake.notify()
 
     def expect_burst(self, quiet: float) -> None:
-        """More input is on its way (a publisher just matched): the next settling run waits ``quiet`` s of quiet
-        (it is not itself a reason to run)."""
+        """More input is on its way (a publisher just matched): a settling run waits ``quiet`` s of quiet (it is
+        not itself a reason to run) while the burst can still be arriving. Only then: a publisher that matched
+        minutes ago must not hold up its first mesh by ``quiet``."""
         with self._wake:
             self._quiet, self._last = max(self._quiet, quiet), time.monotonic()
+            self._quiet_until = self._last + max(BURST_WINDOW_S, 4 * quiet)
 
     @contextmanager
     def holding(self) -> Iterator[None]:
@@ -104,7 +108,7 @@ class AnalysisWorker:
         start = time.monotonic()
         while not self._stop:
             now = time.monotonic()
-            debounce = max(0.0, float(self._debounce()), self._quiet)
+            debounce = max(0.0, float(self._debounce()), self._quiet if now < self._quiet_until else 0.0)
             quiet = now - self._last
             if self._urgent or now - start >= max(MAX_SETTLE_S, 4 * debounce) or \
                     (self._busy == 0 and quiet >= debounce):

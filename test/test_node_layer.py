@@ -136,6 +136,32 @@ def test_worker_coalesces_requests_and_stops_promptly() -> None:
     assert w.stop(1.0) and time.monotonic() - t0 < 0.5
 
 
+def test_an_expected_burst_waits_for_its_quiet_only_while_it_can_be_arriving(monkeypatch) -> None:
+    """A publisher that just matched makes the next mesh's run wait for the burst's quiet; one that matched long
+    ago (its latched objects are in) does not hold up a later mesh beyond the debounce."""
+    import gra_ros.worker as worker
+
+    runs: list[float] = []
+    w = AnalysisWorker(lambda: runs.append(time.monotonic()), lambda: 0.01, lambda exc: None)
+    w.start()
+
+    def delay() -> float:
+        t0, n = time.monotonic(), len(runs)
+        w.request()
+        deadline = t0 + 3.0
+        while len(runs) == n and time.monotonic() < deadline:
+            time.sleep(0.005)
+        return runs[-1] - t0
+
+    w.expect_burst(0.4)
+    assert delay() >= 0.35  # the burst's quiet
+    monkeypatch.setattr(worker, "BURST_WINDOW_S", 0.0, raising=False)
+    w.expect_burst(0.25)  # its window (4 quiet periods) ends 1 s from now
+    time.sleep(1.1)
+    assert delay() < 0.15  # the debounce only (0.25 s: the burst's quiet, long after it)
+    assert w.stop(1.0)
+
+
 def test_worker_stop_during_debounce_and_during_a_run() -> None:
     w = AnalysisWorker(lambda: None, lambda: 30.0, lambda exc: None)  # a 30 s debounce
     w.start()
