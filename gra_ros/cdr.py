@@ -324,7 +324,7 @@ class MarkerArrayAssembler(CheckedFastPath):
 # rclpy turns an ObjectMesh into one Point object per vertex and one MeshTriangle per face as it takes it (a 16k-
 # triangle mug: ~0.05 s), and the intake turned those back into numpy (~0.06 s more). Its CDR encoding is the
 # header, id, operation, is_obstacle, the triangles (uint32[3] each), the vertices (float64[3] each, 8-aligned),
-# has_initial_pose and the pose (float64[7], 8-aligned); the decoder reads the two arrays as numpy views.
+# has_initial_pose and the pose (float64[7], 8-aligned); the decoder copies the two arrays out with numpy.
 
 
 class _Reader:
@@ -388,7 +388,7 @@ def _same_input(a: ObjectMeshInput, b: ObjectMeshInput) -> bool:
 
 
 class ObjectMeshDecoder:
-    """ObjectMesh bytes (a ``raw=True`` subscription's) -> ``ObjectMeshInput``, from numpy views of the arrays.
+    """ObjectMesh bytes (a ``raw=True`` subscription's) -> ``ObjectMeshInput``, its arrays read with numpy.
     Trusted once a message with a mesh decoded to exactly what rclpy's deserialisation gives; until then each
     such message is also deserialised and compared, and on a mismatch rclpy decodes every message from then on
     (``warning`` says so, once). A message the layout does not fit (or one without vertices) is deserialised by

@@ -115,7 +115,7 @@ class OutputBuilder:
         """The MarkerArray of ``result`` (a DELETEALL, then one TRIANGLE_LIST per subsurface); prunes the cache."""
         entries: dict[int, _Converted] = {}
         made: list[Marker] = []
-        checked: list[str | None] = [None]  # the sample check's warning
+        warning: str | None = None  # the sample check's
 
         def tail(m: Marker) -> bytes:
             """A marker's bytes after its pose: cached per region."""
@@ -125,12 +125,13 @@ class OutputBuilder:
             return entry.tail
 
         def make(s: GraspableSubsurface, ee_index: int) -> Marker:
+            nonlocal warning
             if self._markers.trusted is None and len(made) == CHECK_SAMPLE:
                 # the array is checked on the first markers (made the ordinary way; their heads are set by now):
                 # once trusted, the rest take their points from numpy, a first output's thousands of them too
                 first = Marker(header=header, action=Marker.DELETEALL)
-                _, checked[0] = self._markers.serialize_array([first, *made], [marker_tail(first)]
-                                                              + [tail(m) for m in made])
+                _, warning = self._markers.serialize_array([first, *made], [marker_tail(first)]
+                                                           + [tail(m) for m in made])
             entry = self._entry(s, ee_index, simplify)
             entries[id(entry.marker)] = entry
             made.append(entry.marker)
@@ -146,7 +147,6 @@ class OutputBuilder:
         live = {(id(s.region), simplify) for s in result.subsurfaces()}
         for key in [k for k in self._shared if k not in live]:
             del self._shared[key]
-        warning = checked[0]
         data, late = self._markers.serialize_array(markers, tails)
         warning = warning or late
         if self._markers.trusted:  # checked: a marker's points live on in its tail bytes only (no objects for gc)
