@@ -149,11 +149,19 @@ def test_closing_while_a_scene_is_being_sent_garbles_nothing(capfd) -> None:
     sphere = trimesh.creation.icosphere(subdivisions=7, radius=0.05)  # 328k faces: ~12 MB through each pipe
     big = SceneObject("big", mesh_from_arrays(sphere.vertices, sphere.faces), RigidTransform.identity())
     answers = AnswerPool(2)
-    sending = threading.Thread(target=answers.prime, args=(SceneSnapshot.of([big]),))
+    failed: list[BaseException] = []
+
+    def send() -> None:
+        try:
+            answers.prime(SceneSnapshot.of([big]))
+        except BaseException as exc:  # the sender must see a closed pool, not a pipe closed under its write
+            failed.append(exc)
+
+    sending = threading.Thread(target=send)
     sending.start()
     time.sleep(0.3)  # the processes are still starting: the scene waits in the pipes
     answers.close()
     sending.join(10.0)
-    assert not sending.is_alive() and not _answer_processes()
+    assert not sending.is_alive() and not _answer_processes() and not failed, failed
     err = capfd.readouterr().err
     assert "Traceback" not in err and "UnpicklingError" not in err, err

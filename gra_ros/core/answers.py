@@ -218,11 +218,12 @@ class _Answerer:
         return f"ended with exit status {code}"
 
 
-def _close_all(answerers: Sequence[_Answerer], ask: bool = True) -> None:
-    """Ask every process to stop (``ask`` False: terminate them, as when another thread may be writing to their
-    pipes), then wait for them together (briefly; one that does not stop is killed)."""
+def _close_all(answerers: Sequence[_Answerer], own_pipes: bool = True) -> None:
+    """Ask every process to stop, then wait for them together (briefly; one that does not stop is killed).
+    ``own_pipes`` False: another thread may still be writing to their pipes; the processes are terminated instead
+    of asked, and the pipes are left open to that thread (closed under its write, it fails with a TypeError)."""
     for a in answerers:
-        if not ask:
+        if not own_pipes:
             a.process.terminate()
             continue
         with contextlib.suppress(OSError, ValueError):
@@ -232,7 +233,8 @@ def _close_all(answerers: Sequence[_Answerer], ask: bool = True) -> None:
         if a.process.is_alive():
             a.process.kill()
             a.process.join(1.0)
-        a.conn.close()
+        if own_pipes:
+            a.conn.close()
 
 
 class AnswerPool:
@@ -262,14 +264,19 @@ class AnswerPool:
     def close(self) -> None:
         """Stop the processes (a request being answered fails: its process is gone). A "stop" is only written
         while no prime or request writes to the pipes: written beside a scene, it garbled both (the process read
-        garbage and died with a traceback, on a Ctrl-C right after a start); otherwise they are terminated."""
+        garbage and died with a traceback, on a Ctrl-C right after a start). Otherwise the processes are
+        terminated first, so that the writer's send fails at once and it lets go of the pipes."""
         self._closed = True
         answerers, self._answerers = self._answerers, []
-        quiet = self._busy.acquire(timeout=CLOSE_WAIT_S)
+        free = self._busy.acquire(timeout=CLOSE_WAIT_S)
+        if not free:
+            for a in answerers:
+                a.process.terminate()
+            free = self._busy.acquire(timeout=CLOSE_WAIT_S)
         try:
-            _close_all(answerers, ask=quiet)
+            _close_all(answerers, own_pipes=free)
         finally:
-            if quiet:
+            if free:
                 self._busy.release()
 
     def _ready(self) -> list[_Answerer]:
