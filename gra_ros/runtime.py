@@ -10,6 +10,7 @@ ROS down itself, and the process exits 0. A second signal while stopping exits a
 from __future__ import annotations
 
 import contextlib
+import faulthandler
 import gc
 import os
 import sys
@@ -19,6 +20,8 @@ import rclpy
 from rclpy.signals import SignalHandlerOptions
 
 from . import signals
+
+STOP_LIMIT_S = 5.0  # a node not gone this long after a stop request dumps its threads' stacks and exits (status 1)
 
 
 class StopRequest:
@@ -84,7 +87,8 @@ def run_node(program: str, factory: Callable, args: list[str] | None) -> int:
     """A node's whole life: ROS up, the node built (a GraError there, e.g. a bad parameter or scene file, is one
     line and exit 2), spun on one thread until a signal, stopped and destroyed; exit 0. A node whose ``stop()``
     says a worker is still inside native code leaves without interpreter finalisation (which could crash under it;
-    nothing it holds needs saving)."""
+    nothing it holds needs saving). A stop that hangs for ``STOP_LIMIT_S`` ends the process anyway (status 1,
+    every thread's stack on stderr)."""
     from rclpy.executors import SingleThreadedExecutor
 
     from .core.errors import GraError
@@ -102,6 +106,9 @@ def run_node(program: str, factory: Callable, args: list[str] | None) -> int:
     try:
         spin(executor, stop)
     finally:
+        # a watchdog thread of faulthandler's, which needs no GIL: a stop that hangs (a thread stuck in native
+        # code, a middleware call that never returns) still ends, with every thread's stack on stderr saying where
+        faulthandler.dump_traceback_later(STOP_LIMIT_S, exit=True)
         finished = node.stop(0.5)
         if not finished:
             node.get_logger().info("stopping while an analysis runs: it is abandoned")

@@ -165,3 +165,34 @@ def test_closing_while_a_scene_is_being_sent_garbles_nothing(capfd) -> None:
     assert not sending.is_alive() and not _answer_processes() and not failed, failed
     err = capfd.readouterr().err
     assert "Traceback" not in err and "UnpicklingError" not in err, err
+
+
+def test_closing_while_a_prime_starts_the_processes_leaves_none_behind(monkeypatch) -> None:
+    """A Ctrl-C while the analysis thread is still starting the answer processes: close must stop those too (it
+    once took the list before they were in it, and they lived on after the node, holding its terminal output)."""
+    import threading
+
+    from gra_ros.core import answers as answers_module
+
+    started = threading.Event()
+    real_init = answers_module._Answerer.__init__
+
+    def slow_init(self, index: int) -> None:  # starting a process takes a while on a busy machine
+        started.set()
+        time.sleep(0.3)
+        real_init(self, index)
+
+    monkeypatch.setattr(answers_module._Answerer, "__init__", slow_init)
+    answers = AnswerPool(2)
+    sending = threading.Thread(target=answers.prime, args=(_clutter(),))
+    sending.start()
+    assert started.wait(10.0)
+    answers.close()
+    sending.join(10.0)
+    assert not sending.is_alive()
+    deadline = time.monotonic() + 5.0
+    while _answer_processes() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not _answer_processes(), _answer_processes()
+    answers.prime(_clutter())  # closed: a later prime starts nothing either
+    assert not _answer_processes()

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import multiprocessing
 import sqlite3
+import time
 from pathlib import Path
 
 import numpy as np
@@ -273,6 +274,30 @@ def test_worker_processes_switched_off_or_killed_mid_run_leave_a_correct_analysi
     for ee in (e.name for e in end_effectors):
         for oid in mug_scene.targets:
             assert _same(reference.subsurfaces(ee, oid), broken.subsurfaces(ee, oid)), (ee, oid)
+
+
+def test_a_pool_shut_down_under_a_run_starts_no_new_workers() -> None:
+    """A node stopping while its analysis still sends work: once shut down, the pool refuses work (the run goes on
+    alone) instead of starting a fresh pool whose workers nobody stops; a node once left them holding its terminal
+    output for seconds after it had exited."""
+    from concurrent.futures.process import BrokenProcessPool
+
+    from gra_ros.core.parallel import ANSWER_PROCESS_NAME
+
+    def workers() -> list:
+        return [c for c in multiprocessing.active_children() if not c.name.startswith(ANSWER_PROCESS_NAME)]
+
+    pool = AnalysisPool(2)
+    pool.executor()
+    assert pool.enabled and workers()
+    pool.shutdown()
+    assert not pool.enabled
+    with pytest.raises(BrokenProcessPool):
+        pool.executor()
+    deadline = time.monotonic() + 5.0  # the terminated workers take a moment to be reaped
+    while workers() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not workers(), workers()
 
 
 _POOL_OWNER = """

@@ -74,6 +74,42 @@ def test_ctrl_c_during_a_cold_analysis_exits_at_once_20_times(ros_domain) -> Non
         assert "Traceback" not in log and "ERROR" not in log, log[-2000:]
 
 
+_HANGING_STOP = """
+import sys, time
+from rclpy.node import Node
+from gra_ros import runtime
+
+class Stuck(Node):
+    def __init__(self):
+        super().__init__("stuck")
+        print("ready", flush=True)
+
+    def stop(self, timeout):
+        time.sleep(60)  # a stop that never comes back (a thread stuck in native code, a middleware call)
+        return True
+
+runtime.STOP_LIMIT_S = 1.0
+sys.exit(runtime.run_node("stuck", Stuck, None))
+"""
+
+
+def test_a_stop_that_hangs_still_ends_the_process_and_says_where(tmp_path, ros_domain) -> None:
+    """A real node whose stop never returns: the process still ends STOP_LIMIT_S after the Ctrl-C, with status 1
+    and the stuck thread's stack (CI once saw a node still there 10 s after its Ctrl-C, and nothing said why)."""
+    import sys
+
+    script = tmp_path / "stuck.py"
+    script.write_text(_HANGING_STOP)
+    p = _start([sys.executable, str(script)])
+    assert "ready" in p.stdout.readline()
+    t0 = time.monotonic()
+    os.killpg(p.pid, signal.SIGINT)
+    out = _finish(p, 30)
+    took = time.monotonic() - t0
+    assert p.returncode == 1 and 0.9 <= took <= 10.0, (p.returncode, took, out)
+    assert "Timeout" in out and "in stop" in out, out
+
+
 @pytest.mark.parametrize(("tool", "after"), [("scene_publisher", 2.0), ("render_markers", 2.0),
                                              ("scene_publisher", 1.0)])
 def test_tools_exit_quietly_on_ctrl_c(tmp_path, ros_domain, tool, after) -> None:

@@ -246,6 +246,7 @@ class AnswerPool:
         self.processes = processes
         self._answerers: list[_Answerer] = []
         self._busy = threading.Lock()  # held while a request or a prime talks to the processes
+        self._members = threading.Lock()  # held while the list of processes changes (briefly: close takes it too)
         self._closed = False
         self._started = 0  # processes started so far (their names count up)
         self._tokens: weakref.WeakKeyDictionary[ObjectResult, int] = weakref.WeakKeyDictionary()
@@ -266,8 +267,9 @@ class AnswerPool:
         while no prime or request writes to the pipes: written beside a scene, it garbled both (the process read
         garbage and died with a traceback, on a Ctrl-C right after a start). Otherwise the processes are
         terminated first, so that the writer's send fails at once and it lets go of the pipes."""
-        self._closed = True
-        answerers, self._answerers = self._answerers, []
+        with self._members:  # from now on no process is started (one started after this would live on)
+            self._closed = True
+            answerers, self._answerers = self._answerers, []
         free = self._busy.acquire(timeout=CLOSE_WAIT_S)
         if not free:
             for a in answerers:
@@ -280,14 +282,17 @@ class AnswerPool:
                 self._busy.release()
 
     def _ready(self) -> list[_Answerer]:
-        """(busy held) The processes, started or stopped to match ``processes``."""
-        if len(self._answerers) > self.processes:
-            _close_all(self._answerers[self.processes:])
-            del self._answerers[self.processes:]
-        while len(self._answerers) < self.processes:
-            self._answerers.append(_Answerer(self._started))
-            self._started += 1
-        return self._answerers
+        """(busy held) The processes, started or stopped to match ``processes``; none once closed."""
+        with self._members:
+            if self._closed:
+                return []
+            if len(self._answerers) > self.processes:
+                _close_all(self._answerers[self.processes:])
+                del self._answerers[self.processes:]
+            while len(self._answerers) < self.processes:
+                self._answerers.append(_Answerer(self._started))
+                self._started += 1
+            return list(self._answerers)
 
     def _result_ref(self, a: _Answerer, result: ObjectResult) -> tuple:
         """``result`` for ``a``, by a number per result object (results are immutable: the same object is the
@@ -323,9 +328,9 @@ class AnswerPool:
         """The reports of ``jobs`` (in their order), job i answered by process i mod ``processes``. Raises
         ``GraError`` for a request the computation rejects, ``AnswerError`` when it failed."""
         with self._busy:
-            if self._closed:
-                raise AnswerError("the node is shutting down")
             answerers = self._ready()
+            if not answerers:
+                raise AnswerError("the node is shutting down" if self._closed else "no answer processes")
             shares = [list(range(k, len(jobs), len(answerers))) for k in range(len(answerers))]
 
             # send every share, then collect every reply (the replies of the others are read even after a

@@ -203,14 +203,16 @@ class AnalysisPool:
     processes: int = 2
     _executor: futures.ProcessPoolExecutor | None = field(default=None, init=False, repr=False)
     _lock: threading.Lock = field(default_factory=threading.Lock, init=False, repr=False)
+    _closed: bool = field(default=False, init=False, repr=False)
 
     @property
     def enabled(self) -> bool:
-        return self.processes >= 2
+        return self.processes >= 2 and not self._closed
 
     def executor(self) -> futures.ProcessPoolExecutor:
         with self._lock:
-            if self.processes < 2:  # switched off while a run was sending work: that run computes the rest itself
+            # switched off or shut down while a run was sending work: that run computes the rest itself
+            if self.processes < 2 or self._closed:
                 raise futures.process.BrokenProcessPool("the worker processes were switched off")
             if self._executor is None:
                 # every worker is spawned here, with SIGINT blocked (a child inherits the mask): a terminal's
@@ -247,6 +249,10 @@ class AnalysisPool:
             self.processes = processes
 
     def shutdown(self) -> None:
+        """Stop for good: a run still sending work (the node stopping under it) gets no new pool, whose workers
+        nobody would stop (they held the terminal's output open for seconds after the node had gone)."""
+        with self._lock:
+            self._closed = True
         self.discard()
 
 
@@ -284,8 +290,8 @@ def prefetch(pool: AnalysisPool, scene: SceneSnapshot, effectors: Sequence[EndEf
     store = MemoryStore()
     try:
         _Prefetch(pool, scene, params, cache, disk, store).run(work)
-    except futures.process.BrokenProcessPool:  # a worker died (killed, out of memory): what came back is used
-        pool.discard()
+    except (futures.process.BrokenProcessPool, RuntimeError):  # a worker died (killed, out of memory) or the pool
+        pool.discard()  # was shut down under the run: what came back is used
     return store
 
 
