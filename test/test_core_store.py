@@ -276,6 +276,46 @@ def test_worker_processes_switched_off_or_killed_mid_run_leave_a_correct_analysi
             assert _same(reference.subsurfaces(ee, oid), broken.subsurfaces(ee, oid)), (ee, oid)
 
 
+def test_a_restart_reads_each_objects_pruning_and_a_moved_neighbour_prunes_again(tmp_path, end_effectors,
+                                                                                 monkeypatch) -> None:
+    """The one pose-dependent record: a restart of the same scene reads every object's pruned surfaces instead of
+    pruning (the same bytes as Alg. 1 gave: regions on their grids, removed areas, bounds, which are uncut), and
+    the same subsurfaces follow; a neighbour moved by 1 um is another placement, pruned again."""
+    touching = scene(box_on_table("a", (0.06, 0.06, 0.1)), box_on_table("b", (0.05, 0.05, 0.12), x=0.055))
+    disk = DiskStore(tmp_path, max_bytes=1 << 30)
+    first = analyze(touching, end_effectors, cache=ClusteringCache(), disk=disk)
+    assert {p.uncut for r in first.objects.values() for p in r.pruned} == {False, True}  # cut and uncut ones
+
+    def pruned_records() -> int:
+        with sqlite3.connect(tmp_path / FILE_NAME) as db:
+            return db.execute("SELECT COUNT(*) FROM entries WHERE kind = 'pruned'").fetchone()[0]
+
+    assert pruned_records() == len(first.objects)  # one per object and end-effector
+
+    pruned_by_alg1: list[str] = []
+    real = records.prune_object
+    monkeypatch.setattr(records, "prune_object", lambda target, *a: pruned_by_alg1.append(target.id) or
+                        real(target, *a))
+    again = analyze(touching, end_effectors, cache=ClusteringCache(), disk=disk)
+    assert not pruned_by_alg1
+    for key, r in first.objects.items():
+        restored = again.objects[key].pruned
+        assert len(restored) == len(r.pruned), key
+        for x, y in zip(r.pruned, restored, strict=True):
+            assert (x.surface.index, x.uncut, x.removed_area) == (y.surface.index, y.uncut, y.removed_area), key
+            assert shapely.to_wkb(x.region) == shapely.to_wkb(y.region), key
+            assert shapely.get_precision(x.region) == shapely.get_precision(y.region), key
+            assert x.world_bounds.tobytes() == y.world_bounds.tobytes() and x.normal.tobytes() == y.normal.tobytes()
+        assert _same(r.subsurfaces, again.objects[key].subsurfaces), key
+
+    b = touching.objects["b"]
+    shifted = np.asarray(b.pose.translation) + np.array([1e-6, 0.0, 0.0])
+    nudged = SceneObject("b", b.mesh, RigidTransform(b.pose.rotation, shifted))
+    analyze(SceneSnapshot({**touching.objects, "b": nudged}, version=1), end_effectors, cache=ClusteringCache(),
+            disk=disk)
+    assert {"a", "b"} <= set(pruned_by_alg1) and pruned_records() == 2 * len(first.objects)
+
+
 def test_a_pool_shut_down_under_a_run_starts_no_new_workers() -> None:
     """A node stopping while its analysis still sends work: once shut down, the pool refuses work (the run goes on
     alone) instead of starting a fresh pool whose workers nobody stops; a node once left them holding its terminal

@@ -357,6 +357,10 @@ def _analyse_object(obj: SceneObject, surface_set: SurfaceSet, all_objects: list
                                                             params.pruning_tolerance)
     if pruned is not None and any(p.surface is not surface_set.surfaces[p.surface.index] for p in pruned):
         pruned = None  # pruned ahead on another copy of the surfaces (the cache let it go meanwhile): again
+    if pruned is None and stored is not None and (previous is None or key not in previous.objects):
+        # nothing to start from (a start, a new object): the persistent cache may hold this very placement
+        pruned = records.prune_stored(stored.disk, stored.surfaces_key, obj, surface_set, all_objects,
+                                      effector.contact_width, params.pruning_tolerance)
     if pruned is None:  # (else pruned already, on this scene, while the cold work went to worker processes)
         pruned = prune_object(obj, surface_set, all_objects, effector.contact_width, params.pruning_tolerance)
     if stored is not None and (not had_self or opened < records.self_openings(

@@ -40,7 +40,7 @@ from .clustering import ClusteringCache, ClusteringParameters, cluster_mesh
 from .constraints import ConstraintParameters, export_memo, satisfy_constraints
 from .mcg import EndEffector
 from .mesh import TriangleMesh
-from .pruning import prune_object, self_opened_region
+from .pruning import self_opened_region
 from .scene import SceneObject, SceneSnapshot
 from .store import DiskStore
 from .surfaces import SurfaceSet
@@ -169,7 +169,8 @@ def _prune_here(obj: SceneObject, effector: EndEffector, params: GraParameters, 
     surface_set = cache.get(obj.mesh, effector.contact_radius, params.clustering, effector.line_contact_radius,
                             records_in)
     records.load_self_pruned(records_in, skey, surface_set, effector.contact_width, params.pruning_tolerance)
-    pruned = prune_object(obj, surface_set, objects, effector.contact_width, params.pruning_tolerance)
+    pruned = records.prune_stored(records_in, skey, obj, surface_set, objects, effector.contact_width,
+                                  params.pruning_tolerance)
     return surface_set, pruned, records.solve_key(skey, pruned, effector, params.constraints)
 
 

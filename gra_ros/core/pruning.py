@@ -150,6 +150,13 @@ def _self_pruned(s: Surface, mesh: TriangleMesh, contact_width: float, tolerance
     return s.region if shadow.is_empty else difference(s.region, shadow)
 
 
+def neighbours(target: SceneObject, scene_objects: Sequence[SceneObject], contact_width: float) -> list[SceneObject]:
+    """The objects that can prune ``target`` (their bounds within ``contact_width`` of its own), in scene order:
+    with the target's pose and mesh, everything ``prune_object`` depends on."""
+    return [o for o in scene_objects
+            if o.id != target.id and bool(boxes_overlap(target.bounds, o.bounds[None], contact_width)[0])]
+
+
 def prune_object(
     target: SceneObject,
     surfaces: SurfaceSet,
@@ -162,8 +169,7 @@ def prune_object(
     if not surfaces.surfaces:
         return ()
     obj_bounds = target.bounds
-    near = [o for o in scene_objects
-            if o.id != target.id and bool(boxes_overlap(obj_bounds, o.bounds[None], contact_width)[0])]
+    near = neighbours(target, scene_objects, contact_width)
     # triangles of the neighbourhood of the whole object, once; then per surface a finer filter
     pool_tris, pool_bounds = [], []
     for o in near:

@@ -1,10 +1,12 @@
 """What the persistent cache holds, as named arrays: clustering results, self-pruned regions, Alg. 2 solutions.
 
-Each record is pose-independent and keyed by everything it depends on (``store.digest``):
+Each record is keyed by everything it depends on (``store.digest``); all but ``pruned`` are pose-independent:
 - ``surfaces``: a mesh's SurfaceSet (clustering, Sec. IV-A) for one contact radius, line radius and parameters.
   Triangles are not stored: they are the mesh's own (``mesh.triangles[face_indices]``), bit for bit.
 - ``self_pruned``: per surface, its region minus what its own mesh covers within the contact width (Alg. 1 on
   the object alone), and that region opened by the surface's footprint.
+- ``pruned``: an object's pruned surfaces (Alg. 1) in one placement, keyed by its pose and its neighbours' meshes
+  and poses: the one pose-dependent record, which a restart of the same scene reads instead of pruning again.
 - ``solve``: an object's Alg. 2 solution (``constraints.PortableSolve``) for one end-effector, keyed by the
   pruned regions it was computed from (their WKB), so it applies to any scene where the object's surfaces are
   cut exactly the same way, such as the same scene after a restart.
@@ -23,7 +25,16 @@ from .constraints import ConstraintParameters, PortableSolve, signatures
 from .mcg import EndEffector
 from .mesh import TriangleMesh
 from .planar import PlaneFrame
-from .pruning import PrunedSurface, pruned_surface, restore_self_pruned, self_pruned_state
+from .pruning import (
+    PrunedSurface,
+    neighbours,
+    prune_object,
+    pruned_surface,
+    restore_self_pruned,
+    self_opened_region,
+    self_pruned_state,
+)
+from .scene import SceneObject
 from .store import RecordStore, digest
 from .surfaces import Surface, SurfaceSet
 from .transforms import RigidTransform
@@ -180,6 +191,68 @@ def decode_cuts(arrays: dict[str, np.ndarray], surface_set: SurfaceSet, object_i
     regions = _restore_geometries(arrays, "region_")
     return tuple(pruned_surface(object_id, surface_set.surfaces[int(i)], pose, region, float(removed))
                  for i, removed, region in zip(arrays["index"], arrays["removed"], regions, strict=True))
+
+
+# -- pruned surfaces of one placement (the same scene after a restart) --------------------------------------------
+
+def pruned_key(surfaces_key_: str, target: SceneObject, near: Sequence[SceneObject], contact_width: float,
+               tolerance: float) -> str:
+    """Key of ``target``'s pruning (Alg. 1) in one placement: its surfaces and pose, and the mesh and pose of every
+    neighbour that can cut them (``pruning.neighbours``, in scene order), bit for bit."""
+    placements = b"".join(o.mesh.content_hash.encode() + _pose_bytes(o.pose) for o in near)
+    return digest("pruned", surfaces_key_, round(contact_width, 9), round(tolerance, 9), _pose_bytes(target.pose),
+                  placements)
+
+
+def _pose_bytes(pose: RigidTransform) -> bytes:
+    return np.ascontiguousarray(pose.matrix, dtype=np.float64).tobytes()
+
+
+def encode_pruned(pruned: Sequence[PrunedSurface]) -> dict[str, np.ndarray]:
+    """``encode_cuts``, which surfaces no neighbour reached and the surfaces' scene bounds (exact: this pose's).
+    Uncut regions (the self-pruned openings) are not stored: restored, they are the very region objects the
+    surfaces hold, as ``prune_object`` gives them."""
+    return {"index": np.array([p.surface.index for p in pruned], dtype=np.int64),
+            "removed": np.array([p.removed_area for p in pruned], dtype=np.float64),
+            "uncut": np.array([p.uncut for p in pruned], dtype=bool),
+            "bounds": np.array([p.world_bounds for p in pruned], dtype=np.float64).reshape(-1, 2, 3),
+            **_prefixed("region_", _geometries([None if p.uncut else p.region for p in pruned]))}
+
+
+def decode_pruned(arrays: dict[str, np.ndarray], surface_set: SurfaceSet, target: SceneObject,
+                  contact_width: float, tolerance: float) -> tuple[PrunedSurface, ...]:
+    """The pruned surfaces of ``encode_pruned``, as ``pruning.prune_object`` made them (the same bytes)."""
+    regions = _restore_geometries(arrays, "region_")
+    out = []
+    for i, removed, uncut, bounds, region in zip(arrays["index"], arrays["removed"], arrays["uncut"], arrays["bounds"],
+                                                 regions, strict=True):
+        s = surface_set.surfaces[int(i)]
+        if uncut:
+            region = self_opened_region(s, target.mesh, contact_width, tolerance)
+        elif region is None:
+            raise ValueError(f"surface {int(i)} was cut but its region is missing")
+        out.append(pruned_surface(target.id, s, target.pose, region, float(removed), bounds, uncut=bool(uncut)))
+    return tuple(out)
+
+
+def prune_stored(store: RecordStore | None, surfaces_key_: str, target: SceneObject, surface_set: SurfaceSet,
+                 scene_objects: Sequence[SceneObject], contact_width: float,
+                 tolerance: float) -> tuple[PrunedSurface, ...]:
+    """``pruning.prune_object``, read from ``store`` when it holds this exact placement (a restart of the same
+    scene), else computed and stored there. A damaged or foreign record is dropped, reported and recomputed."""
+    if store is None or not surface_set.surfaces:
+        return prune_object(target, surface_set, scene_objects, contact_width, tolerance)
+    key = pruned_key(surfaces_key_, target, neighbours(target, scene_objects, contact_width), contact_width,
+                     tolerance)
+    arrays = store.get(key)
+    if arrays is not None:
+        try:
+            return decode_pruned(arrays, surface_set, target, contact_width, tolerance)
+        except Exception as exc:  # damaged or foreign: pruned again
+            store.drop(key, f"{type(exc).__name__}: {exc}")
+    pruned = prune_object(target, surface_set, scene_objects, contact_width, tolerance)
+    store.put(key, "pruned", encode_pruned(pruned))
+    return pruned
 
 
 # -- constraint satisfaction -----------------------------------------------------------------------------------
