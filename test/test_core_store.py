@@ -33,6 +33,32 @@ def _arrays(n: int, size: int = 1000) -> dict[str, np.ndarray]:
     return {"x": np.full(size, n, dtype=np.uint8), "n": np.array(n)}
 
 
+def test_packed_records_round_trip_exactly_and_refuse_what_is_not_one() -> None:
+    """Every dtype and shape the records use comes back equal, writable and aligned; bytes that are not a packed
+    record (truncated, another format, a table naming Python objects) raise instead of decoding."""
+    import json
+
+    from gra_ros.core.store import PACK_MAGIC, pack, unpack
+
+    arrays = {"f": np.arange(10.0) / 3, "i": np.array(-3), "none": np.zeros((0, 3), np.int64),
+              "b": np.array([True, False]), "key": np.array("k" * 40), "u8": np.frombuffer(b"xyz", np.uint8),
+              "f32": np.arange(6, dtype=np.float32).reshape(2, 3), "strided": np.arange(12.0).reshape(3, 4).T}
+    back = unpack(pack(arrays))
+    assert list(back) == list(arrays)
+    for name, a in arrays.items():
+        got = back[name]
+        assert (got.dtype, got.shape, got.tobytes()) == (a.dtype, a.shape, a.tobytes()), name
+        assert got.flags.writeable and got.flags.aligned, name
+    with pytest.raises(TypeError):
+        pack({"o": np.array([object()])})
+    blob = pack(arrays)
+    head = json.dumps([["o", "|O", [1], 0]]).encode()
+    forged = PACK_MAGIC + len(head).to_bytes(8, "little") + head + bytes(64)
+    for bad in (b"", blob[:-3], b"PK\x03\x04" + blob[4:], forged):
+        with pytest.raises(ValueError):
+            unpack(bad)
+
+
 def test_entries_round_trip_and_the_least_recently_used_go_first(tmp_path: Path) -> None:
     store = DiskStore(tmp_path, max_bytes=10_000)
     for n in range(5):

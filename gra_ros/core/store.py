@@ -5,18 +5,18 @@ One SQLite file (``results.sqlite``) in a cache directory (the node's default: `
 processes) writing at once: WAL journaling, a busy timeout, one transaction per entry. Every entry is keyed by a
 digest of what it depends on, always including ``FINGERPRINT`` (the format version and the source of the core's
 algorithms: a changed algorithm never reads an older result). A value is a set of named numpy arrays (``pack``:
-``.npz`` without pickles, so a cache file cannot run code) with its own checksum; an entry that fails either
-check (or that names another key: each value holds its own) is deleted, reported through ``warn`` and recomputed
-by the caller. The file is bounded by ``max_bytes``: the least recently used entries go first. Any SQLite error
-disables the store for the process (with one warning): the cache is an accelerator, never a reason for an analysis
-to fail.
+raw arrays under a JSON table, no pickles, so a cache file cannot run code) with its own checksum; an entry that
+fails either check (or that names another key: each value holds its own) is deleted, reported through ``warn``
+and recomputed by the caller. The file is bounded by ``max_bytes``: the least recently used entries go first. Any
+SQLite error disables the store for the process (with one warning): the cache is an accelerator, never a reason
+for an analysis to fail.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import hashlib
-import io
+import json
 import os
 import sqlite3
 import threading
@@ -26,7 +26,7 @@ from typing import Callable, Mapping, Protocol
 
 import numpy as np
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: ``pack``'s own layout instead of .npz
 FILE_NAME = "results.sqlite"
 OPEN_RETRY_S = 30.0  # s: how long a cache that another process is creating right now is waited for
 
@@ -74,17 +74,55 @@ def default_directory() -> Path:
     return (Path(ros_home) if ros_home else Path.home() / ".ros") / "gra_ros" / "cache"
 
 
+PACK_MAGIC = b"GRAREC1\n"
+PACK_ALIGN = 16  # bytes: every array starts on this boundary, so it is read in place, aligned
+
+
 def pack(arrays: Mapping[str, np.ndarray]) -> bytes:
-    """Named arrays as ``.npz`` bytes (no object arrays, no pickles)."""
-    buffer = io.BytesIO()
-    np.savez(buffer, **{k: np.asarray(v) for k, v in arrays.items()})
-    return buffer.getvalue()
+    """Named arrays as bytes: a magic line, a JSON table (name, dtype, shape, offset) and the arrays' raw bytes,
+    each aligned. No object arrays, no pickles: a cache file cannot run code. (``.npz`` took 4 ms per record to
+    read back, a zip member per array; this is read with one copy.)"""
+    items = [(k, np.asarray(v)) for k, v in arrays.items()]  # (tobytes below is C order)
+    table, offset = [], 0
+    for name, a in items:
+        if a.dtype.hasobject:
+            raise TypeError(f"array '{name}' holds Python objects")
+        offset = -(-offset // PACK_ALIGN) * PACK_ALIGN
+        table.append([name, a.dtype.str, list(a.shape), offset])
+        offset += a.nbytes
+    head = json.dumps(table).encode()
+    start = -(-(len(PACK_MAGIC) + 8 + len(head)) // PACK_ALIGN) * PACK_ALIGN
+    body = bytearray(start + offset)
+    body[:len(PACK_MAGIC)] = PACK_MAGIC
+    body[len(PACK_MAGIC):len(PACK_MAGIC) + 8] = len(head).to_bytes(8, "little")
+    body[len(PACK_MAGIC) + 8:len(PACK_MAGIC) + 8 + len(head)] = head
+    for (_, a), (_, _, _, at) in zip(items, table, strict=True):
+        body[start + at:start + at + a.nbytes] = a.tobytes()
+    return bytes(body)
 
 
 def unpack(blob: bytes) -> dict[str, np.ndarray]:
-    """The arrays of ``pack`` (raises on anything else)."""
-    with np.load(io.BytesIO(blob), allow_pickle=False) as data:
-        return {k: data[k] for k in data.files}
+    """The arrays of ``pack``, writable, sharing one copy of ``blob`` (raises ValueError on anything else)."""
+    n = len(PACK_MAGIC)
+    if blob[:n] != PACK_MAGIC or len(blob) < n + 8:
+        raise ValueError("not a packed record")
+    size = int.from_bytes(blob[n:n + 8], "little")
+    if size > len(blob) - n - 8:
+        raise ValueError("truncated record table")
+    table = json.loads(blob[n + 8:n + 8 + size])
+    start = -(-(n + 8 + size) // PACK_ALIGN) * PACK_ALIGN
+    data = np.frombuffer(bytearray(blob), dtype=np.uint8)  # one writable copy; the arrays are views into it
+    out: dict[str, np.ndarray] = {}
+    for name, dtype_str, shape, at in table:
+        dtype = np.dtype(dtype_str)
+        if dtype.hasobject:
+            raise ValueError(f"array '{name}' holds Python objects")
+        count = int(np.prod(shape, dtype=np.int64))
+        end = start + at + count * dtype.itemsize
+        if at < 0 or end > len(blob):
+            raise ValueError(f"array '{name}' runs past the record")
+        out[str(name)] = data[start + at:end].view(dtype).reshape(tuple(shape))
+    return out
 
 
 class RecordStore(Protocol):
