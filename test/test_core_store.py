@@ -61,6 +61,7 @@ def test_packed_records_round_trip_exactly_and_refuse_what_is_not_one() -> None:
 
 def test_entries_round_trip_and_the_least_recently_used_go_first(tmp_path: Path) -> None:
     store = DiskStore(tmp_path, max_bytes=10_000)
+    store.use_resolution_s = 0.0  # every read is a use (by default only reads 10 min apart are written)
     for n in range(5):
         store.put(f"k{n}", "test", _arrays(n))
     assert int(store.get("k0")["n"]) == 0  # k0 is now the most recently used
@@ -72,6 +73,23 @@ def test_entries_round_trip_and_the_least_recently_used_go_first(tmp_path: Path)
     assert 3 <= len(kept) < 12 and kept == order[-len(kept):]
     store.resize(0)
     assert len(store) == 0
+
+
+def test_a_read_writes_its_use_only_when_the_last_one_is_old(tmp_path: Path) -> None:
+    """SQLite rewrites a whole row (a record of up to megabytes) to change its last use: a restart reading every
+    record of its scene must not rewrite them all, and a record last used long ago is marked used again."""
+    store = DiskStore(tmp_path, max_bytes=1 << 20)
+    store.put("k", "test", _arrays(1))
+
+    def used() -> float:
+        with sqlite3.connect(tmp_path / FILE_NAME) as db:
+            return db.execute("SELECT used FROM entries WHERE key = 'k'").fetchone()[0]
+
+    written = used()
+    assert store.get("k") is not None and used() == written
+    with sqlite3.connect(tmp_path / FILE_NAME) as db:
+        db.execute("UPDATE entries SET used = ? WHERE key = 'k'", (written - 2 * store.use_resolution_s,))
+    assert store.get("k") is not None and used() >= written
 
 
 def test_a_damaged_entry_is_reported_dropped_and_recomputed(tmp_path: Path) -> None:

@@ -1,4 +1,4 @@
-"""The persistent cache: pose-independent results on disk, shared by every node and run on this machine.
+"""The persistent cache: analysis results on disk (``records``), shared by every node and run on this machine.
 
 One SQLite file (``results.sqlite``) in a cache directory (the node's default: ``$ROS_HOME/gra_ros/cache``,
 ``~/.ros/gra_ros/cache`` without ROS_HOME). SQLite makes it safe for several nodes (and ``precompute``
@@ -7,7 +7,8 @@ digest of what it depends on, always including ``FINGERPRINT`` (the format versi
 algorithms: a changed algorithm never reads an older result). A value is a set of named numpy arrays (``pack``:
 raw arrays under a JSON table, no pickles, so a cache file cannot run code) with its own checksum; an entry that
 fails either check (or that names another key: each value holds its own) is deleted, reported through ``warn``
-and recomputed by the caller. The file is bounded by ``max_bytes``: the least recently used entries go first. Any
+and recomputed by the caller. The file is bounded by ``max_bytes``: the least recently used entries go first (to
+within ``USE_RESOLUTION_S``: a read rewrites the entry's row only when its last use is older). Any
 SQLite error disables the store for the process (with one warning): the cache is an accelerator, never a reason
 for an analysis to fail.
 """
@@ -28,6 +29,7 @@ import numpy as np
 
 FORMAT_VERSION = 2  # 2: ``pack``'s own layout instead of .npz
 FILE_NAME = "results.sqlite"
+USE_RESOLUTION_S = 600.0  # s: an entry's last use is written again on a read only once it is this old
 OPEN_RETRY_S = 30.0  # s: how long a cache that another process is creating right now is waited for
 
 
@@ -147,6 +149,7 @@ class DiskStore:
         self._lock = threading.Lock()
         self._db: sqlite3.Connection | None = None
         self.hits = self.misses = self.writes = self.corrupt = 0
+        self.use_resolution_s = USE_RESOLUTION_S
         try:
             self.directory.mkdir(parents=True, exist_ok=True)
             self._db = self._open()
@@ -189,11 +192,12 @@ class DiskStore:
             if self._db is None:
                 return None
             try:
-                row = self._db.execute("SELECT kind, checksum, value FROM entries WHERE key = ?", (key,)).fetchone()
+                row = self._db.execute("SELECT kind, checksum, value, used FROM entries WHERE key = ?",
+                                       (key,)).fetchone()
                 if row is None:
                     self.misses += 1
                     return None
-                kind, checksum, value = row
+                kind, checksum, value, used = row
                 try:
                     if hashlib.blake2b(value, digest_size=16).digest() != checksum:
                         raise ValueError("checksum mismatch")
@@ -206,7 +210,9 @@ class DiskStore:
                     self.misses += 1
                     self._warn(f"result cache entry {key[:12]} ({kind}) is corrupt ({exc}); recomputing it")
                     return None
-                self._db.execute("UPDATE entries SET used = ? WHERE key = ?", (time.time(), key))
+                now = time.time()
+                if now - used >= self.use_resolution_s:  # (SQLite rewrites the whole row, value and all)
+                    self._db.execute("UPDATE entries SET used = ? WHERE key = ?", (now, key))
                 self.hits += 1
                 return arrays
             except sqlite3.Error as exc:
