@@ -964,10 +964,9 @@ def import_memo(portable: PortableSolve, pruned: Sequence[PrunedSurface], pose: 
                      keep=[p.region for p in pruned])
     for index, mapping, rotation, angles, error, order in portable.candidates:
         turned = pose.rotation @ rotation
-        memo.match[sigs[index]] = [
-            Candidate(tuple(int(s) for s in mapping[c]), turned[c], tuple(float(a) for a in angles[c]),
-                       float(error[c]), tuple(int(o) for o in order[c]))
-            for c in range(len(error))]
+        rows = zip(mapping.tolist(), angles.tolist(), error.tolist(), order.tolist(), strict=True)  # Python numbers
+        memo.match[sigs[index]] = [Candidate(tuple(m), turned[c], tuple(a), e, tuple(o))
+                                   for c, (m, a, e, o) in enumerate(rows)]
     for index, mapping, regions in portable.mappings:
         ids = tuple(id(pruned[i].region) for i in mapping)
         memo.mappings[(sigs[index], mapping, ids)] = None if regions is None else list(regions)
