@@ -186,10 +186,13 @@ class OutputBuilder:
         subsurfaces = result.subsurfaces()
         warning = None
         if self._surfaces.trusted is None and len(subsurfaces) > CHECK_SAMPLE:
-            # the fast path is checked on the first few elements (made the ordinary way); once trusted, the rest
-            # come straight from numpy: a first output of thousands of regions is not built twice
+            # the fast path is checked on a few elements (made the ordinary way); once trusted, the rest come
+            # straight from numpy: a first output of thousands of regions is not built twice. The smallest ones:
+            # the check decodes them into message objects (the default scene's first 16 took 0.4 s), and the
+            # layout it checks does not depend on their size
+            by_size = sorted(range(len(subsurfaces)), key=lambda i: subsurfaces[i].triangles.shape[0])
             sample = [self._element(s, index[s.end_effector], result.object_poses[s.object_id], simplify)
-                      for s in subsurfaces[:CHECK_SAMPLE]]
+                      for s in (subsurfaces[i] for i in sorted(by_size[:CHECK_SAMPLE]))]
             _, warning = self._surfaces.serialize_array(shell, sample)
         elements = [self._element(s, index[s.end_effector], result.object_poses[s.object_id], simplify)
                     for s in subsurfaces]

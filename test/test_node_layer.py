@@ -338,6 +338,29 @@ def test_new_objects_markers_from_numpy_decode_as_the_ordinary_ones(end_effector
     assert any(m.text.startswith("c ") for m in deserialize_message(fast.data, MarkerArray).markers)
 
 
+def test_a_first_surfaces_output_checked_on_its_smallest_elements_decodes_as_the_ordinary_one(end_effectors) -> None:
+    """The fast path of ~/surfaces is checked on the smallest elements of a first output (not its first ones, which
+    may be large), then trusted for the rest: the whole array decodes to the plainly built message."""
+    from gra_ros.conversions import object_frame_mesh, subsurface_to_msg
+
+    header = Header(frame_id="world")
+    boxes = analyze(scene(*(box_on_table(f"b{i}", [0.05 + 0.01 * i, 0.06, 0.08], x=0.2 * i) for i in range(4))),
+                    end_effectors)
+    subsurfaces = boxes.subsurfaces()
+    sizes = [s.triangles.shape[0] for s in subsurfaces]
+    assert len(subsurfaces) > CHECK_SAMPLE + 1 and sorted(sizes)[:CHECK_SAMPLE] != sizes[:CHECK_SAMPLE]
+    out = OutputBuilder()
+    first = out.surfaces(boxes, header, 0.001)
+    assert first.warning is None and out._surfaces.trusted
+    plain = GraspableSurfaceArray(header=header, scene_version=boxes.scene_version,
+                                  computation_time=float(boxes.timings["total"]),
+                                  object_ids=sorted(boxes.object_states), pending_ids=sorted(boxes.pending),
+                                  surfaces=[subsurface_to_msg(s, object_frame_mesh(s.triangles, pose).in_scene(pose))
+                                            for s, pose in ((s, boxes.object_poses[s.object_id]) for s in subsurfaces)])
+    assert deserialize_message(first.data, GraspableSurfaceArray) == \
+        deserialize_message(serialize_message(plain), GraspableSurfaceArray)
+
+
 def test_planner_refuses_bad_requests_with_typed_errors(end_effectors) -> None:
     planner = GraspPlanner()
     params = Settings.create().gra
