@@ -10,6 +10,8 @@ under a new pose.
 
 from __future__ import annotations
 
+from typing import Sequence
+
 import numpy as np
 from geometry_msgs.msg import Point
 from std_msgs.msg import ColorRGBA, Header
@@ -19,7 +21,7 @@ from .conversions import pose_to_msg
 from .core.analysis import AnalysisResult
 from .core.grasps import Grasp, grasp_boxes
 from .core.mcg import EndEffector
-from .core.planar import display_triangles
+from .core.planar import DisplayRegion, display_triangles_of
 from .core.surfaces import GraspableSubsurface
 from .core.transforms import RigidTransform
 
@@ -38,11 +40,16 @@ DISPLAY_SIMPLIFY = 1e-3  # m: marker outlines are simplified this much (the exac
 def marker_triangles(s: GraspableSubsurface, simplify: float = DISPLAY_SIMPLIFY) -> np.ndarray:
     """(T, 3, 3) object-frame triangles that draw s's region just above its mesh (the same for every instance of a
     mesh whose subsurface shares the region)."""
-    surface = s.surface
-    if surface is None:
+    return marker_triangles_of([s], simplify)[0]
+
+
+def marker_triangles_of(subsurfaces: Sequence[GraspableSubsurface],
+                        simplify: float = DISPLAY_SIMPLIFY) -> list[np.ndarray]:
+    """``marker_triangles`` of each subsurface, made together (``planar.display_triangles_of``)."""
+    if any(s.surface is None for s in subsurfaces):
         raise ValueError("a marker needs the subsurface's parent surface (object frame)")
-    return display_triangles(s.region, surface.frame, surface.tri2d, surface.triangles, simplify=simplify,
-                             centroid_tree=surface.centroid_tree)
+    return display_triangles_of([DisplayRegion(s.region, s.surface.frame, s.surface.tri2d, s.surface.triangles,
+                                               s.surface.centroid_tree) for s in subsurfaces], simplify=simplify)
 
 
 def subsurface_marker(s: GraspableSubsurface, ee_index: int, simplify: float = DISPLAY_SIMPLIFY,

@@ -31,7 +31,7 @@ from .conversions import ObjectFrameMesh, object_frame_mesh, subsurface_to_msg
 from .core.analysis import AnalysisResult
 from .core.surfaces import GraspableSubsurface
 from .core.transforms import RigidTransform
-from .markers import marker_triangles, result_to_markers, subsurface_marker
+from .markers import marker_triangles, marker_triangles_of, result_to_markers, subsurface_marker
 from .qos import OUTPUT_LATCHED
 from .runtime import freeze_long_lived
 
@@ -88,6 +88,19 @@ class OutputBuilder:
         and assignment (its text), the simplification."""
         return s.object_id, id(s.region), s.grasp_mode, s.assignment_id, simplify
 
+    def _shared_ahead(self, subsurfaces: list[GraspableSubsurface], simplify: float) -> None:
+        """The marker triangles of every region that has none yet, made together (2-3x faster than one by one on a
+        first output): each region's from its first subsurface, as ``_shared_part`` would make it."""
+        wanted: dict[tuple[int, float], GraspableSubsurface] = {}
+        for s in subsurfaces:
+            key = (id(s.region), simplify)
+            hit = self._shared.get(key)
+            if (hit is None or hit.region is not s.region) and key not in wanted:
+                wanted[key] = s
+        for (key, s), triangles in zip(wanted.items(), marker_triangles_of(list(wanted.values()), simplify),
+                                       strict=True):
+            self._shared[key] = _Shared(s.region, triangles)
+
     def _shared_part(self, s: GraspableSubsurface, simplify: float) -> _Shared:
         key = (id(s.region), simplify)
         hit = self._shared.get(key)
@@ -137,6 +150,7 @@ class OutputBuilder:
             made.append(entry.marker)
             return entry.marker
 
+        self._shared_ahead(result.subsurfaces(), simplify)
         markers = result_to_markers(result, header, make).markers
         tails = [marker_tail(markers[0])] + [tail(m) for m in markers[1:]]
 

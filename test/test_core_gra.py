@@ -337,6 +337,29 @@ def test_display_triangles_cover_the_region_just_above_the_mesh(end_effectors) -
             assert np.all((radial > 0.0325) & (radial < 0.0345)) or np.all(pts[:, 2] > 0.06), obj.object_id
 
 
+def test_display_triangles_of_many_regions_are_each_ones_own(end_effectors) -> None:
+    """Regions drawn together (several per surface, surfaces of several objects, an empty one, a tiny one that a
+    coarse simplification reduces to a triangle) get exactly the triangles each gets alone: nothing of one region
+    lands in another."""
+    from gra_ros.core.planar import EMPTY, DisplayRegion, display_triangles_of
+
+    can = SceneObject("can", primitive_mesh({"cylinder": {"radius": 0.033, "height": 0.12, "sections": 64}}),
+                      RigidTransform(np.eye(3), [0.1, 0, 0.06]))
+    r = analyze(scene(can, box_on_table("box", (0.06, 0.06, 0.1), x=-0.1)), end_effectors)
+    subs = r.subsurfaces()
+    items = [DisplayRegion(s.region, s.surface.frame, s.surface.tri2d, s.surface.triangles) for s in subs]
+    tiny = subs[0].region.centroid.buffer(1e-4)
+    items[3:3] = [items[0]._replace(region=EMPTY), items[0]._replace(region=tiny)]
+    assert len({id(i.tri2d) for i in items}) > 5 and len(items) > len({id(i.tri2d) for i in items})
+    for simplify in (0.0, 0.01):
+        together = display_triangles_of(items, simplify=simplify)
+        assert together[3].shape == (0, 3, 3) and together[4].shape[0] >= 1
+        for item, tris in zip(items, together, strict=True):
+            alone = display_triangles_of([item], simplify=simplify)[0]
+            assert tris.shape == alone.shape and tris.tobytes() == alone.tobytes()
+        assert sum(t.shape[0] for t in together) > len(items)
+
+
 def _random_sweep(rng: np.random.Generator):
     """A sweep's setting at random: source and destination plane frames near the origin and a unit direction."""
     from gra_ros.core.planar import PlaneFrame

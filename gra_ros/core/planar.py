@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 from dataclasses import dataclass
+from typing import NamedTuple, Sequence
 
 import numpy as np
 import shapely
@@ -414,6 +415,17 @@ def triangle_areas(tri3d: np.ndarray) -> np.ndarray:
     return 0.5 * np.linalg.norm(cross3(tri3d[:, 1] - tri3d[:, 0], tri3d[:, 2] - tri3d[:, 0]), axis=1)
 
 
+class DisplayRegion(NamedTuple):
+    """A 2-D region to draw and the surface it lies on: its frame, its triangles in 2-D (T, 3, 2) and 3-D
+    (T, 3, 3), and a cKDTree over the 2-D centroids (None: built here)."""
+
+    region: BaseGeometry
+    frame: PlaneFrame
+    tri2d: np.ndarray
+    tri3d: np.ndarray
+    centroid_tree: object = None
+
+
 def display_triangles(region: BaseGeometry, frame: PlaneFrame, tri2d: np.ndarray, tri3d: np.ndarray,
                       lift: float = 1e-3, simplify: float = 0.0, centroid_tree=None) -> np.ndarray:
     """A light triangulation of a 2-D region for display: constrained Delaunay of the region polygon (its outline
@@ -421,22 +433,53 @@ def display_triangles(region: BaseGeometry, frame: PlaneFrame, tri2d: np.ndarray
     under it, else the nearest triangle's plane) and raised by ``lift`` along the normal so viewers draw it above
     the mesh. Not for geometry: use the exact clipped triangles for that. ``centroid_tree``: a cKDTree over
     ``tri2d``'s centroids when the caller keeps one (``Surface.centroid_tree``); else built here."""
-    if region.is_empty or tri2d.shape[0] == 0:
-        return np.empty((0, 3, 3))
+    return display_triangles_of([DisplayRegion(region, frame, tri2d, tri3d, centroid_tree)], lift, simplify)[0]
+
+
+def display_triangles_of(items: Sequence[DisplayRegion], lift: float = 1e-3,
+                         simplify: float = 0.0) -> list[np.ndarray]:
+    """``display_triangles`` of many regions, each the same array: the shapely steps on all regions at once, the
+    look-ups under the vertices once per surface (a first output draws a thousand regions)."""
+    out = [np.empty((0, 3, 3)) for _ in items]
+    live = [i for i, item in enumerate(items) if not item.region.is_empty and item.tri2d.shape[0]]
+    if not live:
+        return out
+
+    # every region's outline simplified, then triangulated; each triangle's three corners (P, 2) per region
+    regions = np.array([items[i].region for i in live], dtype=object)
     if simplify > 0:
-        region = region.simplify(simplify)
-        if region.is_empty:
-            return np.empty((0, 3, 3))
-    tris = shapely.constrained_delaunay_triangles(region)
-    parts = shapely.get_parts(tris)
+        regions = shapely.simplify(regions, simplify)
+    kept = ~shapely.is_empty(regions)
+    parts, owner = shapely.get_parts(shapely.constrained_delaunay_triangles(regions[kept]), return_index=True)
     if len(parts) == 0:
-        return np.empty((0, 3, 3))
+        return out
     ring = shapely.get_coordinates(shapely.get_exterior_ring(parts)).reshape(len(parts), 4, 2)[:, :3]
+    region_of = np.flatnonzero(kept)[owner]  # index into ``live`` of each triangle (ascending: parts keep order)
+    drawn = np.unique(region_of)
+    first, last = np.searchsorted(region_of, drawn), np.searchsorted(region_of, drawn, side="right")
+
+    # per surface, its regions' corners lifted onto its mesh in one look-up
+    by_surface: dict[int, list[int]] = {}
+    for k, j in enumerate(drawn.tolist()):
+        by_surface.setdefault(id(items[live[j]].tri2d), []).append(k)
+    for ks in by_surface.values():
+        item = items[live[int(drawn[ks[0]])]]
+        lifted = _lifted(np.concatenate([ring[first[k]:last[k]] for k in ks]).reshape(-1, 2), item)
+        at = np.cumsum([0] + [3 * int(last[k] - first[k]) for k in ks])
+        for n, k in enumerate(ks):
+            i = live[int(drawn[k])]
+            out[i] = (lifted[at[n]:at[n + 1]] + lift * items[i].frame.normal).reshape(-1, 3, 3)
+    return out
+
+
+def _lifted(pts: np.ndarray, item: DisplayRegion) -> np.ndarray:
+    """(P, 2) points in ``item``'s frame -> (P, 3) on its mesh: barycentric on the 2-D triangle under each (of
+    the 8 with the nearest centroids), else that nearest triangle's plane extended."""
+    tri2d, tri3d, centroid_tree = item.tri2d, item.tri3d, item.centroid_tree
     if centroid_tree is None:
         from scipy.spatial import cKDTree
 
         centroid_tree = cKDTree(tri2d.mean(axis=1))
-    pts = ring.reshape(-1, 2)
     k = min(8, tri2d.shape[0])
     _, near = centroid_tree.query(pts, k=k)  # candidate triangles under each point
     near = near.reshape(len(pts), k)
@@ -455,5 +498,4 @@ def display_triangles(region: BaseGeometry, frame: PlaneFrame, tri2d: np.ndarray
     best = near[rows, pick]
     l1, l2 = l1[rows, pick], l2[rows, pick]
     a3, b3, c3 = tri3d[best, 0], tri3d[best, 1], tri3d[best, 2]
-    on_plane = a3 + l1[:, None] * (b3 - a3) + l2[:, None] * (c3 - a3)  # extrapolates the plane when outside
-    return (on_plane + lift * frame.normal).reshape(-1, 3, 3)
+    return a3 + l1[:, None] * (b3 - a3) + l2[:, None] * (c3 - a3)  # extrapolates the plane when outside
