@@ -88,24 +88,26 @@ class OutputBuilder:
         and assignment (its text), the simplification."""
         return s.object_id, id(s.region), s.grasp_mode, s.assignment_id, simplify
 
+    def _shared_hit(self, s: GraspableSubsurface, simplify: float) -> _Shared | None:
+        """s's region's shared part if it is made (for this very region object), else None."""
+        hit = self._shared.get((id(s.region), simplify))
+        return hit if hit is not None and hit.region is s.region else None
+
     def _shared_ahead(self, subsurfaces: list[GraspableSubsurface], simplify: float) -> None:
         """The marker triangles of every region that has none yet, made together (2-3x faster than one by one on a
         first output): each region's from its first subsurface, as ``_shared_part`` would make it."""
         wanted: dict[tuple[int, float], GraspableSubsurface] = {}
         for s in subsurfaces:
-            key = (id(s.region), simplify)
-            hit = self._shared.get(key)
-            if (hit is None or hit.region is not s.region) and key not in wanted:
-                wanted[key] = s
+            if self._shared_hit(s, simplify) is None:
+                wanted.setdefault((id(s.region), simplify), s)
         for (key, s), triangles in zip(wanted.items(), marker_triangles_of(list(wanted.values()), simplify),
                                        strict=True):
             self._shared[key] = _Shared(s.region, triangles)
 
     def _shared_part(self, s: GraspableSubsurface, simplify: float) -> _Shared:
-        key = (id(s.region), simplify)
-        hit = self._shared.get(key)
-        if hit is None or hit.region is not s.region:
-            hit = self._shared[key] = _Shared(s.region, marker_triangles(s, simplify))
+        hit = self._shared_hit(s, simplify)
+        if hit is None:
+            hit = self._shared[(id(s.region), simplify)] = _Shared(s.region, marker_triangles(s, simplify))
         return hit
 
     def _entry(self, s: GraspableSubsurface, ee_index: int, simplify: float) -> _Converted:
@@ -150,15 +152,16 @@ class OutputBuilder:
             made.append(entry.marker)
             return entry.marker
 
-        self._shared_ahead(result.subsurfaces(), simplify)
+        subsurfaces = result.subsurfaces()
+        self._shared_ahead(subsurfaces, simplify)
         markers = result_to_markers(result, header, make).markers
         tails = [marker_tail(markers[0])] + [tail(m) for m in markers[1:]]
 
         # entries of regions gone from the result are released here
-        keep = {self._key(s, simplify) for s in result.subsurfaces()}
+        keep = {self._key(s, simplify) for s in subsurfaces}
         for key in [k for k in self._cache if k not in keep]:
             del self._cache[key]
-        live = {(id(s.region), simplify) for s in result.subsurfaces()}
+        live = {(id(s.region), simplify) for s in subsurfaces}
         for key in [k for k in self._shared if k not in live]:
             del self._shared[key]
         data, late = self._markers.serialize_array(markers, tails)
