@@ -80,6 +80,16 @@ PACK_MAGIC = b"GRAREC1\n"
 PACK_ALIGN = 16  # bytes: every array starts on this boundary, so it is read in place, aligned
 
 
+def _aligned(n: int) -> int:
+    """``n`` rounded up to a multiple of PACK_ALIGN."""
+    return -(-n // PACK_ALIGN) * PACK_ALIGN
+
+
+def _body_start(table_size: int) -> int:
+    """Where a packed record's arrays start: after the magic line, the table's size (8 bytes) and the table."""
+    return _aligned(len(PACK_MAGIC) + 8 + table_size)
+
+
 def pack(arrays: Mapping[str, np.ndarray]) -> bytes:
     """Named arrays as bytes: a magic line, a JSON table (name, dtype, shape, offset) and the arrays' raw bytes,
     each aligned. No object arrays, no pickles: a cache file cannot run code. (``.npz`` took 4 ms per record to
@@ -89,11 +99,11 @@ def pack(arrays: Mapping[str, np.ndarray]) -> bytes:
     for name, a in items:
         if a.dtype.hasobject:
             raise TypeError(f"array '{name}' holds Python objects")
-        offset = -(-offset // PACK_ALIGN) * PACK_ALIGN
+        offset = _aligned(offset)
         table.append([name, a.dtype.str, list(a.shape), offset])
         offset += a.nbytes
     head = json.dumps(table).encode()
-    start = -(-(len(PACK_MAGIC) + 8 + len(head)) // PACK_ALIGN) * PACK_ALIGN
+    start = _body_start(len(head))
     body = bytearray(start + offset)
     body[:len(PACK_MAGIC)] = PACK_MAGIC
     body[len(PACK_MAGIC):len(PACK_MAGIC) + 8] = len(head).to_bytes(8, "little")
@@ -112,7 +122,7 @@ def unpack(blob: bytes) -> dict[str, np.ndarray]:
     if size > len(blob) - n - 8:
         raise ValueError("truncated record table")
     table = json.loads(blob[n + 8:n + 8 + size])
-    start = -(-(n + 8 + size) // PACK_ALIGN) * PACK_ALIGN
+    start = _body_start(size)
     data = np.frombuffer(bytearray(blob), dtype=np.uint8)  # one writable copy; the arrays are views into it
     out: dict[str, np.ndarray] = {}
     for name, dtype_str, shape, at in table:
