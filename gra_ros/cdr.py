@@ -297,13 +297,16 @@ class MarkerTailEncoder:
         return data
 
 
-def assemble_marker_array(markers: list[Marker], tails: list[bytes]) -> bytes:
-    """The CDR bytes of MarkerArray(markers), given each marker's ``marker_tail``."""
+def assemble_marker_array(markers: list[Marker], tails: list[bytes], stamps: list[int] | None = None) -> bytes:
+    """The CDR bytes of MarkerArray(markers), given each marker's ``marker_tail``; ``stamps``, if given, gets
+    the byte offset of every marker's header stamp (int32 sec, uint32 nanosec) in them."""
     parts = [serialize_message(MarkerArray())[:4], struct.pack("<I", len(markers))]
     heads = _MarkerHeads()  # ids of headers and poses are only stable within one array
     offset = 4
     for m, tail in zip(markers, tails, strict=True):
         head = heads.encode(m, offset)
+        if stamps is not None:  # after the encapsulation and the head's alignment
+            stamps.append(4 + offset + (-offset) % 4)
         parts.append(head)
         parts.append(tail)
         offset += len(head) + len(tail)
@@ -316,8 +319,34 @@ class MarkerArrayAssembler(CheckedFastPath):
     def __init__(self) -> None:
         super().__init__(MarkerArray, "the MarkerArray", usable=serialize_message(MarkerArray())[1] == 1)
 
-    def serialize_array(self, markers: list[Marker], tails: list[bytes]) -> tuple[bytes, str | None]:
-        return self.serialize(lambda: assemble_marker_array(markers, tails), lambda: MarkerArray(markers=markers))
+    def serialize_array(self, markers: list[Marker], tails: list[bytes], stamps: list[int] | None = None
+                        ) -> tuple[bytes, str | None]:
+        """(bytes, a warning or None); ``stamps`` gets the stamps' offsets when the fast path made the bytes (it
+        stays empty when they are the ordinary serialisation's)."""
+        found: list[int] = []
+        data, warning = self.serialize(lambda: assemble_marker_array(markers, tails, found),
+                                       lambda: MarkerArray(markers=markers))
+        if stamps is not None and self.trusted:
+            stamps.extend(found)
+        return data, warning
+
+
+def surface_array_offsets(frame_id: str) -> tuple[int, int]:
+    """Byte offsets of the header stamp and of ``computation_time`` in a little-endian GraspableSurfaceArray
+    whose header's frame is ``frame_id``: header (stamp, frame_id), scene_version (uint64, 8-aligned),
+    computation_time (float64)."""
+    after_frame = 8 + 4 + len(frame_id.encode("utf-8")) + 1
+    return 4, 4 + after_frame + (-after_frame) % 8 + 8
+
+
+def restamped(data: bytes, stamps: list[int] | tuple[int, ...], sec: int, nanosec: int) -> bytearray:
+    """A copy of CDR bytes (little-endian) with the stamp at each of ``stamps`` (byte offsets) set to (sec,
+    nanosec): a stored output published again as of now."""
+    out = bytearray(data)
+    stamp = struct.pack("<iI", sec, nanosec)
+    for at in stamps:
+        out[at:at + 8] = stamp
+    return out
 
 
 # ---------------------------------------------------------------------------------------------- ObjectMesh (input)

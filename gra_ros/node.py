@@ -23,7 +23,7 @@ from rclpy.parameter import Parameter
 from std_msgs.msg import Header, String
 from visualization_msgs.msg import MarkerArray
 
-from . import qos, runtime
+from . import qos, replay, runtime
 from .cdr import ObjectMeshDecoder
 from .conversions import fill_response, selection_request
 from .core import proximity, touch
@@ -81,6 +81,8 @@ class GraNode(Node):
         self._previous: AnalysisResult | None = None  # worker thread only
         self._failed: set[tuple] = set()  # (object id, state) whose failure was reported (worker thread only)
         self._structural = True  # the next analysis follows a mesh or parameter change (logged at INFO)
+        self._first_version: int | None = None  # (worker thread) the scene_version of the first analysis
+        self._output_key: str | None = None  # (worker thread) where its outputs go in the persistent cache
         self._run_log = RunLog(self.get_logger().info, self.get_logger().debug)
         self._worker = AnalysisWorker(self._analyse_once, lambda: self._settings["debounce_s"],
                                       lambda exc: self.get_logger().error(
@@ -198,6 +200,9 @@ class GraNode(Node):
     def _analyse_once(self) -> None:
         structural, self._structural = self._structural, False
         snapshot, settings = self._scene.snapshot(), self._settings
+        if self._first_version is None:  # this process's first scene: its outputs may be stored from a run before
+            self._first_version = snapshot.version
+            self._replay_stored(snapshot, settings)
         read, written = self._planner.disk_counts()
         result = self._planner.analyse(snapshot, settings.effectors, settings.gra, self._previous)
         read, written = (now - then for now, then in zip(self._planner.disk_counts(), (read, written), strict=True))
@@ -207,7 +212,13 @@ class GraNode(Node):
         self._report_failures(result)
         self._health.analysed(snapshot.version, len(snapshot.objects), result.timings["total"],
                               len(result.failures))
+        published = self._outputs.last
         self._outputs.publish(result, settings["marker_simplify_m"])
+        if self._output_key is not None and snapshot.version == self._first_version and not result.pending \
+                and self._outputs.last is not published and snapshot.objects:
+            # the first scene, complete and published in full: for the next start on it (``replay``)
+            replay.save(self._planner.disk, self._output_key, self._outputs.last)
+            self._output_key = None
         self._planner.prepare_answers(snapshot)  # new meshes go to the answer processes now, not in a call
         if not settings["answer_processes"]:
             self._planner.checker(snapshot)  # BVHs and the broad phase of this scene, built here, not in a call
@@ -220,6 +231,20 @@ class GraNode(Node):
                              f"{result.timings['total'] * 1000:.0f} ms"
                              + (f"; persistent cache: {read} read, {written} written" if read or written else ""),
                              structural)
+
+    def _replay_stored(self, snapshot, settings: Settings) -> None:
+        """Publish the outputs stored for exactly this scene and settings by an earlier run, if any (``replay``);
+        else remember the key, to store this run's outputs of it."""
+        t0 = time.perf_counter()
+        key = replay.output_key(snapshot, settings)
+        pair = replay.load(self._planner.disk, key)
+        if pair is None:
+            self._output_key = key
+            return
+        self._outputs.replay(pair, time.perf_counter() - t0)
+        self.get_logger().info(f"scene_version {snapshot.version}: published the outputs stored for this very "
+                               f"scene and settings ({(time.perf_counter() - t0) * 1000:.0f} ms, persistent "
+                               "cache); analysing it behind them")
 
     def _report_failures(self, result: AnalysisResult) -> None:
         """An object whose analysis failed is reported once per state (mesh and pose), then skipped quietly."""

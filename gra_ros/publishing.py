@@ -10,6 +10,7 @@ rclpy's serialiser. Runs on the analysis thread only; no DDS here, so it is test
 
 from __future__ import annotations
 
+import struct
 from dataclasses import dataclass
 from typing import Callable
 
@@ -26,6 +27,8 @@ from .cdr import (
     SurfaceArrayAssembler,
     SurfaceEncoder,
     marker_tail,
+    restamped,
+    surface_array_offsets,
 )
 from .conversions import ObjectFrameMesh, object_frame_mesh, subsurface_to_msg
 from .core.analysis import AnalysisResult
@@ -55,6 +58,7 @@ class Serialised:
 
     data: bytes
     warning: str | None = None
+    stamps: tuple[int, ...] = ()  # byte offsets of every header stamp in ``data`` (known for the fast paths)
 
 
 CHECK_SAMPLE = 16  # the CDR fast paths are checked on this many elements of the first output (all when fewer)
@@ -164,13 +168,14 @@ class OutputBuilder:
         live = {(id(s.region), simplify) for s in subsurfaces}
         for key in [k for k in self._shared if k not in live]:
             del self._shared[key]
-        data, late = self._markers.serialize_array(markers, tails)
+        stamps: list[int] = []
+        data, late = self._markers.serialize_array(markers, tails, stamps)
         warning = warning or late
         if self._markers.trusted:  # checked: a marker's points live on in its tail bytes only (no objects for gc)
             for entry in entries.values():
                 if entry.marker.points:
                     entry.marker.points = []
-        return Serialised(data=data, warning=warning)
+        return Serialised(data=data, warning=warning, stamps=tuple(stamps))
 
     def _element(self, s: GraspableSubsurface, ee_index: int, pose: RigidTransform, simplify: float) -> ElementBytes:
         """A subsurface's GraspableSurface, serialised; re-made only when the subsurface changed (moved)."""
@@ -218,12 +223,31 @@ class OutputBuilder:
         if self._surfaces.trusted:  # checked: the message objects are not needed any more, only their bytes
             for e in elements:
                 e.release()
-        return Serialised(data=data, warning=warning)
+        stamps = (surface_array_offsets(header.frame_id)[0],) if self._surfaces.trusted else ()
+        return Serialised(data=data, warning=warning, stamps=stamps)
+
+
+@dataclass(frozen=True, kw_only=True)
+class OutputPair:
+    """Both outputs of one analysis as published, with the offsets of their header stamps and of the surfaces'
+    ``computation_time`` (what a replay rewrites; ``replay``)."""
+
+    markers: bytes
+    marker_stamps: tuple[int, ...]
+    surfaces: bytes
+    surface_stamps: tuple[int, ...]
+    computation_time_at: int
+
+    @property
+    def replayable(self) -> bool:
+        """Whether every stamp's place is known (the fast paths made both): only then can it be restamped."""
+        return bool(self.marker_stamps) and bool(self.surface_stamps)
 
 
 class OutputPublisher:
     """The node's two latched outputs: ``~/graspable_surfaces`` first (what people watch), then ``~/surfaces``
-    unless a newer analysis is already waiting (``superseded()``: it publishes both again)."""
+    unless a newer analysis is already waiting (``superseded()``: it publishes both again). ``last``: the last
+    pair published in full."""
 
     def __init__(self, node, superseded: Callable[[], bool]) -> None:
         self._node, self._superseded = node, superseded
@@ -232,17 +256,32 @@ class OutputPublisher:
         self._surfaces = node.create_publisher(GraspableSurfaceArray, "~/surfaces", OUTPUT_LATCHED)
         self._frozen = False  # whether the first full publish froze what exists (gc.get_freeze_count() walks the
         # whole frozen generation, holding the GIL for 10-40 ms: asked on every publish, it delayed pose intake)
+        self.last: OutputPair | None = None
 
     def publish(self, result: AnalysisResult, simplify: float) -> None:
         header = Header(frame_id=result.frame_id)
         header.stamp = self._node.get_clock().now().to_msg()
-        self._send(self._markers, self._builder.markers(result, header, simplify))
+        markers = self._builder.markers(result, header, simplify)
+        self._send(self._markers, markers)
         if self._superseded():
             return
-        self._send(self._surfaces, self._builder.surfaces(result, header, simplify))
+        surfaces = self._builder.surfaces(result, header, simplify)
+        self._send(self._surfaces, surfaces)
+        self.last = OutputPair(markers=markers.data, marker_stamps=markers.stamps, surfaces=surfaces.data,
+                               surface_stamps=surfaces.stamps,
+                               computation_time_at=surface_array_offsets(result.frame_id)[1])
         if not self._frozen:  # the first full publish: what exists now lives as long as the node
             self._frozen = True
             freeze_long_lived()
+
+    def replay(self, pair: OutputPair, computation_time: float) -> None:
+        """Publish a stored pair again as of now: every header stamp rewritten, ``computation_time`` set to
+        ``computation_time`` (the look-up's); the bytes are otherwise the ones published when it was analysed."""
+        stamp = self._node.get_clock().now().to_msg()
+        self._markers.publish(bytes(restamped(pair.markers, pair.marker_stamps, stamp.sec, stamp.nanosec)))
+        surfaces = restamped(pair.surfaces, pair.surface_stamps, stamp.sec, stamp.nanosec)
+        struct.pack_into("<d", surfaces, pair.computation_time_at, computation_time)
+        self._surfaces.publish(bytes(surfaces))
 
     def _send(self, publisher, out: Serialised) -> None:
         if out.warning:

@@ -2,18 +2,23 @@
 
 from __future__ import annotations
 
+import copy
 import math
 import re
 import signal
+import sqlite3
 import time
 
 import numpy as np
 import pytest
 from geometry_msgs.msg import Vector3
 from node_harness import GraHarness, box_mesh, pose, table_and_boxes, vertices_of
-from visualization_msgs.msg import Marker
+from rclpy.serialization import deserialize_message
+from visualization_msgs.msg import Marker, MarkerArray
 
-from gra_ros_interfaces.msg import Grasp
+from gra_ros import replay
+from gra_ros.core.store import DiskStore
+from gra_ros_interfaces.msg import Grasp, GraspableSurfaceArray
 
 pytestmark = pytest.mark.ros
 
@@ -314,7 +319,8 @@ def test_scene_file_parameter_loads_and_analyses_at_start(tmp_path, ros_domain) 
 
 def test_a_restart_reads_its_analysis_from_the_persistent_cache(tmp_path, ros_domain) -> None:
     """Two runs of the node on one scene file with one cache directory: the first computes and writes, the second
-    reads everything and writes nothing, and both publish the same surfaces."""
+    reads everything and writes nothing, and both publish the same surfaces. The second publishes the first's
+    stored outputs at once, stamped as of its own start, then the analysed ones: the same content."""
     scene = tmp_path / "scene.yaml"
     scene.write_text(
         "frame_id: world\nobjects:\n"
@@ -322,13 +328,17 @@ def test_a_restart_reads_its_analysis_from_the_persistent_cache(tmp_path, ros_do
         "  - {id: box, primitive: {box: [0.06, 0.06, 0.1]}, pose: {position: [0.1, 0, 0.05]}}\n"
         "  - {id: can, primitive: {cylinder: {radius: 0.033, height: 0.1}}, pose: {position: [-0.1, 0, 0.05]}}\n")
     params = {"scene_file": str(scene), "disk_cache_dir": str(tmp_path / "cache")}
-    published, logs = [], []
+    published, logs, outputs = [], [], []
     for run in ("cold", "warm"):
         (tmp_path / run).mkdir()
+        started = time.time()
         h = GraHarness(tmp_path / run, params)
         try:
             published.append(h.wait_version_covering({"table", "box", "can"}))
             h.wait_for(lambda h=h: "persistent cache:" in h.log(), 10.0, "the analysis log line")
+            time.sleep(0.5)
+            with h.lock:
+                outputs.append((list(h.surfaces), list(h.markers)))
             logs.append(h.log())
         finally:
             assert h.close() == 0
@@ -336,6 +346,31 @@ def test_a_restart_reads_its_analysis_from_the_persistent_cache(tmp_path, ros_do
     assert re.search(r"persistent cache: [1-9]\d* read, 0 written", logs[1]), logs[1]
     assert published[0].surfaces and published[0].surfaces == published[1].surfaces
     assert (tmp_path / "cache" / "results.sqlite").is_file()
+
+    # the first run stored the pair it published; the restart published it at once, restamped, then the analysed
+    # pair (a subscriber that matched late gets only the latest of the two: both have the cold run's content)
+    assert "published the outputs stored" not in logs[0] and "published the outputs stored" in logs[1], logs[1]
+    (cold_surfaces, cold_markers), (warm_surfaces, warm_markers) = outputs
+    with sqlite3.connect(tmp_path / "cache" / "results.sqlite") as db:
+        keys = [k for (k,) in db.execute("SELECT key FROM entries WHERE kind = 'outputs'")]
+    assert len(keys) == 1
+    stored = replay.load(DiskStore(tmp_path / "cache", 1 << 30), keys[0])
+    assert deserialize_message(stored.surfaces, GraspableSurfaceArray) == cold_surfaces[-1]
+    assert deserialize_message(stored.markers, MarkerArray) == cold_markers[-1]
+
+    def content(msg):
+        """The message without its stamps and computation_time."""
+        msg = copy.deepcopy(msg)
+        for m in getattr(msg, "markers", [msg]):
+            m.header.stamp.sec = m.header.stamp.nanosec = 0
+        if hasattr(msg, "computation_time"):
+            msg.computation_time = 0.0
+        return msg
+
+    assert all(content(m) == content(cold_surfaces[-1]) for m in warm_surfaces)
+    assert all(content(m) == content(cold_markers[-1]) for m in warm_markers)
+    first = warm_surfaces[0]
+    assert started < first.header.stamp.sec + first.header.stamp.nanosec * 1e-9 < time.time()
 
 
 def test_sigint_exits_cleanly(tmp_path, ros_domain) -> None:

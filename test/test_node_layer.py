@@ -514,3 +514,73 @@ def test_packed_candidates_are_screened_as_grasp_by_grasp(end_effectors) -> None
             want = [g for g in grasps if g.end_effector in ("", e.name)]
             assert [g.pose.matrix.tobytes() + g.contacts.tobytes() for g in kept] == \
                 [g.pose.matrix.tobytes() + g.contacts.tobytes() for g in want]
+
+
+def test_a_stored_output_pair_replays_as_the_same_outputs_stamped_now(end_effectors, tmp_path) -> None:
+    """Both outputs stored with the places of their stamps (``replay``), read back and restamped, decode to exactly
+    what the builder makes of the same analysis with the new header and computation_time; a stored pair that does
+    not fit its bytes is dropped, not replayed."""
+    import struct
+
+    from gra_ros import replay
+    from gra_ros.cdr import restamped, surface_array_offsets
+    from gra_ros.core.store import DiskStore
+    from gra_ros.publishing import OutputPair
+
+    def header(sec: int, nanosec: int) -> Header:
+        h = Header(frame_id="world")
+        h.stamp.sec, h.stamp.nanosec = sec, nanosec
+        return h
+
+    result = analyze(scene(*(box_on_table(f"b{i}", [0.05, 0.06, 0.08], x=0.2 * i) for i in range(4))), end_effectors)
+    out = OutputBuilder()
+    markers, surfaces = out.markers(result, header(100, 5), 0.001), out.surfaces(result, header(100, 5), 0.001)
+    pair = OutputPair(markers=markers.data, marker_stamps=markers.stamps, surfaces=surfaces.data,
+                      surface_stamps=surfaces.stamps, computation_time_at=surface_array_offsets("world")[1])
+    assert pair.replayable and len(pair.marker_stamps) == len(result.subsurfaces()) + 1 > CHECK_SAMPLE + 1
+
+    warnings: list[str] = []
+    store = DiskStore(tmp_path, 1 << 26, warnings.append)
+    assert replay.save(store, "pair", pair)
+    back = replay.load(store, "pair")
+    assert back == pair and not warnings
+
+    fresh = OutputBuilder()  # the same analysis built anew as of the replay
+    expected_markers = deserialize_message(fresh.markers(result, header(200, 7), 0.001).data, MarkerArray)
+    expected_surfaces = deserialize_message(fresh.surfaces(result, header(200, 7), 0.001).data, GraspableSurfaceArray)
+    expected_surfaces.computation_time = 0.25
+    replayed = restamped(back.markers, back.marker_stamps, 200, 7)
+    assert deserialize_message(bytes(replayed), MarkerArray) == expected_markers
+    replayed = restamped(back.surfaces, back.surface_stamps, 200, 7)
+    struct.pack_into("<d", replayed, back.computation_time_at, 0.25)
+    assert deserialize_message(bytes(replayed), GraspableSurfaceArray) == expected_surfaces
+    assert expected_markers.markers[1].header.stamp.sec == 200 and expected_surfaces.header.stamp.nanosec == 7
+
+    # offsets past the bytes: dropped with a warning
+    store.put("broken", "outputs", {**replay.encode(pair), "marker_stamps": np.array([len(pair.markers)])})
+    assert replay.load(store, "broken") is None and not store.contains("broken") and warnings
+    # an output made the ordinary way (no stamp offsets) is never stored
+    assert not replay.save(store, "plain", OutputPair(markers=pair.markers, marker_stamps=(), surfaces=pair.surfaces,
+                                                      surface_stamps=pair.surface_stamps, computation_time_at=20))
+
+
+def test_the_stored_outputs_key_is_the_exact_scene_and_every_setting(tmp_path) -> None:
+    """The key of a scene's stored outputs changes with any object's pose by one bit, its mesh, its obstacle flag,
+    the scene_version, the frame and any parameter; equal scenes built apart give one key."""
+    from gra_ros import replay
+
+    def snap(x: float = 0.1, extents=(0.05, 0.05, 0.05), obstacle: bool = False, version: int = 3,
+             frame: str = "world") -> SceneSnapshot:
+        box = box_on_table("a", list(extents), x=x)
+        box = type(box)(box.id, box.mesh, box.pose, obstacle)
+        return SceneSnapshot.of([box_on_table("b", [0.04, 0.04, 0.04], x=-0.2), box], frame, version)
+
+    settings = Settings.create({})
+    key = replay.output_key(snap(), settings)
+    assert replay.output_key(snap(), Settings.create({})) == key
+    changed = [snap(x=float(np.nextafter(0.1, 1.0))), snap(extents=(0.05, 0.05, 0.051)), snap(obstacle=True),
+               snap(version=4), snap(frame="map")]
+    keys = {replay.output_key(s, settings) for s in changed}
+    keys.add(replay.output_key(snap(), settings.changed(coerce_changes({"marker_simplify_m": 0.002}))))
+    keys.add(replay.output_key(snap(), settings.changed(coerce_changes({"normal_tolerance_deg": 14.0}))))
+    assert key not in keys and len(keys) == len(changed) + 2
