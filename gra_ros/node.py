@@ -114,7 +114,8 @@ class GraNode(Node):
             self.get_clock().now().to_msg(), self._planner.cache_bytes() / 2**20)), callback_group=inputs)
 
         if s["scene_file"]:
-            count = self._scene.load(load_scene_file(s["scene_file"], s["frame_id"], s["max_faces"]))
+            count = self._scene.load(load_scene_file(s["scene_file"], s["frame_id"], s["max_faces"],
+                                                     self._planner.disk))
             self.get_logger().info(f"loaded scene file {s['scene_file']}: {count} objects")
             self._worker.request()
         self._worker.start()

@@ -27,7 +27,7 @@ from .core.mcg import EndEffector, load_end_effectors
 from .core.motions import RETREATS
 from .core.scene import SceneSnapshot
 from .core.scene_files import load_scene
-from .core.store import default_directory
+from .core.store import RecordStore, default_directory
 
 
 class ParameterError(GraError):
@@ -314,14 +314,15 @@ def integers_as_doubles(params: list[Parameter]) -> list[Parameter]:
     return out
 
 
-def load_scene_file(path: str, frame_id: str, max_faces: int) -> SceneSnapshot:
+def load_scene_file(path: str, frame_id: str, max_faces: int, store: RecordStore | None = None) -> SceneSnapshot:
     """The scene_file parameter's scene (a relative path is also looked up in share/gra_ros); ParameterError if it
-    is missing, invalid or in another frame (the node then does not start)."""
+    is missing, invalid or in another frame (the node then does not start). ``store``: the persistent cache, for
+    what trimesh reads of its meshes."""
     p = Path(path)
     if not p.is_absolute() and not p.is_file():
         p = share_dir() / path
     try:
-        snap = load_scene(p, max_faces=max_faces)
+        snap = load_scene(p, max_faces=max_faces, store=store)
     except GraError as exc:
         raise ParameterError(f"scene_file '{path}': {exc}") from exc
     if snap.frame_id != frame_id:

@@ -428,3 +428,51 @@ def test_workers_end_when_their_parent_is_killed(tmp_path) -> None:
     for p in left:
         os.kill(p, signal.SIGKILL)
     assert not left, f"orphaned after the parent's SIGKILL: {left}"
+
+
+def test_scene_meshes_read_through_the_store_are_the_same_bits_without_trimesh(tmp_path, monkeypatch) -> None:
+    """A scene's mesh files and primitives read through the persistent cache give the very meshes trimesh makes
+    of them; read again they come from the store (trimesh is not called), a file whose bytes changed is read
+    again, and a format whose geometry may live in other files is never cached."""
+    import trimesh
+    import trimesh.creation
+
+    from gra_ros.core.scene_files import load_scene
+
+    data = Path(__file__).resolve().parent.parent / "data" / "meshes"
+    mesh_file = tmp_path / "part.obj"
+    mesh_file.write_bytes((data / "ycb_025_mug.obj").read_bytes())
+    scene_file = tmp_path / "scene.yaml"
+    scene_file.write_text("frame_id: world\nobjects:\n"
+                          "  - {id: mug, mesh: part.obj, scale: 1.5}\n"
+                          "  - {id: can, primitive: {cylinder: {radius: 0.03, height: 0.1, sections: 20}}}\n")
+    plain = load_scene(scene_file)
+    store = DiskStore(tmp_path / "cache", 1 << 28)
+    filled = load_scene(scene_file, store=store)
+    assert store.writes == 2
+
+    def refused(*args, **kwargs):
+        raise AssertionError("trimesh was called")
+
+    monkeypatch.setattr(trimesh, "load", refused)
+    monkeypatch.setattr(trimesh.creation, "cylinder", refused)
+    again = load_scene(scene_file, store=store)
+    assert store.hits == 2
+    for snap in (filled, again):
+        for oid, obj in plain.objects.items():
+            mesh = snap.objects[oid].mesh
+            assert np.array_equal(mesh.vertices, obj.mesh.vertices) and np.array_equal(mesh.faces, obj.mesh.faces)
+            assert mesh.content_hash == obj.mesh.content_hash
+
+    # changed bytes: read by trimesh again (refused here, so it raises)
+    mesh_file.write_bytes(mesh_file.read_bytes() + b"\n# edited\n")
+    with pytest.raises(AssertionError, match="trimesh was called"):
+        load_scene(scene_file, store=store)
+    # a format whose geometry may live elsewhere: trimesh reads it every time, nothing is stored
+    calls: list[str] = []
+    monkeypatch.setattr(trimesh, "load", lambda path, **kwargs: calls.append(path) or trimesh.creation.box())
+    (tmp_path / "part.dae").write_bytes(b"<COLLADA/>")
+    writes = store.writes
+    for _ in range(2):
+        load_mesh(tmp_path / "part.dae", store=store)
+    assert len(calls) == 2 and store.writes == writes

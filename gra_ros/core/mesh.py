@@ -7,9 +7,11 @@ mesh is checked here first and rejected with a typed error that names the proble
 from __future__ import annotations
 
 import hashlib
+import importlib.metadata
 from dataclasses import dataclass
-from functools import cached_property
+from functools import cached_property, lru_cache
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -22,6 +24,7 @@ from .errors import (
     TooManyFacesError,
     TooManyVerticesError,
 )
+from .store import RecordStore, digest
 from .transforms import RigidTransform, cross3
 
 DEFAULT_MAX_FACES = 2_000_000
@@ -196,15 +199,52 @@ def mesh_from_arrays(vertices: object, faces: object, max_faces: int = DEFAULT_M
     return TriangleMesh(v, fk, int((~keep).sum()))
 
 
-def load_mesh(path: str | Path, max_faces: int = DEFAULT_MAX_FACES, scale: float = 1.0) -> TriangleMesh:
-    """Read a mesh file (OBJ, STL, PLY, ...) without any trimesh repair, then validate it."""
-    import trimesh
+SELF_CONTAINED = (".obj", ".stl", ".ply", ".off", ".glb")  # mesh files whose geometry is all in the file
 
+
+@lru_cache(maxsize=1)
+def _trimesh_version() -> str:
+    """trimesh's version, from its metadata (importing it costs 0.3 s)."""
+    try:
+        return importlib.metadata.version("trimesh")
+    except importlib.metadata.PackageNotFoundError:
+        return "unknown"
+
+
+def trimesh_arrays(parts: tuple, make: Callable[[], object], store: RecordStore | None = None
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """The vertices (V, 3) and faces (F, 3) of the trimesh object ``make()`` reads or builds, once per ``parts``
+    (a mesh file's suffix and bytes, a primitive's parameters) and trimesh version in the persistent ``store``
+    (None: always made). Why: a restart on the default scene read its nine meshes in 0.5 s, 0.3 s of it
+    importing trimesh; the stored arrays are the very ones trimesh gave, so the meshes are the same bits."""
+    key = None if store is None else digest("trimesh arrays", _trimesh_version(), *parts)
+    hit = None if key is None else store.get(key)
+    if hit is not None and hit.keys() >= {"vertices", "faces"}:
+        return hit["vertices"], hit["faces"]
+    made = make()
+    vertices, faces = np.asarray(made.vertices), np.asarray(made.faces)
+    if key is not None:
+        store.put(key, "trimesh_arrays", {"vertices": vertices, "faces": faces})
+    return vertices, faces
+
+
+def load_mesh(path: str | Path, max_faces: int = DEFAULT_MAX_FACES, scale: float = 1.0,
+              store: RecordStore | None = None) -> TriangleMesh:
+    """Read a mesh file (OBJ, STL, PLY, ...) without any trimesh repair, then validate it; ``store``: where what
+    trimesh read of a self-contained file's content is kept (``trimesh_arrays``)."""
     p = Path(path)
     if not p.is_file():
         raise EmptyMeshError(f"mesh file not found: {p}")
-    loaded = trimesh.load(str(p), force="mesh", process=False)
-    return mesh_from_arrays(np.asarray(loaded.vertices) * scale, np.asarray(loaded.faces), max_faces)
+
+    def read() -> object:
+        import trimesh
+
+        return trimesh.load(str(p), force="mesh", process=False)
+
+    suffix = p.suffix.lower()
+    cached = store if suffix in SELF_CONTAINED else None
+    vertices, faces = trimesh_arrays(("file", suffix, p.read_bytes() if cached is not None else b""), read, cached)
+    return mesh_from_arrays(vertices * scale, faces, max_faces)
 
 
 def outward(mesh: TriangleMesh) -> tuple[TriangleMesh, float]:

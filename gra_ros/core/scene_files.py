@@ -22,18 +22,26 @@ import numpy as np
 import yaml
 
 from .errors import GraError, SceneConfigError
-from .mesh import DEFAULT_MAX_FACES, TriangleMesh, load_mesh, mesh_from_arrays
+from .mesh import DEFAULT_MAX_FACES, TriangleMesh, load_mesh, mesh_from_arrays, trimesh_arrays
 from .scene import SceneObject, SceneSnapshot
+from .store import RecordStore
 from .transforms import RigidTransform, quaternion_to_matrix, rpy_to_matrix
 
 
-def primitive_mesh(spec: Any, where: str = "primitive") -> TriangleMesh:
-    """A box, cylinder, annulus (tape roll) or torus, centred on the origin, z up."""
-    import trimesh.creation as tc
-
+def primitive_mesh(spec: Any, where: str = "primitive", store: RecordStore | None = None) -> TriangleMesh:
+    """A box, cylinder, annulus (tape roll) or torus, centred on the origin, z up; ``store``: where trimesh's
+    arrays of it are kept (``mesh.trimesh_arrays``)."""
     if not isinstance(spec, dict) or len(spec) != 1:
         raise SceneConfigError(f"{where}: must be one of box, cylinder, annulus, torus")
     kind, args = next(iter(spec.items()))
+    return mesh_from_arrays(*trimesh_arrays(("primitive", repr(spec)), lambda: _primitive(kind, args, where),
+                                            store))
+
+
+def _primitive(kind: str, args: Any, where: str) -> object:
+    """trimesh's primitive ``kind`` made of ``args``."""
+    import trimesh.creation as tc
+
     try:
         if kind == "box":
             m = tc.box(extents=[float(x) for x in args])
@@ -51,7 +59,7 @@ def primitive_mesh(spec: Any, where: str = "primitive") -> TriangleMesh:
             raise SceneConfigError(f"{where}: unknown primitive '{kind}'; use box, cylinder, annulus or torus")
     except (KeyError, TypeError, ValueError) as exc:
         raise SceneConfigError(f"{where}: bad {kind} parameters {args!r}: {exc}") from None
-    return mesh_from_arrays(m.vertices, m.faces)
+    return m
 
 
 def pose_from_dict(data: Any, where: str = "pose") -> RigidTransform:
@@ -83,9 +91,11 @@ def find_mesh_file(name: str, search_dirs: Sequence[Path]) -> Path:
 
 
 def load_scene(
-    path: str | Path, mesh_dirs: Sequence[str | Path] = (), max_faces: int = DEFAULT_MAX_FACES, version: int = 0
+    path: str | Path, mesh_dirs: Sequence[str | Path] = (), max_faces: int = DEFAULT_MAX_FACES, version: int = 0,
+    store: RecordStore | None = None,
 ) -> SceneSnapshot:
-    """Load and validate a scene YAML file."""
+    """Load and validate a scene YAML file; ``store``: the persistent cache, where what trimesh read and built
+    of its meshes is kept (``mesh.trimesh_arrays``)."""
     p = Path(path)
     if not p.is_file():
         raise SceneConfigError(f"{p}: scene file not found")
@@ -106,9 +116,10 @@ def load_scene(
             raise SceneConfigError(f"{where} ({o['id']}): give exactly one of 'mesh' or 'primitive'")
         try:
             if "mesh" in o:
-                mesh = load_mesh(find_mesh_file(str(o["mesh"]), dirs), max_faces, float(o.get("scale", 1.0)))
+                mesh = load_mesh(find_mesh_file(str(o["mesh"]), dirs), max_faces, float(o.get("scale", 1.0)),
+                                 store)
             else:
-                mesh = primitive_mesh(o["primitive"], f"{where}.primitive")
+                mesh = primitive_mesh(o["primitive"], f"{where}.primitive", store)
         except SceneConfigError:
             raise
         except GraError as exc:
