@@ -584,3 +584,16 @@ def test_the_stored_outputs_key_is_the_exact_scene_and_every_setting(tmp_path) -
     keys.add(replay.output_key(snap(), settings.changed(coerce_changes({"marker_simplify_m": 0.002}))))
     keys.add(replay.output_key(snap(), settings.changed(coerce_changes({"normal_tolerance_deg": 14.0}))))
     assert key not in keys and len(keys) == len(changed) + 2
+
+
+def test_the_node_module_imports_no_numba_scipy_or_trimesh_until_they_are_needed() -> None:
+    """A restart publishes its stored outputs before any kernel runs: importing the node must not import numba
+    (0.3 s), scipy.spatial (0.2 s) or trimesh (0.3 s); a kernel's first call then brings numba in."""
+    import subprocess
+    import sys
+
+    code = ("import sys; import gra_ros.node; heavy = ('numba', 'scipy', 'trimesh');"
+            "print(sorted(m for m in heavy if m in sys.modules));"
+            "from gra_ros.core import proximity; proximity.compile_kernels(); print('numba' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
+    assert out.stdout.split() == ["[]", "True"], out.stdout + out.stderr

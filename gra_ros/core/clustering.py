@@ -19,10 +19,10 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
 from . import records
 from .cache import BoundedCache
+from .jit import njit
 from .mesh import TriangleMesh
 from .planar import PlaneFrame, coverage_union, holds_disk, polygons_from_coords
 from .store import RecordStore

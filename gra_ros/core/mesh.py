@@ -7,7 +7,6 @@ mesh is checked here first and rejected with a typed error that names the proble
 from __future__ import annotations
 
 import hashlib
-import importlib.metadata
 from dataclasses import dataclass
 from functools import cached_property, lru_cache
 from pathlib import Path
@@ -205,6 +204,8 @@ SELF_CONTAINED = (".obj", ".stl", ".ply", ".off", ".glb")  # mesh files whose ge
 @lru_cache(maxsize=1)
 def _trimesh_version() -> str:
     """trimesh's version, from its metadata (importing it costs 0.3 s)."""
+    import importlib.metadata
+
     try:
         return importlib.metadata.version("trimesh")
     except importlib.metadata.PackageNotFoundError:

@@ -26,7 +26,6 @@ from typing import Callable, NamedTuple
 
 import fcl
 import numpy as np
-from scipy.spatial import ConvexHull
 
 from .cache import BoundedCache
 from .collision import CORNERS, SceneCollisionChecker, Shape, box_bounds, place_boxes_batch
@@ -286,6 +285,8 @@ def target_hull(target: SceneObject) -> np.ndarray:
     """The vertices (H, 3) of the target's convex hull in the scene frame (kept per mesh content)."""
 
     def build() -> np.ndarray:
+        from scipy.spatial import ConvexHull  # here: scipy.spatial costs a restart 0.2 s before its first output
+
         vertices = target.mesh.vertices
         return vertices[ConvexHull(vertices, qhull_options="QJ").vertices]
 

@@ -14,9 +14,9 @@ from typing import NamedTuple, Sequence
 
 import numpy as np
 import shapely
-from numba import njit
 from shapely.geometry.base import BaseGeometry
 
+from .jit import njit
 from .transforms import RigidTransform, cross3
 
 EMPTY = shapely.Polygon()

@@ -10,7 +10,8 @@ triangles take microseconds, where building numpy temporaries per query cost a f
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+
+from .jit import njit
 
 
 @njit(cache=True, nogil=True, error_model="numpy")

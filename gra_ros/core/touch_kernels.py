@@ -14,7 +14,8 @@ thousand points three times and sorting them for every hand.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+
+from .jit import njit
 
 TOUCH_DEPTH = 0.001  # m: a rubber pad pressed this far touches every point this close to its first touch
 BUCKET = 0.0005  # m of depth per bucket of ``pinch``'s walk along the shared closing line
