@@ -81,8 +81,8 @@ class GraNode(Node):
         self._previous: AnalysisResult | None = None  # worker thread only
         self._failed: set[tuple] = set()  # (object id, state) whose failure was reported (worker thread only)
         self._structural = True  # the next analysis follows a mesh or parameter change (logged at INFO)
-        self._first_version: int | None = None  # (worker thread) the scene_version of the first analysis
-        self._output_key: str | None = None  # (worker thread) where its outputs go in the persistent cache
+        self._first_version: int | None = None  # the first scene's version (set at start or by the worker)
+        self._output_key: str | None = None  # where its outputs go in the persistent cache (worker)
         self._run_log = RunLog(self.get_logger().info, self.get_logger().debug)
         self._worker = AnalysisWorker(self._analyse_once, lambda: self._settings["debounce_s"],
                                       lambda exc: self.get_logger().error(
@@ -117,6 +117,7 @@ class GraNode(Node):
             count = self._scene.load(load_scene_file(s["scene_file"], s["frame_id"], s["max_faces"],
                                                      self._planner.disk))
             self.get_logger().info(f"loaded scene file {s['scene_file']}: {count} objects")
+            self._replay_stored(self._scene.snapshot(), s)  # here, before the threads and processes start
             self._worker.request()
         self._worker.start()
         self._requests.start()
@@ -202,7 +203,6 @@ class GraNode(Node):
         structural, self._structural = self._structural, False
         snapshot, settings = self._scene.snapshot(), self._settings
         if self._first_version is None:  # this process's first scene: its outputs may be stored from a run before
-            self._first_version = snapshot.version
             self._replay_stored(snapshot, settings)
         read, written = self._planner.disk_counts()
         result = self._planner.analyse(snapshot, settings.effectors, settings.gra, self._previous)
@@ -235,8 +235,9 @@ class GraNode(Node):
 
     def _replay_stored(self, snapshot, settings: Settings) -> None:
         """Publish the outputs stored for exactly this scene and settings by an earlier run, if any (``replay``);
-        else remember the key, to store this run's outputs of it."""
+        else remember the key, to store this run's outputs of it. The first scene's (a scene file's: at start)."""
         t0 = time.perf_counter()
+        self._first_version = snapshot.version
         key = replay.output_key(snapshot, settings)
         pair = replay.load(self._planner.disk, key)
         if pair is None:
