@@ -20,6 +20,7 @@ import hashlib
 from pathlib import Path
 
 import numpy as np
+from rclpy.utilities import get_rmw_implementation_identifier
 
 from .core.scene import SceneSnapshot
 from .core.store import RecordStore, digest
@@ -44,12 +45,12 @@ OUTPUT_FINGERPRINT = _output_fingerprint()
 
 def output_key(snapshot: SceneSnapshot, settings: Settings) -> str:
     """The persistent cache key of a scene's outputs: its objects exactly (mesh content, the pose's bits, obstacle
-    flag), frame and version, every parameter, the end-effectors' content."""
+    flag), frame and version, every parameter, the end-effectors' content, the RMW (whose CDR the bytes are)."""
     objects = tuple((oid, o.mesh.content_hash, o.pose.rotation.tobytes() + o.pose.translation.tobytes(),
                      o.is_obstacle) for oid, o in sorted(snapshot.objects.items()))
     values = tuple(sorted((name, repr(value)) for name, value in settings.values.items()))
-    return digest("outputs", OUTPUT_FINGERPRINT, snapshot.frame_id, snapshot.version, repr(objects).encode(), values,
-                  settings.effector_digest)
+    return digest("outputs", OUTPUT_FINGERPRINT, get_rmw_implementation_identifier(), snapshot.frame_id,
+                  snapshot.version, repr(objects).encode(), values, settings.effector_digest)
 
 
 def _bytes_array(data: bytes) -> np.ndarray:
