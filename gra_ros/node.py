@@ -83,6 +83,7 @@ class GraNode(Node):
         self._structural = True  # the next analysis follows a mesh or parameter change (logged at INFO)
         self._first_version: int | None = None  # the first scene's version (set at start or by the worker)
         self._output_key: str | None = None  # where its outputs go in the persistent cache (worker)
+        self._replayed = None  # the stored outputs published for it, until its analysis is done
         self._run_log = RunLog(self.get_logger().info, self.get_logger().debug)
         self._worker = AnalysisWorker(self._analyse_once, lambda: self._settings["debounce_s"],
                                       lambda exc: self.get_logger().error(
@@ -214,7 +215,9 @@ class GraNode(Node):
         self._health.analysed(snapshot.version, len(snapshot.objects), result.timings["total"],
                               len(result.failures))
         published = self._outputs.last
-        self._outputs.publish(result, settings["marker_simplify_m"])
+        replayed = self._replayed if snapshot.version == self._first_version else None
+        self._outputs.publish(result, settings["marker_simplify_m"], replayed)
+        self._replayed = None
         if self._output_key is not None and snapshot.version == self._first_version and not result.pending \
                 and self._outputs.last is not published and snapshot.objects:
             # the first scene, complete and published in full: for the next start on it (``replay``)
@@ -238,15 +241,20 @@ class GraNode(Node):
         else remember the key, to store this run's outputs of it. The first scene's (a scene file's: at start)."""
         t0 = time.perf_counter()
         self._first_version = snapshot.version
-        key = replay.output_key(snapshot, settings)
-        pair = replay.load(self._planner.disk, key)
-        if pair is None:
-            self._output_key = key
+        try:
+            key = replay.output_key(snapshot, settings)
+            pair = replay.load(self._planner.disk, key)
+            if pair is None:
+                self._output_key = key
+                return
+            self._outputs.replay(pair, time.perf_counter() - t0)
+            self._replayed = pair  # its analysis publishes nothing more of it
+        except Exception as exc:  # an accelerator, never a reason not to start: the analysis publishes anyway
+            self.get_logger().warning(f"stored outputs not published: {exc!r}")
             return
-        self._outputs.replay(pair, time.perf_counter() - t0)
         self.get_logger().info(f"scene_version {snapshot.version}: published the outputs stored for this very "
                                f"scene and settings ({(time.perf_counter() - t0) * 1000:.0f} ms, persistent "
-                               "cache); analysing it behind them")
+                               "cache); analysing it for the service")
 
     def _report_failures(self, result: AnalysisResult) -> None:
         """An object whose analysis failed is reported once per state (mesh and pose), then skipped quietly."""

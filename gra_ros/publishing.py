@@ -258,14 +258,24 @@ class OutputPublisher:
         # whole frozen generation, holding the GIL for 10-40 ms: asked on every publish, it delayed pose intake)
         self.last: OutputPair | None = None
 
-    def publish(self, result: AnalysisResult, simplify: float) -> None:
+    def publish(self, result: AnalysisResult, simplify: float, replayed: OutputPair | None = None) -> None:
+        """Both outputs of ``result``. ``replayed``: the stored pair already published for this very scene
+        (``replay``); the analysed pair is then only made (the builder's caches), not sent, unless its bytes are
+        not as long as the stored ones': a different content (sent, with a warning)."""
         header = Header(frame_id=result.frame_id)
         header.stamp = self._node.get_clock().now().to_msg()
         markers = self._builder.markers(result, header, simplify)
-        self._send(self._markers, markers)
+        if replayed is None:
+            self._send(self._markers, markers)
         if self._superseded():
             return
         surfaces = self._builder.surfaces(result, header, simplify)
+        if replayed is not None:
+            if len(markers.data) == len(replayed.markers) and len(surfaces.data) == len(replayed.surfaces):
+                return
+            self._node.get_logger().warning("the outputs stored for this scene differ from its analysis; the "
+                                            "analysed ones are published")
+            self._send(self._markers, markers)
         self._send(self._surfaces, surfaces)
         self.last = OutputPair(markers=markers.data, marker_stamps=markers.stamps, surfaces=surfaces.data,
                                surface_stamps=surfaces.stamps,

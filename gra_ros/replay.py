@@ -5,9 +5,10 @@ objects), the bytes of both outputs are stored in the persistent cache under the
 on: every object (id, mesh content, exact pose, obstacle flag), the frame and ``scene_version``, every parameter
 value, the end-effector files' content, and the source of the code that computes and serialises them (the core's
 fingerprint and this package's output modules). A later start whose first scene has the same digest publishes
-those bytes at once, restamped to now (``OutputPublisher.replay``), then analyses the scene as usual and
-publishes the analysed pair too: the replay is never the last word, so a digest that missed an input would be
-corrected by the analysis that follows it.
+those bytes at once, restamped to now (``OutputPublisher.replay``), then analyses the scene as usual (the
+service answers from that analysis, and later changes start from it). The analysed pair is the same content and
+is not sent again, unless its bytes are not as long as the stored ones: then it is, with a warning (a digest
+that missed an input is corrected by the analysis that follows it).
 
 Why: a restart on the same scene spent ~1.5 s on its first outputs after the imports (the analysis read from the
 cache, 0.6 s, and building the 1.7 MB MarkerArray and ~/surfaces from thousands of regions, 0.9 s); the

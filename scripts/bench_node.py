@@ -24,6 +24,7 @@ import argparse
 import json
 import math
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -382,19 +383,20 @@ def main() -> int:
             raise SystemExit("the restarted node did not publish the default scene")
         out["start_to_first_output_warm_s"] = surfaces[-1][0] - t_launch
         out["warm_first_output_computation_s"] = surfaces[-1][1].computation_time
-        # the first output may be the stored one (published again at once); then the analysed one follows it
-        with lock:
-            n_first = len(surfaces)
-        wait(lambda: len(surfaces) > n_first, 30)
-        time.sleep(0.5)  # the node's log lines of it
-        restart_log = (ROOT / "out" / "bench_node_gra.log").read_text()
-        restart_log = restart_log[restart_log.rindex("loaded scene file"):]  # the restarted node's lines
+        # the first output may be the stored one (published at once); its analysis then runs for the service
+        out["warm_first_output_computation_s"] = surfaces[-1][1].computation_time
+        analysed = r"scene_version \d+: \d+ objects, .* (\d+) ms"
+        restart_log = ""
+        wait_until = time.monotonic() + 60
+        while time.monotonic() < wait_until:
+            restart_log = (ROOT / "out" / "bench_node_gra.log").read_text()
+            restart_log = restart_log[restart_log.rindex("loaded scene file"):]  # the restarted node's lines
+            if re.search(analysed, restart_log):
+                break
+            time.sleep(0.1)
         out["warm_first_output_replayed"] = "published the outputs stored" in restart_log
-        if out["warm_first_output_replayed"] and len(surfaces) == n_first:
-            raise SystemExit("the restarted node did not publish its analysed outputs after the stored ones")
-        analysed = surfaces[n_first] if out["warm_first_output_replayed"] else surfaces[n_first - 1]
-        out["start_to_analysed_output_warm_s"] = analysed[0] - t_launch
-        out["warm_analysis_s"] = analysed[1].computation_time
+        found = re.search(analysed, restart_log)
+        out["warm_analysis_s"] = int(found.group(1)) / 1000 if found else float("nan")
     finally:
         executor.shutdown()
         node.destroy_node()
@@ -432,10 +434,9 @@ def main() -> int:
           f"(pose->markers p50 = {out['pose_to_markers_p50_vs_cold']:.3f} of it)")
     print(f"{'start -> first output cold s':28} {out['start_to_first_output_cold_s']:>10.2f}  <= 3 "
           "(launch to the first ~/surfaces, empty persistent cache)")
-    replayed = "the stored outputs, then" if out["warm_first_output_replayed"] else "its"
+    first = "the stored outputs" if out["warm_first_output_replayed"] else "its analysis' outputs"
     print(f"{'start -> first output warm s':28} {out['start_to_first_output_warm_s']:>10.2f}  <= 1 "
-          f"(a restart on the same scene: {replayed} analysed ones at {out['start_to_analysed_output_warm_s']:.2f} s, "
-          f"analysis {out['warm_analysis_s']:.2f} s)")
+          f"(a restart on the same scene: {first}; its analysis {out['warm_analysis_s']:.2f} s)")
     print(f"{'new object, known mesh s':28} {out['new_object_known_s']:>10.3f}  <= 0.05 (ADD -> markers)")
     print(f"{'new object, unseen mesh s':28} {out['new_object_unseen_s']:>10.3f}  <= 0.2")
     print(f"{'  the rest of the scene out s':28} {out['new_object_unseen_first_output_s']:>10.3f}  "

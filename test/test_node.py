@@ -63,6 +63,9 @@ def test_scene_in_markers_and_surfaces_out(gra: GraHarness) -> None:
 def test_moved_object_gives_new_version_within_a_second(gra: GraHarness) -> None:
     table_and_boxes(gra, {"a": (0.0, 0.0), "b": (0.3, 0.0)})
     before = gra.wait_version_covering({"table", "a", "b"})
+    # analysed, not only published: a node that ran on this scene before publishes its stored outputs first
+    gra.wait_for(lambda: re.search(rf"scene_version {before.scene_version}: \d+ objects", gra.log()), 30,
+                 "the analysis of that version")
     old_b = vertices_of(before, "b")
     t0 = time.monotonic()
     gra.move({"b": pose(0.3, 0.2, 0.05)})
@@ -320,7 +323,7 @@ def test_scene_file_parameter_loads_and_analyses_at_start(tmp_path, ros_domain) 
 def test_a_restart_reads_its_analysis_from_the_persistent_cache(tmp_path, ros_domain) -> None:
     """Two runs of the node on one scene file with one cache directory: the first computes and writes, the second
     reads everything and writes nothing, and both publish the same surfaces. The second publishes the first's
-    stored outputs at once, stamped as of its own start, then the analysed ones: the same content."""
+    stored outputs at once, stamped as of its own start, and nothing more: its analysis has the same content."""
     scene = tmp_path / "scene.yaml"
     scene.write_text(
         "frame_id: world\nobjects:\n"
@@ -347,8 +350,8 @@ def test_a_restart_reads_its_analysis_from_the_persistent_cache(tmp_path, ros_do
     assert published[0].surfaces and published[0].surfaces == published[1].surfaces
     assert (tmp_path / "cache" / "results.sqlite").is_file()
 
-    # the first run stored the pair it published; the restart published it at once, restamped, then the analysed
-    # pair (a subscriber that matched late gets only the latest of the two: both have the cold run's content)
+    # the first run stored the pair it published; the restart published it at once, restamped, and its analysis
+    # (the same content) published nothing more
     assert "published the outputs stored" not in logs[0] and "published the outputs stored" in logs[1], logs[1]
     (cold_surfaces, cold_markers), (warm_surfaces, warm_markers) = outputs
     with sqlite3.connect(tmp_path / "cache" / "results.sqlite") as db:
@@ -367,8 +370,9 @@ def test_a_restart_reads_its_analysis_from_the_persistent_cache(tmp_path, ros_do
             msg.computation_time = 0.0
         return msg
 
-    assert all(content(m) == content(cold_surfaces[-1]) for m in warm_surfaces)
-    assert all(content(m) == content(cold_markers[-1]) for m in warm_markers)
+    assert len(warm_surfaces) == len(warm_markers) == 1
+    assert content(warm_surfaces[0]) == content(cold_surfaces[-1])
+    assert content(warm_markers[0]) == content(cold_markers[-1])
     first = warm_surfaces[0]
     assert started < first.header.stamp.sec + first.header.stamp.nanosec * 1e-9 < time.time()
 
