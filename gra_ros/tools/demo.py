@@ -46,6 +46,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--keep-running", action="store_true", help="leave node and publisher up (Ctrl-C stops)")
     args = parser.parse_args(argv)
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    launched = time.monotonic()
     procs = [
         subprocess.Popen([_exe("gra_node"), "--ros-args", "--params-file", str(share / "config" / "gra.yaml")]),
         subprocess.Popen([_exe("scene_publisher"), args.scene]),
@@ -69,12 +70,12 @@ def main(argv: list[str] | None = None) -> int:
         if not (latest and wanted <= set(latest[-1].object_ids)):
             print("[demo] the analysis of the whole scene did not arrive in time", file=sys.stderr)
             return 1
-        surf = latest[-1]
+        surf, arrived = latest[-1], time.monotonic() - launched
         by_ee: dict[str, int] = {}
         for s in surf.surfaces:
             by_ee[s.end_effector] = by_ee.get(s.end_effector, 0) + 1
         print(f"[demo] scene_version {surf.scene_version}: {len(surf.surfaces)} graspable subsurfaces "
-              f"{by_ee}, analysis {surf.computation_time:.2f} s")
+              f"{by_ee}, computed in {surf.computation_time:.2f} s, here {arrived:.1f} s after the node's launch")
         client.wait_for_service(timeout_sec=30.0)
         request = SelectEndEffector.Request(target_id=args.target, max_grasps=5, approach_cone_deg=args.top_down)
         request.approach_axis.z = -1.0 if args.top_down else 0.0
