@@ -9,6 +9,7 @@ answer's grasps); serves ``~/select_end_effector``.
 
 from __future__ import annotations
 
+import importlib
 import math
 import sys
 import time
@@ -26,7 +27,7 @@ from visualization_msgs.msg import MarkerArray
 from . import qos, replay, runtime
 from .cdr import ObjectMeshDecoder
 from .conversions import fill_response, selection_request
-from .core import proximity, touch
+from .core import jit, proximity, touch
 from .core.analysis import AnalysisResult
 from .core.errors import GraError
 from .core.planner import GraspPlanner, RequestError
@@ -120,6 +121,11 @@ class GraNode(Node):
             self.get_logger().info(f"loaded scene file {s['scene_file']}: {count} objects")
             self._replay_stored(self._scene.snapshot(), s)  # here, before the threads and processes start
             self._worker.request()
+        # what the stored outputs could do without (numba, scipy), imported now on this thread, before the
+        # threads that use them start: no import of theirs ever runs on two threads at once
+        jit.materialize_all()
+        importlib.import_module("scipy.sparse")
+        importlib.import_module("scipy.spatial")
         self._worker.start()
         self._requests.start()
         self.get_logger().info(f"ready: frame '{s['frame_id']}', end-effectors {[e.name for e in s.effectors]}, "

@@ -14,6 +14,7 @@ import threading
 from typing import Any, Callable
 
 _LOCK = threading.RLock()
+_KERNELS: list[Kernel] = []  # every kernel decorated here (``materialize_all``)
 
 
 class Kernel:
@@ -23,6 +24,7 @@ class Kernel:
         self.func, self.options = func, options
         self.dispatcher: Callable | None = None
         self.__doc__, self.__name__, self.__wrapped__ = func.__doc__, func.__name__, func
+        _KERNELS.append(self)
 
     def __call__(self, *args: Any) -> Any:
         dispatcher = self.dispatcher
@@ -46,6 +48,14 @@ class Kernel:
                     if isinstance(value, Kernel):
                         namespace[name] = value.compiled()
             return self.dispatcher
+
+
+def materialize_all() -> None:
+    """Import numba and hand every kernel to it now, on this thread (each still compiles, or loads from numba's
+    cache, on its first call). The node does this once its stored outputs are out, before its threads start:
+    numba's import and the dispatchers' creation then never run on two threads at once."""
+    for kernel in list(_KERNELS):
+        kernel.compiled()
 
 
 def njit(**options: Any) -> Callable[[Callable], Kernel]:
