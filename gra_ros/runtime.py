@@ -88,11 +88,13 @@ def run_node(program: str, factory: Callable, args: list[str] | None) -> int:
     line and exit 2), spun on one thread until a signal, stopped and destroyed; exit 0. A node whose ``stop()``
     says a worker is still inside native code leaves without interpreter finalisation (which could crash under it;
     nothing it holds needs saving). A stop that hangs for ``STOP_LIMIT_S`` ends the process anyway (status 1,
-    every thread's stack on stderr)."""
+    every thread's stack on stderr), and a crash in native code (SIGSEGV, SIGBUS, SIGFPE, SIGABRT, SIGILL) prints
+    every thread's Python stack on stderr before the process dies, so the log says where."""
     from rclpy.executors import SingleThreadedExecutor
 
     from .core.errors import GraError
 
+    faulthandler.enable(all_threads=True)
     stop = init(args)
     try:
         node = factory()

@@ -110,6 +110,36 @@ def test_a_stop_that_hangs_still_ends_the_process_and_says_where(tmp_path, ros_d
     assert "Timeout" in out and "in stop" in out, out
 
 
+_CRASH_IN_A_THREAD = """
+import ctypes, sys, threading
+from rclpy.node import Node
+from gra_ros import runtime
+
+def crash_in_native_code():
+    ctypes.string_at(0)  # what a segfault inside a native library looks like to the process
+
+class Crashing(Node):
+    def __init__(self):
+        super().__init__("crashing")
+        threading.Timer(0.5, crash_in_native_code).start()
+
+sys.exit(runtime.run_node("crashing", Crashing, None))
+"""
+
+
+def test_a_crash_in_native_code_says_where(tmp_path, ros_domain) -> None:
+    """A real node whose thread crashes in native code dies of SIGSEGV, with every thread's Python stack on stderr
+    (fresh-clone CI once saw a gra_node die of SIGSEGV, and its log said nothing more)."""
+    import sys
+
+    script = tmp_path / "crashing.py"
+    script.write_text(_CRASH_IN_A_THREAD)
+    p = _start([sys.executable, str(script)])
+    out = _finish(p, 30)
+    assert p.returncode == -signal.SIGSEGV, (p.returncode, out)
+    assert "Segmentation fault" in out and "crash_in_native_code" in out and "spin" in out, out
+
+
 @pytest.mark.parametrize(("tool", "after"), [("scene_publisher", 2.0), ("render_markers", 2.0),
                                              ("scene_publisher", 1.0)])
 def test_tools_exit_quietly_on_ctrl_c(tmp_path, ros_domain, tool, after) -> None:
