@@ -132,10 +132,19 @@ class GraHarness:
         self.poses.publish(msg)
 
     def call(self, timeout: float = 60.0, **fields) -> SelectEndEffector.Response:
+        """The response to a request; asked again (once) if the node logged that rmw_fastrtps could not send it:
+        it drops a response whose client its response writer has not matched yet (CI saw it once, for a call made
+        right after a restart's first output, 2.6 s after the service came up)."""
+        dropped = "failed to send response"
+        seen = self.log().count(dropped)
         future = self.client.call_async(SelectEndEffector.Request(**fields))
         end = time.monotonic() + timeout
+        asked_again = False
         while not future.done() and time.monotonic() < end:
             time.sleep(0.01)
+            if not asked_again and self.log().count(dropped) > seen:
+                asked_again = True
+                future = self.client.call_async(SelectEndEffector.Request(**fields))
         assert future.done(), "service call timed out\n" + self.log()[-3000:]
         return future.result()
 

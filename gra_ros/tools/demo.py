@@ -79,9 +79,14 @@ def main(argv: list[str] | None = None) -> int:
         client.wait_for_service(timeout_sec=30.0)
         request = SelectEndEffector.Request(target_id=args.target, max_grasps=5, approach_cone_deg=args.top_down)
         request.approach_axis.z = -1.0 if args.top_down else 0.0
-        future = client.call_async(request)
-        rclpy.spin_until_future_complete(node, future, timeout_sec=120.0)
-        resp = future.result()
+        # asked again after 30 s without an answer (twice at most): rmw_fastrtps drops a response to a client its
+        # response writer has not matched yet, which a call right after a restart's first output can meet
+        for _ in range(3):
+            future = client.call_async(request)
+            rclpy.spin_until_future_complete(node, future, timeout_sec=30.0)
+            if future.done():
+                break
+        resp = future.result() if future.done() else None
         if resp is None:
             print("[demo] service call timed out", file=sys.stderr)
             return 1
