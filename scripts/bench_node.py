@@ -377,7 +377,7 @@ def main() -> int:
         proc.wait(timeout=20)
         with lock:
             n_before = len(surfaces)
-        t_launch = time.monotonic()
+        t_launch, wall_launch = time.monotonic(), time.time()
         proc = subprocess.Popen(node_args, stdout=log, stderr=subprocess.STDOUT)
         if not wait(lambda: len(surfaces) > n_before and set(scene.objects) <= set(surfaces[-1][1].object_ids), 300):
             raise SystemExit("the restarted node did not publish the default scene")
@@ -395,6 +395,10 @@ def main() -> int:
                 break
             time.sleep(0.1)
         out["warm_first_output_replayed"] = "published the outputs stored" in restart_log
+        # when the node itself had published them (its log line's stamp): the rest is the middleware's discovery
+        # of the new node (the latched outputs reach a subscriber once it has matched)
+        stamp = re.search(r"\[(\d+\.\d+)\] \[gra\]: scene_version \d+: published the outputs stored", restart_log)
+        out["warm_published_s"] = float(stamp.group(1)) - wall_launch if stamp else float("nan")
         found = re.search(analysed, restart_log)
         out["warm_analysis_s"] = int(found.group(1)) / 1000 if found else float("nan")
     finally:
@@ -434,7 +438,8 @@ def main() -> int:
           f"(pose->markers p50 = {out['pose_to_markers_p50_vs_cold']:.3f} of it)")
     print(f"{'start -> first output cold s':28} {out['start_to_first_output_cold_s']:>10.2f}  <= 3 "
           "(launch to the first ~/surfaces, empty persistent cache)")
-    first = "the stored outputs" if out["warm_first_output_replayed"] else "its analysis' outputs"
+    first = (f"the stored outputs, published by the node at {out['warm_published_s']:.2f} s"
+             if out["warm_first_output_replayed"] else "its analysis' outputs")
     print(f"{'start -> first output warm s':28} {out['start_to_first_output_warm_s']:>10.2f}  <= 1 "
           f"(a restart on the same scene: {first}; its analysis {out['warm_analysis_s']:.2f} s)")
     print(f"{'new object, known mesh s':28} {out['new_object_known_s']:>10.3f}  <= 0.05 (ADD -> markers)")
