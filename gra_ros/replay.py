@@ -17,31 +17,22 @@ stored pair is one read of a few MB.
 
 from __future__ import annotations
 
-import hashlib
 from pathlib import Path
 
 import numpy as np
 from rclpy.utilities import get_rmw_implementation_identifier
 
 from .core.scene import SceneSnapshot
-from .core.store import RecordStore, digest
+from .core.store import RecordStore, digest, source_fingerprint
 from .params import Settings
 from .publishing import OutputPair
 
 OUTPUT_MODULES = ("cdr.py", "conversions.py", "markers.py", "publishing.py", "replay.py")  # what makes the bytes
 
 
-def _output_fingerprint() -> str:
-    """Digest of the modules that turn an analysis into the outputs' bytes (the core's is in every key)."""
-    h = hashlib.blake2b(b"gra_ros outputs v1", digest_size=16)
-    here = Path(__file__).resolve().parent
-    for name in OUTPUT_MODULES:
-        h.update(name.encode())
-        h.update((here / name).read_bytes())
-    return h.hexdigest()
-
-
-OUTPUT_FINGERPRINT = _output_fingerprint()
+# the modules that turn an analysis into the outputs' bytes (the core's fingerprint is in every key)
+OUTPUT_FINGERPRINT = source_fingerprint("gra_ros outputs v1",
+                                        [Path(__file__).resolve().parent / name for name in OUTPUT_MODULES])
 
 
 def output_key(snapshot: SceneSnapshot, settings: Settings) -> str:

@@ -382,24 +382,22 @@ def main() -> int:
         if not wait(lambda: len(surfaces) > n_before and set(scene.objects) <= set(surfaces[-1][1].object_ids), 300):
             raise SystemExit("the restarted node did not publish the default scene")
         out["start_to_first_output_warm_s"] = surfaces[-1][0] - t_launch
-        out["warm_first_output_computation_s"] = surfaces[-1][1].computation_time
         # the first output may be the stored one (published at once); its analysis then runs for the service
         out["warm_first_output_computation_s"] = surfaces[-1][1].computation_time
         analysed = r"scene_version \d+: \d+ objects, .* (\d+) ms"
-        restart_log = ""
+        restart_log, found = "", None
         wait_until = time.monotonic() + 60
-        while time.monotonic() < wait_until:
+        while found is None and time.monotonic() < wait_until:
             restart_log = (ROOT / "out" / "bench_node_gra.log").read_text()
             restart_log = restart_log[restart_log.rindex("loaded scene file"):]  # the restarted node's lines
-            if re.search(analysed, restart_log):
-                break
-            time.sleep(0.1)
+            found = re.search(analysed, restart_log)
+            if found is None:
+                time.sleep(0.1)
         out["warm_first_output_replayed"] = "published the outputs stored" in restart_log
         # when the node itself had published them (its log line's stamp): the rest is the middleware's discovery
         # of the new node (the latched outputs reach a subscriber once it has matched)
         stamp = re.search(r"\[(\d+\.\d+)\] \[gra\]: scene_version \d+: published the outputs stored", restart_log)
         out["warm_published_s"] = float(stamp.group(1)) - wall_launch if stamp else float("nan")
-        found = re.search(analysed, restart_log)
         out["warm_analysis_s"] = int(found.group(1)) / 1000 if found else float("nan")
     finally:
         executor.shutdown()

@@ -23,7 +23,7 @@ import sqlite3
 import threading
 import time
 from pathlib import Path
-from typing import Callable, Mapping, Protocol
+from typing import Callable, Iterable, Mapping, Protocol
 
 import numpy as np
 
@@ -33,16 +33,18 @@ USE_RESOLUTION_S = 600.0  # s: an entry's last use is written again on a read on
 OPEN_RETRY_S = 30.0  # s: how long a cache that another process is creating right now is waited for
 
 
-def _source_fingerprint() -> str:
-    """Digest of the format version and every core module's source: the algorithms the results come from."""
-    h = hashlib.blake2b(f"gra_ros store v{FORMAT_VERSION}".encode(), digest_size=16)
-    for path in sorted(Path(__file__).resolve().parent.glob("*.py")):
+def source_fingerprint(label: str, paths: Iterable[Path]) -> str:
+    """Digest of ``label`` and each file's name and bytes, in the given order: the source results come from."""
+    h = hashlib.blake2b(label.encode(), digest_size=16)
+    for path in paths:
         h.update(path.name.encode())
         h.update(path.read_bytes())
     return h.hexdigest()
 
 
-FINGERPRINT = _source_fingerprint()
+# the format version and every core module's source: the algorithms the results come from
+FINGERPRINT = source_fingerprint(f"gra_ros store v{FORMAT_VERSION}",
+                                 sorted(Path(__file__).resolve().parent.glob("*.py")))
 
 
 def _canonical(x: object) -> object:
