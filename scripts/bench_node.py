@@ -71,6 +71,51 @@ class LazySurfaces:
         return deserialize_message(self.raw, GraspableSurfaceArray)
 
 
+# a second subscriber of ~/surfaces in a process of its own, with the consumer-side Fast DDS profile the package
+# ships (config/dds/prompt_rediscovery.xml): it prints each arrival's wall time
+WATCHER = """
+import sys, time
+import rclpy
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from gra_ros_interfaces.msg import GraspableSurfaceArray
+rclpy.init()
+node = rclpy.create_node("bench_node_watcher")
+latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+node.create_subscription(GraspableSurfaceArray, "/gra/surfaces", lambda raw: print("arrived", time.time(), flush=True),
+                         latched, raw=True)
+print("ready", flush=True)
+try:
+    rclpy.spin(node)
+except KeyboardInterrupt:
+    pass
+"""
+
+
+class Watcher:
+    """``WATCHER`` started with FASTRTPS_DEFAULT_PROFILES_FILE set to ``profile``; ``arrivals`` its wall times."""
+
+    def __init__(self, profile: Path) -> None:
+        env = dict(os.environ, FASTRTPS_DEFAULT_PROFILES_FILE=str(profile))
+        self.proc = subprocess.Popen([sys.executable, "-c", WATCHER], stdout=subprocess.PIPE, text=True, env=env)
+        self.arrivals: list[float] = []
+        self.ready = threading.Event()
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        for line in self.proc.stdout:
+            if line.startswith("ready"):
+                self.ready.set()
+            elif line.startswith("arrived"):
+                self.arrivals.append(float(line.split()[1]))
+
+    def stop(self) -> None:
+        self.proc.send_signal(signal.SIGINT)
+        try:
+            self.proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+
+
 def call_blocking(client, request, timeout: float = 120.0):
     fut = client.call_async(request)
     end = time.monotonic() + timeout
@@ -233,6 +278,7 @@ def main() -> int:
         return np.mean(pts, axis=0) if pts else np.full(3, np.nan)
 
     out: dict = {}
+    watcher: Watcher | None = None
     try:
         if not wait(lambda: surfaces and set(scene.objects) <= set(surfaces[-1][1].object_ids), 600):
             raise SystemExit("the node did not analyse the default scene")
@@ -372,7 +418,11 @@ def main() -> int:
             wait(lambda n=n_before: len(marker_times) > n, 60)
             time.sleep(0.5)
 
-        # a restart on the same scene with the persistent cache the first run filled
+        # a restart on the same scene with the persistent cache the first run filled; a watcher with the shipped
+        # consumer-side Fast DDS profile sees it too (it has the running node's latched output before the restart)
+        watcher = Watcher(share / "config" / "dds" / "prompt_rediscovery.xml")
+        if not (watcher.ready.wait(30) and wait(lambda: bool(watcher.arrivals), 30)):
+            raise SystemExit("the watcher got no ~/surfaces from the running node")
         proc.send_signal(signal.SIGINT)
         proc.wait(timeout=20)
         with lock:
@@ -399,7 +449,12 @@ def main() -> int:
         stamp = re.search(r"\[(\d+\.\d+)\] \[gra\]: scene_version \d+: published the outputs stored", restart_log)
         out["warm_published_s"] = float(stamp.group(1)) - wall_launch if stamp else float("nan")
         out["warm_analysis_s"] = int(found.group(1)) / 1000 if found else float("nan")
+        wait(lambda: any(t > wall_launch for t in watcher.arrivals), 30)
+        out["start_to_first_output_warm_prompt_discovery_s"] = next(
+            (t - wall_launch for t in watcher.arrivals if t > wall_launch), float("nan"))
     finally:
+        if watcher is not None:
+            watcher.stop()
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()
@@ -440,6 +495,8 @@ def main() -> int:
              if out["warm_first_output_replayed"] else "its analysis' outputs")
     print(f"{'start -> first output warm s':28} {out['start_to_first_output_warm_s']:>10.2f}  <= 1 "
           f"(a restart on the same scene: {first}; its analysis {out['warm_analysis_s']:.2f} s)")
+    print(f"{'  with prompt rediscovery s':28} {out['start_to_first_output_warm_prompt_discovery_s']:>10.2f}  "
+          "(a subscriber with config/dds/prompt_rediscovery.xml)")
     print(f"{'new object, known mesh s':28} {out['new_object_known_s']:>10.3f}  <= 0.05 (ADD -> markers)")
     print(f"{'new object, unseen mesh s':28} {out['new_object_unseen_s']:>10.3f}  <= 0.2")
     print(f"{'  the rest of the scene out s':28} {out['new_object_unseen_first_output_s']:>10.3f}  "

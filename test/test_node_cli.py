@@ -327,3 +327,31 @@ def test_render_markers_draws_scene_file_meshes_and_latched_objects(tmp_path, ro
         assert (tmp_path / "b.png").stat().st_size > 10000
     finally:
         assert h.close() == 0
+
+
+_PROFILE_CHECK = """
+import rclpy
+rclpy.init()
+node = rclpy.create_node("profile_check")
+node.destroy_node()
+rclpy.shutdown()
+print("ok")
+"""
+
+
+def test_the_shipped_consumer_dds_profile_loads(tmp_path, ros_domain) -> None:
+    """config/dds/prompt_rediscovery.xml (installed) is a Fast DDS profile rmw_fastrtps reads without an error; a
+    copy with one bad value makes the same check fail (Fast DDS prints XMLPARSER errors on stdout and goes on)."""
+    import sys
+
+    shipped = INSTALL / "gra_ros" / "share" / "gra_ros" / "config" / "dds" / "prompt_rediscovery.xml"
+    broken = tmp_path / "broken.xml"
+    broken.write_text(shipped.read_text().replace("<nanosec>250000000</nanosec>", "<nanosec>a quarter</nanosec>"))
+    outputs = {}
+    for name, profile in (("shipped", shipped), ("broken", broken)):
+        env = dict(os.environ, FASTRTPS_DEFAULT_PROFILES_FILE=str(profile), RMW_IMPLEMENTATION="rmw_fastrtps_cpp")
+        done = subprocess.run([sys.executable, "-c", _PROFILE_CHECK], env=env, capture_output=True, text=True,
+                              timeout=60)
+        outputs[name] = (done.returncode, done.stdout + done.stderr)
+    assert outputs["shipped"][0] == 0 and outputs["shipped"][1].strip() == "ok", outputs["shipped"]
+    assert outputs["broken"][0] == 0 and "XMLPARSER" in outputs["broken"][1], outputs["broken"]
