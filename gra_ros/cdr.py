@@ -65,28 +65,26 @@ class ElementBytes:
 
 
 def _surface_bytes(names: tuple[str, str, str], indices: tuple[int, int], normal: np.ndarray, area: float,
-                   faces: np.ndarray, vertices: np.ndarray, start: int) -> bytes:
-    """A GraspableSurface's little-endian CDR bytes from arrays, the element starting at ``start`` mod 8."""
-    out = bytearray()
-
-    def pad(alignment: int) -> None:
-        out.extend(_pad(start + len(out), alignment))
-
+                   faces: np.ndarray, vertices: np.ndarray) -> tuple[bytes, bytes]:
+    """A GraspableSurface's little-endian CDR bytes from arrays, for an element starting at 0 and at 4 mod 8.
+    Written once: the two differ only in the padding before the normal, the first 8-aligned field (the 4-aligned
+    fields before it pad alike, and everything after it starts 8-aligned in both)."""
+    head = bytearray()
     for name in names:  # object_id, end_effector, grasp_mode
-        pad(4)
-        out.extend(_cdr_string(name))
-    pad(4)
-    out.extend(struct.pack("<II", *indices))
-    pad(8)
-    out.extend(struct.pack("<4d", *normal, area))
-    pad(4)  # region: triangles (uint32[3] each), then vertices (float64 x, y, z each)
-    out.extend(struct.pack("<I", len(faces)))
-    out.extend(np.ascontiguousarray(faces, dtype="<u4").tobytes())
-    pad(4)
-    out.extend(struct.pack("<I", len(vertices)))
-    pad(8)
-    out.extend(np.ascontiguousarray(vertices, dtype="<f8").tobytes())
-    return bytes(out)
+        head.extend(_pad(len(head), 4))
+        head.extend(_cdr_string(name))
+    head.extend(_pad(len(head), 4))
+    head.extend(struct.pack("<II", *indices))
+
+    # from the normal on, relative to its 8-aligned start; region: triangles (uint32[3] each), then vertices
+    rest = bytearray(struct.pack("<4d", *normal, area))
+    rest.extend(struct.pack("<I", len(faces)))
+    rest.extend(np.ascontiguousarray(faces, dtype="<u4").tobytes())
+    rest.extend(_pad(len(rest), 4))
+    rest.extend(struct.pack("<I", len(vertices)))
+    rest.extend(_pad(len(rest), 8))
+    rest.extend(np.ascontiguousarray(vertices, dtype="<f8").tobytes())
+    return tuple(b"".join((head, _pad(start + len(head), 8), rest)) for start in (0, 4))
 
 
 class SurfaceEncoder:
@@ -103,8 +101,7 @@ class SurfaceEncoder:
         ordinary message, built only for the check."""
         if self.trusted is False:
             return None
-        element = ElementBytes.of_bytes(_surface_bytes(*fields, faces, vertices, 0),
-                                        _surface_bytes(*fields, faces, vertices, 4))
+        element = ElementBytes.of_bytes(*_surface_bytes(*fields, faces, vertices))
         if self.trusted is None:
             msg = reference()
             alone = _decoded(serialize_message(msg)[:4] + element.aligned, GraspableSurface)
@@ -235,7 +232,16 @@ def marker_tail(m: Marker) -> bytes:
 
 def _marker_tail_bytes(m: Marker, points: np.ndarray) -> bytes:
     """``marker_tail`` of ``m`` with ``points`` (N, 3) as its points, from its scale, colour and text (every other
-    field after the pose at its default). The tail starts 8-aligned, so its own offsets give the padding."""
+    field after the pose at its default)."""
+    c = m.color
+    return subsurface_tail((m.scale.x, m.scale.y, m.scale.z), (c.r, c.g, c.b, c.a), m.text, points)
+
+
+def subsurface_tail(scale: tuple[float, float, float], rgba: tuple[float, float, float, float], text: str,
+                    points: np.ndarray) -> bytes:
+    """A Marker's bytes after its pose with this scale, colour (float32 each in the message), text and ``points``
+    (N, 3), every other field at its default. The tail starts 8-aligned, so its own offsets give the padding.
+    Valid as ``marker_tail`` once a ``MarkerTailEncoder`` is trusted (it checks this very layout)."""
     out = bytearray()
 
     def u32(*values: int) -> None:
@@ -244,8 +250,7 @@ def _marker_tail_bytes(m: Marker, points: np.ndarray) -> bytes:
     def string(text: str) -> None:
         out.extend(_pad(len(out), 4) + _cdr_string(text))
 
-    c = m.color
-    out.extend(struct.pack("<3d4fiIB", m.scale.x, m.scale.y, m.scale.z, c.r, c.g, c.b, c.a, 0, 0, 0))
+    out.extend(struct.pack("<3d4fiIB", *scale, *rgba, 0, 0, 0))
     u32(len(points))  # (scale, colour, lifetime, frame_locked before them)
     if len(points):
         out.extend(_pad(len(out), 8) + np.ascontiguousarray(points, dtype="<f8").tobytes())
@@ -256,7 +261,7 @@ def _marker_tail_bytes(m: Marker, points: np.ndarray) -> bytes:
     string("")
     u32(0)
     u32(0)  # uv_coordinates
-    string(m.text)
+    string(text)
     string("")  # mesh_resource
     string("")  # mesh_file: filename, data
     u32(0)

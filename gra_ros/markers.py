@@ -10,10 +10,11 @@ under a new pose.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
-from geometry_msgs.msg import Point
+from geometry_msgs.msg import Point, Pose
 from std_msgs.msg import ColorRGBA, Header
 from visualization_msgs.msg import Marker, MarkerArray
 
@@ -28,12 +29,39 @@ from .core.transforms import RigidTransform
 PALETTE = [(0.12, 0.47, 0.71), (1.0, 0.5, 0.05), (0.17, 0.63, 0.17), (0.84, 0.15, 0.16), (0.58, 0.4, 0.74)]
 
 
-def end_effector_colour(index: int, contact: int = 0) -> ColorRGBA:
+def end_effector_rgba(index: int, contact: int = 0) -> tuple[float, float, float, float]:
+    """The colour of end-effector ``index``'s markers, shaded per contact (r, g, b, a in [0, 1])."""
     r, g, b = PALETTE[index % len(PALETTE)]
     shade = 1.0 - 0.2 * (contact % 3)
-    return ColorRGBA(r=r * shade, g=g * shade, b=b * shade, a=0.85)
+    return r * shade, g * shade, b * shade, 0.85
 
 
+def end_effector_colour(index: int, contact: int = 0) -> ColorRGBA:
+    r, g, b, a = end_effector_rgba(index, contact)
+    return ColorRGBA(r=r, g=g, b=b, a=a)
+
+
+def marker_text(s: GraspableSubsurface) -> str:
+    """A subsurface marker's text (it starts with the object id)."""
+    return f"{s.object_id} assignment {s.assignment_id} contact {s.contact_index}"
+
+
+@dataclass(eq=False, slots=True)
+class MarkerHead:
+    """A subsurface's marker where its bytes after the pose are written from arrays (``cdr.subsurface_tail``, once
+    checked against rclpy's): the fields ``result_to_markers`` sets and the array's head encoder reads, without
+    building a ``Marker`` (0.13 ms each: most of a new object's markers)."""
+
+    header: Header | None = None
+    ns: str = ""
+    id: int = 0
+    type: int = Marker.TRIANGLE_LIST
+    action: int = Marker.ADD
+    pose: Pose | None = None
+    points: tuple = ()  # never any: they are in the tail bytes
+
+
+SUBSURFACE_SCALE = (1.0, 1.0, 1.0)  # a TRIANGLE_LIST's points are drawn unscaled
 DISPLAY_SIMPLIFY = 1e-3  # m: marker outlines are simplified this much (the exact regions are on ~/surfaces)
 
 
@@ -59,12 +87,12 @@ def subsurface_marker(s: GraspableSubsurface, ee_index: int, simplify: float = D
     ``with_points`` False: the points are left out (the caller encodes them from the triangles)."""
     m = Marker(type=Marker.TRIANGLE_LIST, action=Marker.ADD)
     m.pose.orientation.w = 1.0
-    m.scale.x = m.scale.y = m.scale.z = 1.0
+    m.scale.x, m.scale.y, m.scale.z = SUBSURFACE_SCALE
     m.color = end_effector_colour(ee_index, s.contact_index)
     if with_points:
         tris = marker_triangles(s, simplify) if triangles is None else triangles
         m.points = [Point(x=x, y=y, z=z) for x, y, z in tris.reshape(-1, 3).tolist()]
-    m.text = f"{s.object_id} assignment {s.assignment_id} contact {s.contact_index}"
+    m.text = marker_text(s)
     return m
 
 
@@ -74,7 +102,8 @@ def ordered(result: AnalysisResult, ee: str) -> list[GraspableSubsurface]:
 
 
 def result_to_markers(result: AnalysisResult, header: Header, make=subsurface_marker) -> MarkerArray:
-    """DELETEALL, then one marker per subsurface; ``make(subsurface, ee_index)`` may return a cached marker."""
+    """DELETEALL, then one marker per subsurface; ``make(subsurface, ee_index)`` may return a cached marker (or a
+    ``MarkerHead`` whose bytes are encoded from arrays: then the array is only assembled, never serialised as is)."""
     out = MarkerArray()
     out.markers.append(Marker(header=header, action=Marker.DELETEALL))
     poses = {oid: pose_to_msg(p) for oid, p in result.object_poses.items()}

@@ -28,13 +28,23 @@ from .cdr import (
     SurfaceEncoder,
     marker_tail,
     restamped,
+    subsurface_tail,
     surface_array_offsets,
 )
 from .conversions import ObjectFrameMesh, object_frame_mesh, subsurface_to_msg
 from .core.analysis import AnalysisResult
 from .core.surfaces import GraspableSubsurface
 from .core.transforms import RigidTransform
-from .markers import marker_triangles, marker_triangles_of, result_to_markers, subsurface_marker
+from .markers import (
+    SUBSURFACE_SCALE,
+    MarkerHead,
+    end_effector_rgba,
+    marker_text,
+    marker_triangles,
+    marker_triangles_of,
+    result_to_markers,
+    subsurface_marker,
+)
 from .qos import OUTPUT_LATCHED
 from .runtime import freeze_long_lived
 
@@ -45,7 +55,7 @@ class _Converted:
     subsurface last published with it."""
 
     region: object
-    marker: Marker
+    marker: Marker | MarkerHead
     mesh: ObjectFrameMesh | None = None
     subsurface: GraspableSubsurface | None = None  # the subsurface ``element`` was built for
     element: ElementBytes | None = None  # its GraspableSurface message, serialised
@@ -120,7 +130,11 @@ class OutputBuilder:
         if hit is None or hit.region is not s.region:
             shared = self._shared_part(s, simplify)
             marker, tail = None, None
-            if self._markers.trusted:  # the array assembler checked: the points go from numpy to the tail bytes
+            if self._markers.trusted and self._tails.trusted:  # both checked: no Marker at all
+                marker = MarkerHead()
+                tail = subsurface_tail(SUBSURFACE_SCALE, end_effector_rgba(ee_index, s.contact_index),
+                                       marker_text(s), shared.triangles.reshape(-1, 3))
+            elif self._markers.trusted:  # the array assembler checked: the points go from numpy to the tail bytes
                 marker = subsurface_marker(s, ee_index, simplify, with_points=False)
                 tail = self._tails.tail(marker, shared.triangles.reshape(-1, 3),
                                         lambda: subsurface_marker(s, ee_index, simplify, shared.triangles))

@@ -337,6 +337,12 @@ def test_new_objects_markers_from_numpy_decode_as_the_ordinary_ones(end_effector
     assert deserialize_message(fast.data, MarkerArray) == deserialize_message(plain, MarkerArray)
     assert any(m.text.startswith("c ") for m in deserialize_message(fast.data, MarkerArray).markers)
 
+    # the new object's markers were written without building a Marker each (once both encoders are checked)
+    from gra_ros.markers import MarkerHead
+
+    heads = [e.marker for key, e in out._cache.items() if key[0] == "c"]
+    assert heads and all(isinstance(m, MarkerHead) for m in heads)
+
 
 def test_a_first_surfaces_output_checked_on_its_smallest_elements_decodes_as_the_ordinary_one(end_effectors) -> None:
     """The fast path of ~/surfaces is checked on the smallest elements of a first output (not its first ones, which
