@@ -15,7 +15,7 @@ from gra_ros.core.errors import (
 )
 from gra_ros.core.mesh import mesh_from_arrays, unique_rows
 from gra_ros.core.proximity import winding_numbers
-from gra_ros.core.transforms import RigidTransform, matrix_to_quaternion, quaternion_to_matrix
+from gra_ros.core.transforms import RigidTransform, matrix_to_quaternion, quaternion_to_matrix, rows_times
 
 V = [[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]]
 F = [[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]]
@@ -66,6 +66,23 @@ def test_content_hash_ignores_pose() -> None:
     assert m.content_hash == mesh_from_arrays(V, F).content_hash
     assert m.transformed(t).content_hash != m.content_hash
     assert np.allclose(t.inverse().apply(m.transformed(t).vertices), m.vertices)
+
+
+def test_transforms_of_stacked_rows_have_the_stacked_products_bits() -> None:
+    """``rows_times`` multiplies a stack of row sets (triangles) as one flat product: it must give exactly the bits
+    numpy's stacked product gives (what every transform computed before), for stacks of 2-8 rows, and leave
+    single rows and plain (N, 3) arrays to numpy as they are."""
+    rng = np.random.default_rng(7)
+    for _ in range(120):
+        rows = int(rng.integers(1, 9))
+        lead = tuple(int(n) for n in rng.integers(1, 40, size=int(rng.integers(1, 3))))
+        points = rng.normal(size=(*lead, rows, 3)) * rng.uniform(1e-3, 3.0)
+        motion = RigidTransform(quaternion_to_matrix(rng.normal(size=4)), rng.normal(size=3))
+        assert np.array_equal(rows_times(points, motion.rotation.T), points @ motion.rotation.T), (lead, rows)
+        assert np.array_equal(motion.apply(points), points @ motion.rotation.T + motion.translation)
+    flat = rng.normal(size=(50, 3))
+    assert np.array_equal(motion.apply(flat), flat @ motion.rotation.T + motion.translation)
+    assert np.array_equal(motion.apply(flat[0]), flat[0] @ motion.rotation.T + motion.translation)
 
 
 @pytest.mark.parametrize("q", [[0, 0, 0, 0], [np.nan, 0, 0, 1], [0, 0, 1]])

@@ -17,7 +17,7 @@ import shapely
 from shapely.geometry.base import BaseGeometry
 
 from .jit import njit
-from .transforms import RigidTransform, cross3
+from .transforms import RigidTransform, cross3, rows_times
 
 EMPTY = shapely.Polygon()
 MIN_PIECE_AREA = 1e-12  # m^2, 2-D pieces smaller than this are numerical dust
@@ -60,13 +60,13 @@ class PlaneFrame:
         return self.axes[2]
 
     def to_local(self, points: np.ndarray) -> np.ndarray:
-        return (np.asarray(points) - self.origin) @ self.axes.T
+        return rows_times(np.asarray(points) - self.origin, self.axes.T)
 
     def to_world(self, local: np.ndarray) -> np.ndarray:
         loc = np.asarray(local, dtype=np.float64)
         if loc.shape[-1] == 2:
             loc = np.concatenate([loc, np.zeros((*loc.shape[:-1], 1))], axis=-1)
-        return loc @ self.axes + self.origin
+        return rows_times(loc, self.axes) + self.origin
 
     def transformed(self, transform: RigidTransform) -> PlaneFrame:
         """The frame carried by a rigid motion: 2-D regions expressed in it stay valid unchanged."""

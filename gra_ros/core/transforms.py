@@ -26,6 +26,18 @@ def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
 
 
+def rows_times(rows: np.ndarray, matrix: np.ndarray) -> np.ndarray:
+    """``rows @ matrix`` for row vectors ``rows`` (..., 3) and a (3, 3) ``matrix``, with a stack of row sets (a
+    (T, 3, 3) array of triangles) multiplied as one (N, 3) product: numpy multiplies a stack one element at a
+    time, ~6x slower on triangles. The same bits: a stack element of m >= 2 rows and the flat product agree
+    (measured with this numpy and OpenBLAS on 2.7M random triangles and stacks of 2-8 rows); a single row is a
+    vector product there (gemv), whose bits differ, so stacks of single rows stay as they are."""
+    rows = np.asarray(rows)
+    if rows.ndim < 3 or rows.shape[-2] < 2:
+        return rows @ matrix
+    return (rows.reshape(-1, rows.shape[-1]) @ matrix).reshape(*rows.shape[:-1], matrix.shape[-1])
+
+
 def quaternion_to_matrix(q: Sequence[float]) -> np.ndarray:
     """Rotation matrix of a quaternion (x, y, z, w); normalised here, zero or non-finite rejected."""
     qa = np.asarray(q, dtype=np.float64)
@@ -198,11 +210,11 @@ class RigidTransform:
 
     def apply(self, points: np.ndarray) -> np.ndarray:
         """Transform points of shape (..., 3)."""
-        return np.asarray(points) @ self.rotation.T + self.translation
+        return rows_times(points, self.rotation.T) + self.translation
 
     def apply_vectors(self, vectors: np.ndarray) -> np.ndarray:
         """Rotate direction vectors of shape (..., 3)."""
-        return np.asarray(vectors) @ self.rotation.T
+        return rows_times(vectors, self.rotation.T)
 
     def inverse(self) -> RigidTransform:
         return RigidTransform(self.rotation.T, -self.rotation.T @ self.translation)
