@@ -319,6 +319,32 @@ def test_results_are_immutable(end_effectors) -> None:
         s.triangles[0, 0, 0] = 1.0
 
 
+def test_a_moved_subsurface_is_what_replace_makes_and_recomputes_derived_values(end_effectors) -> None:
+    """``GraspableSubsurface.moved`` copies the fields without ``__init__``: every field is what
+    ``dataclasses.replace`` with the moved arrays gives, and a value cached on the original (``face_areas``) is
+    computed again for the copy, from its own triangles."""
+    import dataclasses
+
+    r = analyze(SceneSnapshot.of([box_on_table("a", (0.05, 0.05, 0.05))]), end_effectors[:1])
+    s = r.subsurfaces()[0]
+    cached = s.face_areas  # cached on the original
+    motion = RigidTransform.from_pose([0.1, -0.2, 0.03], [0.0, 0.0, 0.3826834, 0.9238795])
+    moved = s.moved(motion, object_id="b")
+    expected = dataclasses.replace(s, normal=motion.apply_vectors(s.normal), triangles=motion.apply(s.triangles),
+                                   frame=s.frame.transformed(motion), object_id="b",
+                                   frame_triangles=motion.apply(s.frame_triangles))
+    for f in dataclasses.fields(s):
+        a, b = getattr(moved, f.name), getattr(expected, f.name)
+        if isinstance(a, np.ndarray):
+            assert np.array_equal(a, b), f.name
+        elif f.name == "frame":
+            assert np.array_equal(a.origin, b.origin) and np.array_equal(a.axes, b.axes)
+        else:
+            assert a is b or a == b, f.name
+    assert "face_areas" not in vars(moved) and np.array_equal(moved.face_areas, expected.face_areas)
+    assert moved.face_areas is not cached
+
+
 def test_display_triangles_cover_the_region_just_above_the_mesh(end_effectors) -> None:
     from gra_ros.core.planar import display_triangles, triangle_areas
 

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import threading
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields
 from functools import cached_property
 
 import numpy as np
@@ -156,11 +156,24 @@ class GraspableSubsurface:
         frame = cache.get(id(self.frame))
         if frame is None:
             frame = cache[id(self.frame)] = self.frame.transformed(motion)
-        return replace(
-            self, normal=motion.apply_vectors(self.normal), triangles=move(self.triangles), frame=frame,
+        return self._with(
+            normal=motion.apply_vectors(self.normal), triangles=move(self.triangles), frame=frame,
             frame_triangles=None if self.frame_triangles is None else move(self.frame_triangles),
             object_id=self.object_id if object_id is None else object_id,
         )
+
+    def _with(self, **changes) -> GraspableSubsurface:
+        """``dataclasses.replace(self, **changes)`` without running ``__init__`` (its frozen field-by-field set
+        was half of a moved subsurface's cost: an object of a known mesh joining moves ~800 of them). Only the
+        fields are copied, so no cached derived value (``face_areas``) carries over."""
+        state = {name: self.__dict__[name] for name in _SUBSURFACE_FIELDS}
+        state.update(changes)
+        out = object.__new__(GraspableSubsurface)
+        out.__dict__.update(state)
+        return out
+
+
+_SUBSURFACE_FIELDS = tuple(f.name for f in fields(GraspableSubsurface))
 
 
 def cumulative_shares(weights: np.ndarray) -> np.ndarray:
