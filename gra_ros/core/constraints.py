@@ -34,7 +34,7 @@ import shapely
 from shapely import affinity
 from shapely.geometry.base import BaseGeometry
 
-from .mcg import EndEffector, GraspMode
+from .mcg import DistanceEdge, EndEffector, GraspMode
 from .planar import (
     EMPTY,
     PlaneFrame,
@@ -520,29 +520,17 @@ def refine_assignment(mode: GraspMode, cand: Candidate, pruned: Sequence[PrunedS
     surf = [pruned[s] for s in cand.mapping]
     regions: list[BaseGeometry] = [s.region for s in surf]
     pos = [cand.rotation @ mode.contact_pose(j, cand.angles[j]).position for j in range(k)]
+    pairs = _sweep_pairs(mode, cand, surf, pos, params)
+    maps: dict[int, SweepMap | None] = {}  # per pair, its plane-to-plane map once made (every pass uses it)
     for pass_index in range(params.passes):
         before = [r.area for r in regions]
-        for i, j in itertools.permutations(range(k), 2):
-            edge = mode.edge(i, j)
-            if edge is None:
-                continue
-            d = pos[i] - pos[j]
-            norm = float(np.linalg.norm(d))
-            if norm < 1e-9:
-                continue
-            sd = d / norm
-            if abs(float(surf[i].normal @ sd)) < params.min_sweep_cosine:
-                continue  # both contacts on (nearly) one plane: the distance is not a sweep constraint
-            # a curved strip is no plane: its sweep is off by up to the strips' deviation from their planes, so
-            # the swept region is widened by that (and a footprint, so a band along the antipodal line survives)
-            slack = 0.0
-            if surf[i].surface.curved or surf[j].surface.curved:
-                slack = surf[i].surface.deviation + surf[j].surface.deviation + surf[i].surface.footprint
+        for n, (i, j, edge, slack, key, src, dst, direction) in enumerate(pairs):
             untouched = pass_index == 0 and regions[j] is surf[j].region
-            key = (cand.mapping[j], cand.mapping[i], tuple(np.round(sd, 9)), edge.min_distance, edge.max_distance)
             swept = sweeps.get(key) if (sweeps is not None and untouched) else None
             if swept is None:
-                mapping = sweep_map(surf[j].frame, surf[i].frame, sd)
+                if n not in maps:
+                    maps[n] = sweep_map(src, dst, direction)
+                mapping = maps[n]
                 if _misses(mapping, regions[j], regions[i], slack, (edge.min_distance, edge.max_distance)):
                     return None  # the sweep's bounding box misses contact i's region: nothing is left of it
                 swept = sweep_along(mapping, regions[j], edge.min_distance, edge.max_distance)
@@ -560,6 +548,46 @@ def refine_assignment(mode: GraspMode, cand: Candidate, pruned: Sequence[PrunedS
         if all(abs(r.area - b) <= 1e-12 for r, b in zip(regions, before, strict=False)):
             break
     return regions
+
+
+class _SweepPair(NamedTuple):
+    """One ordered contact pair (i, j) of a refinement whose distance is a sweep constraint: region j is swept
+    onto contact i's plane (``src`` -> ``dst``) along ``direction`` (from contact j to i), widened by ``slack``;
+    ``key``: the first pass' sweep in ``refine_assignment``'s ``sweeps``. The same in every pass."""
+
+    i: int
+    j: int
+    edge: DistanceEdge
+    slack: float
+    key: tuple
+    src: PlaneFrame
+    dst: PlaneFrame
+    direction: np.ndarray
+
+
+def _sweep_pairs(mode: GraspMode, cand: Candidate, surf: list[PrunedSurface], pos: list[np.ndarray],
+                 params: ConstraintParameters) -> list[_SweepPair]:
+    """The ordered contact pairs whose MCG distance edge constrains a sweep, in ``permutations`` order."""
+    out = []
+    for i, j in itertools.permutations(range(len(mode.contacts)), 2):
+        edge = mode.edge(i, j)
+        if edge is None:
+            continue
+        d = pos[i] - pos[j]
+        norm = float(np.linalg.norm(d))
+        if norm < 1e-9:
+            continue
+        sd = d / norm
+        if abs(float(surf[i].normal @ sd)) < params.min_sweep_cosine:
+            continue  # both contacts on (nearly) one plane: the distance is not a sweep constraint
+        # a curved strip is no plane: its sweep is off by up to the strips' deviation from their planes, so the
+        # swept region is widened by that (and a footprint, so a band along the antipodal line survives)
+        slack = 0.0
+        if surf[i].surface.curved or surf[j].surface.curved:
+            slack = surf[i].surface.deviation + surf[j].surface.deviation + surf[i].surface.footprint
+        key = (cand.mapping[j], cand.mapping[i], tuple(np.round(sd, 9)), edge.min_distance, edge.max_distance)
+        out.append(_SweepPair(i, j, edge, slack, key, surf[j].frame, surf[i].frame, sd))
+    return out
 
 
 def _opened(region: BaseGeometry, radius: float, memo: dict | None) -> BaseGeometry:
