@@ -25,6 +25,7 @@ from gra_ros_interfaces.msg import GraspableSurfaceArray, ObjectMesh, ObjectPose
 from gra_ros_interfaces.srv import SelectEndEffector
 
 GRA_NODE = INSTALL / "gra_ros" / "lib" / "gra_ros" / "gra_node"
+DROPPED_LOOK_S = 0.5  # s between looks into the node's log for a response rmw_fastrtps could not send
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 OBJECTS_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -139,12 +140,14 @@ class GraHarness:
         seen = self.log().count(dropped)
         future = self.client.call_async(SelectEndEffector.Request(**fields))
         end = time.monotonic() + timeout
-        asked_again = False
+        asked_again, next_look = False, time.monotonic() + DROPPED_LOOK_S
         while not future.done() and time.monotonic() < end:
             time.sleep(0.01)
-            if not asked_again and self.log().count(dropped) > seen:
-                asked_again = True
-                future = self.client.call_async(SelectEndEffector.Request(**fields))
+            if not asked_again and time.monotonic() >= next_look:  # the whole log is read: not every poll
+                next_look = time.monotonic() + DROPPED_LOOK_S
+                if self.log().count(dropped) > seen:
+                    asked_again = True
+                    future = self.client.call_async(SelectEndEffector.Request(**fields))
         assert future.done(), "service call timed out\n" + self.log()[-3000:]
         return future.result()
 
