@@ -283,3 +283,43 @@ def test_first_ray_hits_match_trimesh_ray_casting() -> None:
             assert index[r] in faces[mine]
     outside, _ = first_hits(np.array([0.2, 0.0, 0.0]), np.array([[1.0, 0.0, 0.0]]), tris)
     assert np.isinf(outside[0])
+
+
+def test_hands_collide_matches_plain_fcl_per_hand(end_effectors) -> None:
+    """The batched collision test of sampled hands (one pass over every hand, box and nearby object) answers what
+    plain fcl says per hand, box and object with the test's own BVHs, and counts the boxes as the per-hand test."""
+    from gra_ros.core.collision import place_boxes_batch
+    from gra_ros.core.transforms import rotations_about_axis
+
+    snap = clutter()
+    checker = SceneCollisionChecker(snap)
+    meshes = fcl_objects(snap)
+    rng = np.random.default_rng(5)
+    for effector in end_effectors:
+        mode = effector.modes[0]
+        k = len(mode.contacts)
+        r = 60
+        axes = rng.normal(size=(r, 3))
+        rotations = np.stack([rotations_about_axis(a / np.linalg.norm(a), np.array([rng.uniform(0, 6.3)]))[0]
+                              for a in axes])
+        translations = rng.uniform([-0.1, -0.1, 0.0], [0.2, 0.2, 0.2], size=(r, 3))  # some in the boxes, some free
+        contacts = translations[:, None, :] + rng.normal(scale=0.02, size=(r, k, 3))
+        pads = rotations @ np.array([c.normal for c in mode.contacts]).T  # (R, 3, k)
+        pads = np.transpose(pads, (0, 2, 1))
+        placed = place_boxes_batch(effector, mode, rotations, translations, contacts, pads)
+        before = checker.checks
+        got = checker.hands_collide(placed, checker.overlaps(placed))
+        counted = checker.checks - before
+        want, boxes = [], 0
+        for i in range(r):
+            hit = False
+            for b, (_, size, rots, centres) in enumerate(placed):
+                q = fcl.CollisionObject(fcl.Box(*size), fcl.Transform(rots[i], centres[i]))
+                if any(fcl.collide(q, m, fcl.CollisionRequest(), fcl.CollisionResult()) for _, m in meshes):
+                    hit, boxes = True, boxes + b + 1
+                    break
+            boxes += 0 if hit else len(placed)
+            want.append(hit)
+        assert 0 < sum(want) < r, "the hands must include colliding and free ones"
+        assert got.tolist() == want
+        assert counted == boxes

@@ -109,7 +109,9 @@ def finger_frames(pad_normals: np.ndarray, approach: np.ndarray, rotations: np.n
     nz = np.linalg.norm(z, axis=1)
     fallback = cross3(y, rotations[:, :, 0])
     z = np.where((nz > 1e-9)[:, None], z / np.maximum(nz, 1e-12)[:, None], fallback)
-    return np.stack([cross3(y, z), y, z], axis=-1)
+    frames = np.empty((len(y), 3, 3))
+    frames[:, :, 0], frames[:, :, 1], frames[:, :, 2] = cross3(y, z), y, z
+    return frames
 
 
 def place_boxes_batch(
@@ -274,6 +276,30 @@ class SceneCollisionChecker:
             if near is None else near[i]
         return self.near_collide([Shape(fcl.Box(*size), rotations[i], centres[i])
                                   for _, size, rotations, centres in placed], near)
+
+    def hands_collide(self, placed: list[tuple[str, np.ndarray, np.ndarray, np.ndarray]], near: np.ndarray
+                      ) -> np.ndarray:
+        """(R,): ``placed_collide`` of every hand of a ``place_boxes_batch`` result whose ``overlaps`` are ``near``
+        (R, B, O), in one pass: one fcl box per box size for all hands, one query object per box of a hand with
+        an object to test, each hand's tests in its boxes' and objects' order until its first hit (counted in
+        ``checks`` as ``placed_collide`` counts them)."""
+        hands, boxes = near.shape[0], near.shape[1]
+        hit = np.zeros(hands, dtype=bool)
+        tested = np.full(hands, boxes)  # the boxes each hand's test reaches: all of them, or up to its first hit
+        geometries = [fcl.Box(*size) for _, size, _, _ in placed]
+        r_idx, b_idx, o_idx = np.nonzero(near)
+        with self._lock:
+            query, at = None, (-1, -1)
+            for r, b, o in zip(r_idx.tolist(), b_idx.tolist(), o_idx.tolist(), strict=True):
+                if hit[r]:
+                    continue
+                if at != (r, b):
+                    _, _, rotations, centres = placed[b]
+                    query, at = fcl.CollisionObject(geometries[b], fcl.Transform(rotations[r], centres[r])), (r, b)
+                if fcl.collide(query, self._objects[o], REQUEST, fcl.CollisionResult()):
+                    hit[r], tested[r] = True, b + 1
+            self.checks += int(tested.sum())
+        return hit
 
     def blockers(self, placed: list[tuple[str, np.ndarray, np.ndarray, np.ndarray]], i: int) -> list[str]:
         """The ids of the objects that hand ``i`` of a ``place_boxes_batch`` result collides with (each object and

@@ -524,10 +524,10 @@ def generate_grasps(
                 translations = _translations(mode, rots_v, contacts_v, point)
                 translations -= standoff * (rots_v @ effector.approach_axis)
                 placed = place_boxes_batch(effector, mode, rots_v, translations, contacts_v, pads_v)
-                near = checker.overlaps(placed)
+                collides = checker.hands_collide(placed, checker.overlaps(placed))
                 free, hit = [], []  # (k, i) collision-free at the grasp; k of those tried again farther back
                 for k, i in enumerate(valid):
-                    if not checker.placed_collide(placed, k, near):
+                    if not collides[k]:
                         free.append((k, i))
                         continue
                     hit.append(k)
