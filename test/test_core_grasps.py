@@ -323,3 +323,30 @@ def test_hands_collide_matches_plain_fcl_per_hand(end_effectors) -> None:
         assert 0 < sum(want) < r, "the hands must include colliding and free ones"
         assert got.tolist() == want
         assert counted == boxes
+
+
+def test_finger_frames_kernel_has_the_numpy_formulas_bits() -> None:
+    """The fingers' frames from their kernel equal, bit for bit, the numpy formulas they replaced (einsum's dot,
+    linalg.norm, term-by-term cross products), including hands whose approach runs along the pad normal: numpy's
+    order of the dot product is the kernel's assumption, and a numpy that changes it fails here, not silently."""
+    from gra_ros.core.collision import finger_frames
+
+    def cross(a, b):
+        return np.stack([a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1], a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
+                         a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]], axis=-1)
+
+    rng = np.random.default_rng(11)
+    for r in (1, 2, 6, 18, 150):
+        for k in range(40):
+            pads = rng.normal(size=(r, 3))
+            pads /= np.linalg.norm(pads, axis=1, keepdims=True)
+            approach = rng.normal(size=(r, 3))
+            approach /= np.linalg.norm(approach, axis=1, keepdims=True)
+            if k % 4 == 0:
+                approach[0] = -pads[0]  # along the pad normal: the hand's x gives the frame
+            rotations = np.linalg.qr(rng.normal(size=(r, 3, 3)))[0]
+            y = -pads
+            z = approach - np.einsum("ri,ri->r", approach, y)[:, None] * y
+            nz = np.linalg.norm(z, axis=1)
+            z = np.where((nz > 1e-9)[:, None], z / np.maximum(nz, 1e-12)[:, None], cross(y, rotations[:, :, 0]))
+            assert np.array_equal(finger_frames(pads, approach, rotations), np.stack([cross(y, z), y, z], axis=-1))

@@ -15,11 +15,12 @@ import fcl
 import numpy as np
 
 from .cache import BoundedCache
+from .hand_kernels import finger_frames_of
 from .mcg import EndEffector, GraspMode
 from .mesh import TriangleMesh
 from .proximity import ClosedMeshes
 from .scene import SceneObject, SceneSnapshot
-from .transforms import RigidTransform, cross3
+from .transforms import RigidTransform
 
 BVH_BYTES_PER_FACE = 600  # an FCL OBBRSS BVH with its copy of the mesh (~550 measured)
 BVH_CACHE: BoundedCache[fcl.BVHModel] = BoundedCache(512, 512 << 20, "bvh")
@@ -104,14 +105,9 @@ def place_boxes(
 def finger_frames(pad_normals: np.ndarray, approach: np.ndarray, rotations: np.ndarray) -> np.ndarray:
     """The frames (R, 3, 3) of R fingers, columns x (across the finger), y (behind the pad: the pad normal
     reversed), z (the hand's approach made orthogonal to y; the hand's x turned when the approach is along y)."""
-    y = -pad_normals
-    z = approach - np.einsum("ri,ri->r", approach, y)[:, None] * y
-    nz = np.linalg.norm(z, axis=1)
-    fallback = cross3(y, rotations[:, :, 0])
-    z = np.where((nz > 1e-9)[:, None], z / np.maximum(nz, 1e-12)[:, None], fallback)
-    frames = np.empty((len(y), 3, 3))
-    frames[:, :, 0], frames[:, :, 1], frames[:, :, 2] = cross3(y, z), y, z
-    return frames
+    return finger_frames_of(np.ascontiguousarray(pad_normals, dtype=np.float64),
+                            np.ascontiguousarray(approach, dtype=np.float64),
+                            np.ascontiguousarray(rotations, dtype=np.float64))
 
 
 def place_boxes_batch(

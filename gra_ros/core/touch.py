@@ -20,18 +20,24 @@ from typing import NamedTuple
 
 import numpy as np
 
+from . import hand_kernels, touch_kernels
 from .cache import BoundedCache
 from .collision import finger_frames
 from .mcg import EndEffector, GraspMode
 from .mesh import TriangleMesh
 from .touch_kernels import TOUCH_DEPTH, first_touch, one_line, pinch
-from .touch_kernels import compile_kernels as compile_kernels  # the callers' name for it
 
 SPACING = 0.004  # m between face samples
 MAX_SAMPLES = 80_000  # per mesh: a larger surface gets a coarser spacing
 PATCH_RADIUS = 0.004  # m: a sample's normal is the mean normal of the surface on its side this close to it
 SAMPLE_BYTES = 48  # a point and its normal
 SAMPLES: BoundedCache[tuple[np.ndarray, np.ndarray]] = BoundedCache(256, 128 << 20, "touch_samples")
+
+
+def compile_kernels() -> None:
+    """JIT-compile (or load from numba's cache) the fingers' kernels now, not in the first service call."""
+    touch_kernels.compile_kernels()
+    hand_kernels.compile_kernels()
 
 
 def surface_samples(mesh: TriangleMesh) -> tuple[np.ndarray, np.ndarray]:
