@@ -461,6 +461,7 @@ def generate_grasps(
     steps = max(1, round(2 * np.pi / theta))
     probe = max(1, steps // 4)  # rotations tried first at a new point: the clearest approaches
     backs = {m.name: _standoffs(effector, m) for m in effector.modes}  # where a colliding pinch is tried again
+    aligned: dict[int, np.ndarray] = {}  # per flat subsurface drawn, its pad's ``align_contact`` rotation
     misses = unclosed = 0
     blocked: dict[str, int] = {}
     examined = 0  # colliding configurations whose blockers were looked up (a sample, for the report)
@@ -475,11 +476,14 @@ def generate_grasps(
             misses += 1
             continue
         targets = None if mode.parallel else _edge_targets(sub, mode, by_assignment, anywhere)
-        frame, normal = sub.frame, sub.normal
         if sub.surface is not None and sub.surface.curved:  # the pad meets the strip where its normal opposes it
             normal = _local_normal(sub, point, sub.surface.footprint)
-            frame = _tangent_frame(sub, point, normal)
-        base = align_contact(mode.contacts[sub.contact_index].normal, frame)
+            base = align_contact(mode.contacts[sub.contact_index].normal, _tangent_frame(sub, point, normal))
+        else:  # a flat subsurface's frame: the same hand rotation at every point of it, computed once
+            normal = sub.normal
+            base = aligned.get(pick)
+            if base is None:
+                base = aligned[pick] = align_contact(mode.contacts[sub.contact_index].normal, sub.frame)
         phase = rng.random() * 2 * np.pi
         turns = rotations_about_axis(normal, phase + np.arange(steps) * theta) @ base
         turns = turns[cone.allows(turns @ effector.approach_axis)]  # no budget on forbidden approaches
