@@ -24,26 +24,29 @@ def on_table(oid: str, name: str) -> SceneObject:
 
 
 def assert_on_mesh_and_inside_parent(result, obj: SceneObject) -> None:
+    """Every subsurface point lies on the object's mesh, and inside its parent surface: it projects into the
+    parent's 2-D region (up to the opening's simplification tolerance) and lies on one of the parent's own
+    triangles. trimesh answers each end-effector's distinct points, and each parent's, in one query."""
     import trimesh
 
     tm = trimesh.Trimesh(obj.mesh.vertices, obj.mesh.faces, process=False)
+    to_object = obj.pose.inverse()
     for (ee, oid), r in result.objects.items():
-        if oid != obj.id:
+        if oid != obj.id or not r.subsurfaces:
             continue
-        for s in r.subsurfaces:
-            pts = obj.pose.inverse().apply(s.triangles.reshape(-1, 3))
-            _, dist, _ = trimesh.proximity.closest_point(tm, pts)
-            assert dist.max() <= 1e-6, (ee, dist.max())
-            parent = next(p for p in r.pruned if p.surface.index == s.surface_index)
-            # inside the parent surface: every point projects into the parent's 2-D region (up to the opening's
-            # simplification tolerance) and lies on one of the parent's own triangles
-            xy = parent.frame.to_local(s.triangles.reshape(-1, 3))[:, :2]
-            grown = parent.surface.region.buffer(5e-4)
-            assert shapely.contains_xy(grown, xy[:, 0], xy[:, 1]).all()
+        points = np.unique(np.concatenate([s.triangles.reshape(-1, 3) for s in r.subsurfaces]), axis=0)
+        _, dist, _ = trimesh.proximity.closest_point(tm, to_object.apply(points))
+        assert dist.max() <= 1e-6, (ee, dist.max())
+        for index in sorted({s.surface_index for s in r.subsurfaces}):
+            world = np.unique(np.concatenate([s.triangles.reshape(-1, 3) for s in r.subsurfaces
+                                              if s.surface_index == index]), axis=0)
+            parent = next(p for p in r.pruned if p.surface.index == index)
+            xy = parent.frame.to_local(world)[:, :2]
+            assert shapely.contains_xy(parent.surface.region.buffer(5e-4), xy[:, 0], xy[:, 1]).all()
             parent_mesh = trimesh.Trimesh(parent.surface.triangles.reshape(-1, 3),
                                           np.arange(3 * len(parent.surface.triangles)).reshape(-1, 3), process=False)
-            _, pd, _ = trimesh.proximity.closest_point(parent_mesh, pts)
-            assert pd.max() <= 1e-6
+            _, pd, _ = trimesh.proximity.closest_point(parent_mesh, to_object.apply(world))
+            assert pd.max() <= 1e-6, (ee, index, pd.max())
 
 
 @pytest.mark.parametrize(("name", "min_area_cm2"), [("ycb_003_cracker_box.obj", 300), ("ycb_025_mug.obj", 40),
