@@ -524,12 +524,12 @@ def refine_assignment(mode: GraspMode, cand: Candidate, pruned: Sequence[PrunedS
     maps: dict[int, SweepMap | None] = {}  # per pair, its plane-to-plane map once made (every pass uses it)
     for pass_index in range(params.passes):
         before = [r.area for r in regions]
-        for n, (i, j, edge, slack, key, src, dst, direction) in enumerate(pairs):
+        for n, (i, j, edge, slack, key, direction) in enumerate(pairs):
             untouched = pass_index == 0 and regions[j] is surf[j].region
             swept = sweeps.get(key) if (sweeps is not None and untouched) else None
             if swept is None:
                 if n not in maps:
-                    maps[n] = sweep_map(src, dst, direction)
+                    maps[n] = sweep_map(surf[j].frame, surf[i].frame, direction)
                 mapping = maps[n]
                 if _misses(mapping, regions[j], regions[i], slack, (edge.min_distance, edge.max_distance)):
                     return None  # the sweep's bounding box misses contact i's region: nothing is left of it
@@ -552,16 +552,14 @@ def refine_assignment(mode: GraspMode, cand: Candidate, pruned: Sequence[PrunedS
 
 class _SweepPair(NamedTuple):
     """One ordered contact pair (i, j) of a refinement whose distance is a sweep constraint: region j is swept
-    onto contact i's plane (``src`` -> ``dst``) along ``direction`` (from contact j to i), widened by ``slack``;
-    ``key``: the first pass' sweep in ``refine_assignment``'s ``sweeps``. The same in every pass."""
+    onto contact i's plane along ``direction`` (from contact j to i), widened by ``slack``; ``key``: the first
+    pass' sweep in ``refine_assignment``'s ``sweeps``. The same in every pass."""
 
     i: int
     j: int
     edge: DistanceEdge
     slack: float
     key: tuple
-    src: PlaneFrame
-    dst: PlaneFrame
     direction: np.ndarray
 
 
@@ -586,7 +584,7 @@ def _sweep_pairs(mode: GraspMode, cand: Candidate, surf: list[PrunedSurface], po
         if surf[i].surface.curved or surf[j].surface.curved:
             slack = surf[i].surface.deviation + surf[j].surface.deviation + surf[i].surface.footprint
         key = (cand.mapping[j], cand.mapping[i], tuple(np.round(sd, 9)), edge.min_distance, edge.max_distance)
-        out.append(_SweepPair(i, j, edge, slack, key, surf[j].frame, surf[i].frame, sd))
+        out.append(_SweepPair(i, j, edge, slack, key, sd))
     return out
 
 
