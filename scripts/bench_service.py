@@ -38,22 +38,25 @@ def worker(root: Path, targets: list[str]) -> None:
     scene = load_scene(root / "config" / "scenes" / "default_tabletop.yaml", [MESHES])
     gra = planner.GraspPlanner()
     params = GraParameters()
-    latest = gra.analyse(scene, effectors, params)
+    analysis = gra.analyse(scene, effectors, params)
+    checker = gra.checker(scene)
 
-    # the parts of one request per target, as the planner hands them to effector_report
+    # the parts of one request per target, as select_end_effector hands them to its ``reports`` (answered once here)
     jobs = []
-    report = selection.effector_report
-    selection.effector_report = lambda snap, job, checker: jobs.append((snap, job, checker)) or report(snap, job,
-                                                                                                      checker)
+
+    def answer(parts: list) -> list:
+        jobs.extend(parts)
+        return [selection.effector_report(scene, job, checker) for job in parts]
+
     for target in targets:
-        gra.select(scene, effectors, params, planner.SelectionRequest(target_id=target), latest=latest)
-    selection.effector_report = report
-    print(json.dumps({"jobs": [[job.target_id, job.effector.name] for _, job, _ in jobs]}), flush=True)
+        selection.select_end_effector(scene, analysis, target, effectors, checker=checker, reports=answer,
+                                      normal_tolerance=params.constraints.normal_tolerance)
+    print(json.dumps({"jobs": [[job.target_id, job.effector.name] for job in jobs]}), flush=True)
     for _ in sys.stdin:
         times = []
-        for snap, job, checker in jobs:
+        for job in jobs:
             t0 = time.perf_counter()
-            report(snap, job, checker)
+            selection.effector_report(scene, job, checker)
             times.append(time.perf_counter() - t0)
         print(json.dumps(times), flush=True)
     gra.close()
