@@ -24,6 +24,24 @@ REPO = Path(__file__).resolve().parents[1]
 INSTALL = REPO / "install"
 SHARED_MESHES = REPO.parent / "shared" / "meshes"
 CONFIG = REPO / "config"
+
+# The test process is a consumer of gra_node's outputs and takes the Fast DDS profile the README gives consumers
+# (it announces itself every 0.25 s, not every 3 s): without it, each node test waited ~2.5 s for this process's
+# next announcement before it matched the gra_node it had just started. The executables under test run without it
+# (product_env), with the middleware's defaults, as users run them. A profile the caller set is left alone.
+PROFILE_VAR = "FASTRTPS_DEFAULT_PROFILES_FILE"
+_CALLERS_PROFILE = os.environ.get(PROFILE_VAR)
+if _CALLERS_PROFILE is None:
+    os.environ[PROFILE_VAR] = str(CONFIG / "dds" / "prompt_rediscovery.xml")
+
+
+def product_env(**extra: str) -> dict[str, str]:
+    """The environment for a gra_ros executable under test: this process's, without the consumer profile the test
+    side gave itself (the caller's own profile, if any, stays), plus ``extra``."""
+    env = dict(os.environ, **extra)
+    if _CALLERS_PROFILE is None and env.get(PROFILE_VAR) == os.environ[PROFILE_VAR]:
+        env.pop(PROFILE_VAR)
+    return env
 END_EFFECTORS = [CONFIG / "end_effectors" / "parallel_gripper.yaml", CONFIG / "end_effectors" / "reflex_hand.yaml"]
 
 

@@ -3,7 +3,6 @@ latched subscribers for the outputs, a service client, and the node's own log.""
 
 from __future__ import annotations
 
-import os
 import signal
 import subprocess
 import threading
@@ -13,7 +12,7 @@ from typing import Callable
 
 import numpy as np
 import rclpy
-from conftest import INSTALL
+from conftest import INSTALL, product_env
 from geometry_msgs.msg import Point, Pose
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -59,7 +58,7 @@ class GraHarness:
         for k, v in (params or {}).items():
             args += ["-p", f"{k}:={v}"]
         self._log = open(self.log_path, "w")  # noqa: SIM115 - closed in close()
-        env = dict(os.environ, PYTHONUNBUFFERED="1", RCUTILS_LOGGING_BUFFERED_STREAM="0")
+        env = product_env(PYTHONUNBUFFERED="1", RCUTILS_LOGGING_BUFFERED_STREAM="0")
         self.proc = subprocess.Popen(args, stdout=self._log, stderr=subprocess.STDOUT, env=env)
         self.context = rclpy.Context()
         rclpy.init(context=self.context)

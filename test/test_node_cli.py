@@ -12,7 +12,7 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 
 import pytest
-from conftest import INSTALL, REPO
+from conftest import INSTALL, REPO, product_env
 from node_harness import GRA_NODE, GraHarness, box_mesh, pose, table_and_boxes
 
 pytestmark = pytest.mark.ros
@@ -25,7 +25,7 @@ TWO_BOXES = ("frame_id: world\nobjects:\n"
 
 
 def _env() -> dict:
-    return dict(os.environ, PYTHONUNBUFFERED="1", RCUTILS_LOGGING_BUFFERED_STREAM="0")
+    return product_env(PYTHONUNBUFFERED="1", RCUTILS_LOGGING_BUFFERED_STREAM="0")
 
 
 def _start(args: list[str]) -> subprocess.Popen:

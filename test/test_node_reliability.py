@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 import pytest
+from conftest import product_env
 from geometry_msgs.msg import Point
 from node_harness import GraHarness, box_mesh, pose, table_and_boxes, vertices_of
 from test_node_cli import _call, _set
@@ -182,7 +183,8 @@ def test_a_latched_burst_is_published_whole_at_start(tmp_path, ros_domain) -> No
                   for n, f, x in [("cracker", "ycb_003_cracker_box.obj", -0.3),
                                   ("gelatin", "ycb_009_gelatin_box.obj", 0.3)]))
     publisher = subprocess.Popen([str(INSTALL / "gra_ros" / "lib" / "gra_ros" / "scene_publisher"), str(scene),
-                                  "--rate", "0.2"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                                  "--rate", "0.2"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                 env=product_env())
     try:
         time.sleep(2.0)  # the latched objects are waiting before the node starts
         h = GraHarness(tmp_path)
