@@ -128,6 +128,10 @@ class GraNode(Node):
         importlib.import_module("scipy.spatial")
         self._worker.start()
         self._requests.start()
+        if not s["scene_file"]:
+            # objects come later (from perception): the answer processes get ready meanwhile, not in the first
+            # call after the first scene (~1.4 s). With a scene file they start after its first output is out
+            self._planner.start_answers()
         self.get_logger().info(f"ready: frame '{s['frame_id']}', end-effectors {[e.name for e in s.effectors]}, "
                                f"{len(self._scene.ids())} objects")
 

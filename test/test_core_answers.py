@@ -137,6 +137,25 @@ def test_fewer_processes_wanted_stop_at_the_next_prime(pool: AnswerPool) -> None
     assert not _answer_processes() and not pool.enabled
 
 
+def test_started_processes_answer_and_stop_with_exit_status_0(end_effectors) -> None:
+    """``start`` brings the processes up before any scene or request, and they answer as the calling thread does;
+    asked to stop, each leaves by itself with exit status 0 (one that did not within the wait is killed: -9)."""
+    snap = scene(box_on_table("target", (0.06, 0.06, 0.1)))
+    r = analyze(snap, end_effectors)
+    pool = AnswerPool(2)
+    try:
+        pool.start()
+        children = _answer_processes()
+        assert len(children) == 2 and all(c.is_alive() for c in children)
+        there = select_end_effector(snap, r, "target", end_effectors, n_samples=100, seed=3,
+                                    reports=lambda jobs: pool.reports(snap, jobs))
+        assert _answer_processes() == children
+    finally:
+        pool.close()
+    assert [c.exitcode for c in children] == [0, 0]
+    assert _digest(there) == _digest(select_end_effector(snap, r, "target", end_effectors, n_samples=100, seed=3))
+
+
 def test_closing_while_a_scene_is_being_sent_garbles_nothing(capfd) -> None:
     """A node stopped (Ctrl-C) while the analysis thread still sends a new scene to the answer processes: the stop
     must not be written into the pipe beside the scene (the process read garbage and died with a traceback)."""

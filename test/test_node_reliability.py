@@ -273,6 +273,25 @@ def test_a_crashed_answer_process_fails_one_request_and_the_node_answers_the_nex
         assert gra.close() == 0, gra.log()[-3000:]
 
 
+def test_without_a_scene_file_the_answer_processes_start_with_the_node(tmp_path, ros_domain) -> None:
+    """Objects come later (from perception): the answer processes are started at start, not by the first scene's
+    analysis, so the first request after it does not wait ~1.4 s for them; the same two answer it, and they end
+    with the node."""
+    gra = GraHarness(tmp_path, {"analysis_processes": 0})
+    try:
+        gra.wait_for(lambda: len(_spawned_children(gra.proc.pid)) == 2, 10, "two answer processes before any scene")
+        assert "scene_version" not in gra.log()  # nothing was analysed yet
+        children = sorted(_spawned_children(gra.proc.pid))
+        table_and_boxes(gra, {"a": (0.0, 0.0)})
+        gra.wait_version_covering({"table", "a"})
+        answer = gra.call(target_id="a")
+        assert answer.success, answer.message
+        assert sorted(_spawned_children(gra.proc.pid)) == children
+    finally:
+        assert gra.close() == 0, gra.log()[-3000:]
+    assert not any(_alive(c) for c in children)
+
+
 def test_a_killed_request_process_is_started_again_and_the_service_answers(tmp_path, ros_domain) -> None:
     """Requests are taken in a process of their own (``gra_requests``): killed outright, the node says so, starts
     a new one, and the service answers as before; stopping the node stops it."""

@@ -23,6 +23,7 @@ import multiprocessing
 import os
 import signal
 import threading
+import time
 import weakref
 from collections import OrderedDict
 from dataclasses import dataclass, replace
@@ -43,6 +44,7 @@ from .selection import EndEffectorReport, ReportJob, effector_report
 from .transforms import RigidTransform
 
 SPARE_BYTES = 128 << 20  # an answer process's BVHs of meshes no longer in its scene, at most (estimated)
+STOP_WAIT_S = 0.5  # how long the processes asked to stop have, together, before they are killed
 CLOSE_WAIT_S = 0.2  # how long ``close`` waits for a prime or a request to finish writing before terminating
 RESULTS_HELD = 8  # target results an answer process keeps (a few MB each), least recently used first out
 
@@ -142,8 +144,9 @@ def serve(conn, parent: int) -> None:
         except (EOFError, OSError):
             return
         kind = message[0]
-        if kind == "stop":
-            return
+        if kind == "stop":  # nothing to flush or hand back: skip the interpreter's teardown (~0.35 s here)
+            conn.close()
+            os._exit(0)
         try:
             # the results first, in order, whatever fails after: the LRU stays the caller's
             jobs = [(job, held.result(ref), packed) for job, ref, packed in message[2]] if kind == "answer" else []
@@ -228,8 +231,10 @@ def _close_all(answerers: Sequence[_Answerer], own_pipes: bool = True) -> None:
             continue
         with contextlib.suppress(OSError, ValueError):
             a.conn.send(("stop",))
+    deadline = time.monotonic() + STOP_WAIT_S  # one wait for all (one still starting reads "stop" only after)
     for a in answerers:
-        a.process.join(0.5)
+        a.process.join(max(0.0, deadline - time.monotonic()))
+    for a in answerers:
         if a.process.is_alive():
             a.process.kill()
             a.process.join(1.0)
@@ -308,6 +313,16 @@ class AnswerPool:
         update = a.update(scene)
         self.meshes_sent += len(update.meshes)
         return update
+
+    def start(self) -> None:
+        """Start the processes now (they import and load their kernels while the caller waits for a scene: ~1 s
+        each), unless a request or a prime is under way; else the first ``prime`` or request starts them."""
+        if self._closed or not self._busy.acquire(blocking=False):
+            return
+        try:
+            self._ready()
+        finally:
+            self._busy.release()
 
     def prime(self, scene: SceneSnapshot) -> None:
         """Send ``scene`` to every process that lacks one of its meshes (its BVHs and collision checker get ready

@@ -67,6 +67,10 @@ class GraspPlanner:
         thread, one after the other)."""
         self.answers.resize(processes)
 
+    def start_answers(self) -> None:
+        """Start the answer processes now, ahead of the first scene (they take ~1 s to be ready)."""
+        self.answers.start()
+
     def prepare_answers(self, snapshot: SceneSnapshot) -> None:
         """Hand ``snapshot`` to the answer processes ahead of the next request (they build its BVHs now)."""
         self.answers.prime(snapshot)
