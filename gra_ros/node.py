@@ -98,6 +98,7 @@ class GraNode(Node):
         self._outputs = OutputPublisher(self, lambda: self._worker.superseded)
         self._grasp_markers = self.create_publisher(MarkerArray, "~/grasp_markers", qos.OUTPUT_LATCHED)
         self._drawing = ThreadPoolExecutor(max_workers=1, thread_name_prefix="grasp_markers")  # off the answer's path
+        self._to_draw: tuple | None = None  # (answering thread) the last answer's grasps, drawn once it is sent
         self._answered = False  # (drawing thread) whether an answer was drawn yet
         inputs = MutuallyExclusiveCallbackGroup()
         # a publisher that matches brings its latched objects as a burst: analyse them together, not piecemeal
@@ -110,7 +111,7 @@ class GraNode(Node):
         # requests are taken in a process of their own and answered on a thread of their own: a long one never
         # holds up intake or parameters
         self._requests = ServiceHost(self, "select_end_effector", self._on_select, self.get_logger().error,
-                                     self.get_logger().info)
+                                     self.get_logger().info, answered=self._draw_answer)
         self.create_timer(0.5, self._housekeeping, callback_group=inputs)
         self.create_timer(1.0, lambda: self._diagnostics.publish(self._health.array(
             self.get_clock().now().to_msg(), self._planner.cache_bytes() / 2**20)), callback_group=inputs)
@@ -286,13 +287,14 @@ class GraNode(Node):
     def _answer(self, request: RequestValues, response: SelectEndEffector.Response) -> SelectEndEffector.Response:
         snapshot, settings = self._scene.snapshot(), self._settings
         response.scene_version = snapshot.version
+        self._to_draw = None  # a failed answer draws nothing
         try:
             selection = self._planner.select(snapshot, settings.effectors, settings.gra,
                                              selection_request(request, settings), latest=self._latest)
             limit = request.max_grasps or settings["max_grasps"]
             header = Header(frame_id=snapshot.frame_id, stamp=self.get_clock().now().to_msg())
             effectors = {e.name: e for e in settings.effectors}
-            self._drawing.submit(self._draw, list(selection.grasps[:limit]), effectors, header)  # after the answer
+            self._to_draw = (list(selection.grasps[:limit]), effectors, header)  # once the answer is sent
             return fill_response(response, selection, limit)
         except RequestError as exc:
             self.get_logger().warning(f"select_end_effector: {exc}")
@@ -301,6 +303,13 @@ class GraNode(Node):
             self.get_logger().error(f"select_end_effector failed: {exc!r}")
             response.success, response.message = False, f"internal error: {type(exc).__name__}: {exc}"
         return response
+
+    def _draw_answer(self) -> None:
+        """(answering thread, the response sent) Draw its grasps on the drawing thread: ~140 markers of Python
+        objects for 20 grasps, which held the GIL beside the response's own serialisation when drawn at once."""
+        job, self._to_draw = self._to_draw, None
+        if job is not None:
+            self._drawing.submit(self._draw, *job)
 
     def _draw(self, grasps, effectors, header) -> None:
         """~/grasp_markers of one answer (on the drawing thread, in the answers' order)."""

@@ -103,11 +103,14 @@ class ServiceHost:
     ``answer(RequestValues) -> SelectEndEffector.Response`` on a thread of its own. ``answer`` must not raise."""
 
     def __init__(self, owner: Node, name: str, answer: Callable[[RequestValues], object],
-                 log_error: Callable[[str], None], log_info: Callable[[str], None] = lambda _: None) -> None:
+                 log_error: Callable[[str], None], log_info: Callable[[str], None] = lambda _: None,
+                 answered: Callable[[], None] = lambda: None) -> None:
+        """``answered()`` is called on the answering thread once a response is on its way to the request process
+        (what may wait until the client has its answer: drawing it, for one)."""
         self.names = HostNames(node=f"_{owner.get_name()}_requests", namespace=owner.get_namespace(),
                                service=f"{owner.get_fully_qualified_name()}/{name}",
                                domain_id=owner.context.get_domain_id())
-        self._answer, self._log_error, self._log_info = answer, log_error, log_info
+        self._answer, self._log_error, self._log_info, self._answered = answer, log_error, log_info, answered
         self._stopping = threading.Event()
         self._answering = threading.Event()
         self._process: subprocess.Popen | None = None
@@ -167,6 +170,10 @@ class ServiceHost:
                 conn.send(("response", data))
             except (OSError, ValueError):
                 return served
+            try:
+                self._answered()
+            except Exception as exc:  # never a dead answering thread
+                self._log_error(f"after select_end_effector's answer: {exc!r}")
         return served
 
     def _ended(self) -> str:
