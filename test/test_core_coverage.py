@@ -227,6 +227,16 @@ def test_holds_disk_answers_as_the_erosion_does() -> None:
     assert not holds_disk(shapely.Polygon(), 0.008)
 
 
+def test_holds_disk_answers_as_the_erosion_does_far_from_the_limit() -> None:
+    """The coarse searches decide regions far wider or narrower than the disk (a few cells each): the same shapes
+    at a third of their size up to ten times it, against the erosion."""
+    rng = np.random.default_rng(4)
+    for g in _disk_test_regions(0.008, rng)[:40]:
+        for scale in (0.3, 0.6, 3.0, 10.0):
+            grown = affinity.scale(g, scale, scale, origin=(0.0, 0.0))
+            assert holds_disk(grown, 0.008) == (not erode(grown, 0.008).is_empty), (grown.wkt, scale)
+
+
 def test_slab_shadows_are_the_triangles_parts_between_the_heights() -> None:
     """Pruning's slab shadow of a triangle (its part with height in [low, high], seen from above) against shapely
     cutting the triangle's footprint with the strip where its plane's height lies in the slab."""

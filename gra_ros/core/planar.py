@@ -341,26 +341,30 @@ def dilate(region: BaseGeometry, radius: float, quad_segs: int = 4) -> BaseGeome
 
 
 DISK_TEST_CHORD = 1.0 - float(np.cos(np.pi / 16))  # share of a radius by which 4 chords a quadrant cut an arc
+DISK_TEST_STAGES = (3.0, 0.3, 0.1, DISK_TEST_TOLERANCE)  # shares of the radius: the searches' tolerances in turn
 
 
 def holds_disk(region: BaseGeometry, radius: float) -> bool:
     """Whether ``erode(region, radius)`` is non-empty (a contact disk fits), mostly without the buffer.
 
-    The maximum inscribed circle search (GEOS) finds a centre whose clearance ``c`` is within its tolerance of the
-    largest: with ``c >= radius`` the erosion keeps that centre (its chords cut arcs short, so it only keeps more);
-    with ``c`` plus the tolerance below the radius less a chord's depth, even GEOS's wider erosion is empty. Only
-    the cases in between run the buffer, several times dearer than the search on a scanned surface's region."""
+    The maximum inscribed circle search (GEOS) returns an interior centre with its exact clearance ``c``, within
+    its tolerance of the largest: with ``c >= radius`` the erosion keeps that centre (its chords cut arcs short, so
+    it only keeps more); with ``c`` plus twice the tolerance below the radius less a chord's depth, even GEOS's
+    wider erosion is empty. The search runs with a coarse tolerance first (a wide region's answer comes after a few
+    cells, a narrow one's soon after), finer only while neither holds; the cases in between run the buffer,
+    several times dearer than the search on a scanned surface's region. Every answer is the finest search's."""
     if region.is_empty:
         return False
-    tolerance = DISK_TEST_TOLERANCE * radius
-    try:
-        clearance = float(shapely.maximum_inscribed_circle(region, tolerance).length)
-    except shapely.errors.GEOSException:
-        return not erode(region, radius).is_empty
-    if _fits(clearance, radius):
-        return True
-    if clearance + 2.0 * tolerance < radius * (1.0 - DISK_TEST_CHORD):
-        return False
+    for share in DISK_TEST_STAGES:
+        tolerance = share * radius
+        try:
+            clearance = float(shapely.maximum_inscribed_circle(region, tolerance).length)
+        except shapely.errors.GEOSException:
+            return not erode(region, radius).is_empty
+        if _fits(clearance, radius):
+            return True
+        if clearance + 2.0 * tolerance < radius * (1.0 - DISK_TEST_CHORD):
+            return False
     return not erode(region, radius).is_empty
 
 
