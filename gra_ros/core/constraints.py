@@ -49,7 +49,7 @@ from .planar import (
 )
 from .pruning import PrunedSurface
 from .surfaces import GraspableSubsurface, Surface, SurfaceSet, read_only
-from .transforms import RigidTransform, cross3, rotation_about_axis
+from .transforms import RigidTransform, cross3, cross_norms, rotation_about_axis
 
 
 @dataclass(frozen=True)
@@ -221,7 +221,7 @@ def align_contact(contact_normal: np.ndarray, surface_frame: PlaneFrame) -> np.n
 def _angles(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Angles between each row of ``a`` and each row of ``b`` (unit vectors), as atan2(|a x b|, a . b): unlike
     arccos it stays accurate near 0, so a rigid motion of the scene cannot reorder near-equal candidates."""
-    cross = np.linalg.norm(cross3(a[:, None, :], b[None, :, :]), axis=-1)
+    cross = cross_norms(np.ascontiguousarray(a, dtype=np.float64), np.ascontiguousarray(b, dtype=np.float64))
     return np.round(np.arctan2(cross, a @ b.T), 9)
 
 
