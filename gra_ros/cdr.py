@@ -17,7 +17,8 @@ the serializer leaves padding uninitialised) and falls back to ordinary serialis
 
 A new marker's tail is written from its numpy points (``MarkerTailEncoder``), checked the same way on its first
 marker. The other way, ``ObjectMeshDecoder`` reads an incoming ObjectMesh's vertices and faces as arrays from its
-bytes (no Point and MeshTriangle objects), checked against rclpy's deserialisation until a mesh matched.
+bytes (no Point and MeshTriangle objects), checked once, when it is made, against rclpy's deserialisation of
+messages that put every later field at every alignment the layout allows.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Point, Pose, Quaternion
 from rclpy.serialization import deserialize_message, serialize_message
+from shape_msgs.msg import MeshTriangle
 from std_msgs.msg import Header
 from visualization_msgs.msg import Marker, MarkerArray
 
@@ -361,11 +363,16 @@ def restamped(data: bytes, stamps: list[int] | tuple[int, ...], sec: int, nanose
 # has_initial_pose and the pose (float64[7], 8-aligned); the decoder copies the two arrays out with numpy.
 
 
+CDR_LE = b"\x00\x01"  # the encapsulation id of plain little-endian CDR, the layout read here
+
+
 class _Reader:
     """Little-endian CDR fields of one message, offsets relative to the end of the encapsulation header; raises
     ValueError when the bytes end early."""
 
     def __init__(self, data: bytes) -> None:
+        if bytes(data[:2]) != CDR_LE:  # another encapsulation (big-endian, XCDR2) is another layout
+            raise ValueError(f"encapsulation {bytes(data[:2]).hex()}, not CDR little-endian")
         self.data, self.at = memoryview(data)[4:], 0
 
     def take(self, size: int, alignment: int) -> int:
@@ -421,33 +428,59 @@ def _same_input(a: ObjectMeshInput, b: ObjectMeshInput) -> bool:
             and np.array_equal(a.vertices, b.vertices) and np.array_equal(a.faces, b.faces))
 
 
+def _layout_samples() -> list[ObjectMesh]:
+    """ObjectMeshes that put the faces, the vertices and the pose at every alignment the layout allows: string
+    lengths move every later field by any byte count, an odd face count moves the vertices by 4 bytes."""
+    out = []
+    for n in range(8):
+        for n_faces in (1, 2):
+            for oid, frame in (("i" * n, "world"), ("mug", "f" * n)):
+                msg = ObjectMesh(id=oid, operation=ObjectMesh.ADD, is_obstacle=bool(n % 2), has_initial_pose=True)
+                msg.header.frame_id, msg.header.stamp.sec, msg.header.stamp.nanosec = frame, -n, 17 + n
+                msg.mesh.vertices = [Point(x=0.1 * k + n, y=-0.2 * k, z=1e-3 * k + 0.5) for k in range(3)]
+                msg.mesh.triangles = [MeshTriangle(vertex_indices=[k, 2**32 - 1 - k, n]) for k in range(n_faces)]
+                p, q = msg.initial_pose.position, msg.initial_pose.orientation
+                p.x, p.y, p.z, q.x, q.y, q.z, q.w = 0.5 + n, -0.25, 0.125 * n, 0.0, 0.6, 0.0, 0.8
+                out.append(msg)
+    return out
+
+
+def _reads_as_rclpy(messages: list[ObjectMesh]) -> bool:
+    """Whether each message, serialised by rclpy, reads here as rclpy gives it (its bytes deserialised again)."""
+    for msg in messages:
+        data = serialize_message(msg)
+        try:
+            fast = _object_input(data)
+        except (ValueError, struct.error, UnicodeDecodeError):
+            return False
+        plain = deserialize_message(data, ObjectMesh)
+        if fast is None or not _same_input(fast, object_input(plain, max_faces=math.inf, max_vertices=math.inf)):
+            return False
+    return True
+
+
 class ObjectMeshDecoder:
     """ObjectMesh bytes (a ``raw=True`` subscription's) -> ``ObjectMeshInput``, its arrays read with numpy.
-    Trusted once a message with a mesh decoded to exactly what rclpy's deserialisation gives; until then each
-    such message is also deserialised and compared, and on a mismatch rclpy decodes every message from then on
-    (``warning`` says so, once). A message the layout does not fit (or one without vertices) is deserialised by
-    rclpy; bytes rclpy cannot decode either raise its error."""
+    Trusted when it is made if messages covering every alignment of the layout (``_layout_samples``), serialised
+    by this rclpy, decode to exactly what rclpy's deserialisation gives; otherwise rclpy decodes every message
+    (``warning`` says so, once). A message the layout does not fit (another encapsulation, or one without
+    vertices) is deserialised by rclpy; bytes rclpy cannot decode either raise its error. The check costs a few
+    ms at start instead of a 16k-triangle mesh's ordinary decoding (~0.1-0.3 s) on the first ADD."""
 
     def __init__(self) -> None:
-        usable = serialize_message(ObjectMesh())[1] == 1  # CDR_LE: the layout read here
-        self.trusted: bool | None = None if usable else False
-        self.warning: str | None = None
+        self.trusted = _reads_as_rclpy(_layout_samples())
+        self.warning: str | None = None if self.trusted else (
+            "this RMW does not encode ObjectMesh in the CDR layout the fast path assumes; meshes are decoded the "
+            "ordinary way (slower, same content)")
 
     def decode(self, data: bytes) -> ObjectMeshInput | ObjectMesh:
         """The message as arrays, or as rclpy's message where the fast path does not apply (the intake takes
         both)."""
-        fast = None
-        if self.trusted is not False:
+        if self.trusted:
             try:
                 fast = _object_input(data)
             except (ValueError, struct.error, UnicodeDecodeError):
                 fast = None
-        if fast is not None and self.trusted:
-            return fast
-        plain = deserialize_message(data, ObjectMesh)
-        if fast is not None:  # the first messages with a mesh: checked against rclpy
-            self.trusted = _same_input(fast, object_input(plain, max_faces=math.inf, max_vertices=math.inf))
-            if not self.trusted:
-                self.warning = ("this RMW does not encode ObjectMesh in the CDR layout the fast path assumes; "
-                                "meshes are decoded the ordinary way from now on (slower, same content)")
-        return plain
+            if fast is not None:
+                return fast
+        return deserialize_message(data, ObjectMesh)

@@ -72,6 +72,8 @@ class GraNode(Node):
             max_faces=self._settings["max_faces"], max_vertices=self._settings["max_vertices"],
             bound=self._settings["workspace_bound_m"]))
         self._mesh_decoder = ObjectMeshDecoder()  # ``objects`` arrives as bytes (two subscriptions, one thread)
+        if self._mesh_decoder.warning:  # said once, at start
+            self.get_logger().warning(self._mesh_decoder.warning)
         self._throttle = ErrorThrottle()
         self._planner = GraspPlanner()
         self._planner.limit_memory(s["cache_mb"])
@@ -193,9 +195,6 @@ class GraNode(Node):
             self._report(Outcome(errors=(f"ObjectMesh could not be decoded ({type(exc).__name__}: {exc}); the "
                                          "previous scene is kept",)))
             return
-        if self._mesh_decoder.warning:
-            self.get_logger().warning(self._mesh_decoder.warning)
-            self._mesh_decoder.warning = None
         if self._intake.seen(message_key(info, msg)):  # the same message on the second subscription: once
             return
         with self._worker.holding():  # an analysis waiting for the burst to settle waits for this mesh too

@@ -149,9 +149,7 @@ def test_object_meshes_decode_as_rclpy_decodes_them(oid: str, frame: str, n_vert
         expected = deserialize_message(data, ObjectMesh)
         got = decoder.decode(data)
         assert decoder.trusted and decoder.warning is None
-        if isinstance(got, ObjectMesh):  # the first one: checked, so given as rclpy decoded it
-            assert got == expected
-            continue
+        assert not isinstance(got, ObjectMesh)  # checked when the decoder was made: the first is arrays too
         assert (got.header, got.id, got.operation, got.is_obstacle) == (expected.header, expected.id,
                                                                        expected.operation, expected.is_obstacle)
         assert (got.has_initial_pose, got.initial_pose) == (expected.has_initial_pose, expected.initial_pose)
@@ -161,28 +159,43 @@ def test_object_meshes_decode_as_rclpy_decodes_them(oid: str, frame: str, n_vert
 
 
 def test_object_meshes_the_fast_path_cannot_read_are_rclpys() -> None:
-    """A REMOVE (no vertices) is rclpy's message; bytes cut short raise rclpy's error, and the decoder goes on."""
+    """A REMOVE (no vertices) is rclpy's message; bytes cut short raise rclpy's error, and the decoder goes on;
+    bytes of another encapsulation are not read as little-endian CDR."""
     decoder = ObjectMeshDecoder()
+    assert decoder.trusted and decoder.warning is None  # checked when made
     remove = ObjectMesh(id="a", operation=ObjectMesh.REMOVE)
-    assert decoder.decode(serialize_message(remove)) == remove and decoder.trusted is None
-    data = serialize_message(_object_mesh(np.random.default_rng(1), "a", "world", 5, 4))
+    assert decoder.decode(serialize_message(remove)) == remove
+    msg = _object_mesh(np.random.default_rng(1), "a", "world", 5, 4)
+    data = serialize_message(msg)
     with pytest.raises(Exception):  # noqa: B017 - whatever rclpy raises for bytes that end early
         decoder.decode(data[: len(data) // 2])
-    assert isinstance(decoder.decode(data), ObjectMesh) and decoder.trusted
+    assert not isinstance(decoder.decode(data), ObjectMesh)  # the arrays
+    big_endian = b"\x00\x00" + data[2:]  # another encapsulation: rclpy's business, never read as little-endian
+    import gra_ros.cdr as cdr
+
+    with pytest.raises(ValueError, match="encapsulation"):
+        cdr._object_input(big_endian)
 
 
 def test_an_object_mesh_decoder_that_reads_differently_is_not_used(monkeypatch) -> None:
+    """A reader that gets one field wrong on one alignment only (an odd face count) is caught when the decoder is
+    made: every message is rclpy's from then on."""
     import gra_ros.cdr as cdr
 
     msg = _object_mesh(np.random.default_rng(2), "a", "world", 5, 4)
     data = serialize_message(msg)
+    right = cdr._object_input
+
+    def off_on_odd_faces(raw: bytes):
+        got = right(raw)
+        return replace(got, vertices=got.vertices + 1e-9) if got is not None and len(got.faces) % 2 else got
+
+    monkeypatch.setattr(cdr, "_object_input", off_on_odd_faces)
     decoder = ObjectMeshDecoder()
-    right = cdr._object_input(data)
-    monkeypatch.setattr(cdr, "_object_input", lambda raw: replace(right, vertices=right.vertices + 1e-9))
-    assert decoder.decode(data) == deserialize_message(data, ObjectMesh)
     assert decoder.trusted is False and "ordinary way" in decoder.warning
     monkeypatch.undo()
-    assert isinstance(decoder.decode(data), ObjectMesh)  # from then on: rclpy's
+    assert decoder.decode(data) == deserialize_message(data, ObjectMesh)  # rclpy's, the reader is not used
+    assert ObjectMeshDecoder().trusted
 
 
 @pytest.mark.parametrize("count", [0, 1, 2, 9])

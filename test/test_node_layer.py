@@ -270,7 +270,7 @@ def test_a_mesh_sent_again_is_the_same_mesh_and_limits_still_apply() -> None:
     intake = Intake(model, lambda: limit[0])
     assert intake.object(_add("a", at=[0, 0, 0])).changed and intake.object(_add("b", at=[0.2, 0, 0])).changed
     decoded = ObjectMeshDecoder()
-    for _ in range(2):  # checked against rclpy, then decoded as arrays
+    for _ in range(2):  # decoded as arrays (checked when the decoder was made)
         assert intake.object(decoded.decode(serialize_message(_add("c", at=[0.4, 0, 0])))).changed
         model.remove("c")
     assert decoded.trusted
