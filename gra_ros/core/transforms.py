@@ -69,7 +69,8 @@ def quaternion_to_matrix(q: Sequence[float]) -> np.ndarray:
     scale = float(np.abs(qa).max())
     if scale >= 1e100:  # its norm would overflow: normalise the scaled-down quaternion instead
         qa = qa / scale
-    norm = float(np.linalg.norm(qa))
+    sq = qa * qa  # summed in a fixed order, as quaternions_to_matrices does (a BLAS dot may use FMA or lanes)
+    norm = float(np.sqrt(((sq[0] + sq[1]) + sq[2]) + sq[3]))
     if norm < 1e-9:
         raise PoseError("quaternion has zero length; use (0, 0, 0, 1) for no rotation")
     x, y, z, w = qa / norm
@@ -94,7 +95,7 @@ def quaternions_to_matrices(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         big = scale >= 1e100
         qa[big] /= scale[big, None]
 
-        # the norm summed in the order np.linalg.norm sums a 4-vector, then the unit quaternion
+        # the norm summed in the order quaternion_to_matrix sums it, then the unit quaternion
         sq = qa * qa
         norm = np.sqrt(((sq[:, 0] + sq[:, 1]) + sq[:, 2]) + sq[:, 3])
         ok = finite & (norm >= 1e-9)
