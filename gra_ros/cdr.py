@@ -445,14 +445,20 @@ def _layout_samples() -> list[ObjectMesh]:
     return out
 
 
+def _fast_input(data: bytes) -> ObjectMeshInput | None:
+    """``_object_input``, or None where it does not apply (bytes that do not fit the layout, a mesh-less message):
+    then rclpy reads them."""
+    try:
+        return _object_input(data)
+    except (ValueError, struct.error, UnicodeDecodeError):
+        return None
+
+
 def _reads_as_rclpy(messages: list[ObjectMesh]) -> bool:
     """Whether each message, serialised by rclpy, reads here as rclpy gives it (its bytes deserialised again)."""
     for msg in messages:
         data = serialize_message(msg)
-        try:
-            fast = _object_input(data)
-        except (ValueError, struct.error, UnicodeDecodeError):
-            return False
+        fast = _fast_input(data)
         plain = deserialize_message(data, ObjectMesh)
         if fast is None or not _same_input(fast, object_input(plain, max_faces=math.inf, max_vertices=math.inf)):
             return False
@@ -476,11 +482,5 @@ class ObjectMeshDecoder:
     def decode(self, data: bytes) -> ObjectMeshInput | ObjectMesh:
         """The message as arrays, or as rclpy's message where the fast path does not apply (the intake takes
         both)."""
-        if self.trusted:
-            try:
-                fast = _object_input(data)
-            except (ValueError, struct.error, UnicodeDecodeError):
-                fast = None
-            if fast is not None:
-                return fast
-        return deserialize_message(data, ObjectMesh)
+        fast = _fast_input(data) if self.trusted else None
+        return fast if fast is not None else deserialize_message(data, ObjectMesh)
