@@ -11,9 +11,19 @@ from pathlib import Path
 
 import pytest
 
+
+def _domain_base() -> int:
+    """1 + 10 * slot: each test process takes ten domain ids of its own. Under pytest-xdist (``scripts/test`` runs
+    two workers) the slot is taken from the worker's index first, so two workers of one run never share one."""
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "")
+    count = max(1, int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")))
+    index = int(worker[2:]) if worker.startswith("gw") else 0
+    return 1 + ((index + count * (os.getpid() % max(1, 10 // count))) % 10) * 10
+
+
 # The network rule: DDS never leaves this machine, and each test process gets its own domain id.
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-_DOMAIN_BASE = 1 + (os.getpid() % 10) * 10
+_DOMAIN_BASE = _domain_base()
 os.environ["ROS_DOMAIN_ID"] = str(_DOMAIN_BASE)
 _domains = itertools.count()
 # Nodes started by the tests keep their persistent result cache in this run's own ROS_HOME, not the user's.
