@@ -196,10 +196,10 @@ def test_closing_while_a_prime_starts_the_processes_leaves_none_behind(monkeypat
     started = threading.Event()
     real_init = answers_module._Answerer.__init__
 
-    def slow_init(self, index: int) -> None:  # starting a process takes a while on a busy machine
+    def slow_init(self, index: int, context) -> None:  # starting a process takes a while on a busy machine
         started.set()
         time.sleep(0.3)
-        real_init(self, index)
+        real_init(self, index, context)
 
     monkeypatch.setattr(answers_module._Answerer, "__init__", slow_init)
     answers = AnswerPool(2)
@@ -215,3 +215,64 @@ def test_closing_while_a_prime_starts_the_processes_leaves_none_behind(monkeypat
     assert not _answer_processes(), _answer_processes()
     answers.prime(_clutter())  # closed: a later prime starts nothing either
     assert not _answer_processes()
+
+
+def _parent_of(pid: int) -> int:
+    with open(f"/proc/{pid}/stat") as f:
+        return int(f.read().rsplit(")", 1)[1].split()[1])
+
+
+def test_helpers_are_forked_by_one_server_that_is_this_processs_child(end_effectors) -> None:
+    """Answer processes and analysis workers come from one fork server (children.helper_context): their parent is
+    the server, whose parent is this process, and it is the multiprocessing fork server (a fresh interpreter,
+    never a fork of this process with its threads). Their answers are those of the calling thread."""
+    from gra_ros.core.parallel import AnalysisPool, warm_up_pool
+
+    snap = scene(box_on_table("target", (0.06, 0.06, 0.1)))
+    r = analyze(snap, end_effectors)
+    answers, workers = AnswerPool(2), AnalysisPool(2)
+    try:
+        answers.start()
+        warm_up_pool(workers)
+        helpers = [c.pid for c in multiprocessing.active_children()]
+        assert len(helpers) == 4, helpers
+        (server,) = {_parent_of(pid) for pid in helpers}
+        assert server != os.getpid() and _parent_of(server) == os.getpid()
+        with open(f"/proc/{server}/cmdline", "rb") as f:
+            assert b"multiprocessing.forkserver" in f.read()
+        there = select_end_effector(snap, r, "target", end_effectors, n_samples=100, seed=2,
+                                    reports=lambda jobs: answers.reports(snap, jobs))
+    finally:
+        answers.close()
+        workers.shutdown()
+    assert _digest(there) == _digest(select_end_effector(snap, r, "target", end_effectors, n_samples=100, seed=2))
+
+
+_BROKEN_SERVER = """
+import multiprocessing, os, sys
+sys.path.insert(0, sys.argv[1])
+from gra_ros.core import children
+from gra_ros.core.answers import AnswerPool
+if __name__ == "__main__":
+    children.HELPER_PRELOAD = "broken_preload"  # raises at import: the fork server dies before it serves
+    pool = AnswerPool(1)
+    pool.start()
+    (child,) = multiprocessing.active_children()
+    with open(f"/proc/{child.pid}/stat") as f:
+        parent = int(f.read().rsplit(")", 1)[1].split()[1])
+    print(parent == os.getpid(), children.helper_context().get_start_method(), flush=True)
+    pool.close()
+"""
+
+
+def test_helpers_are_spawned_as_before_where_the_fork_server_cannot_start(tmp_path) -> None:
+    """A fork server that cannot start (here its preload raises) leaves the helpers spawned by this process."""
+    import subprocess
+    import sys
+
+    (tmp_path / "broken_preload.py").write_text("raise RuntimeError('no core here')\n")
+    script = tmp_path / "owner.py"
+    script.write_text(_BROKEN_SERVER)
+    out = subprocess.run([sys.executable, str(script), str(tmp_path)], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.split() == ["True", "spawn"], out.stdout + out.stderr[-2000:]

@@ -385,18 +385,31 @@ def test_a_pool_shut_down_under_a_run_starts_no_new_workers() -> None:
 
 
 _POOL_OWNER = """
-import multiprocessing, sys, time
-from gra_ros.core.parallel import AnalysisPool
+import os, sys, time
+from pathlib import Path
+from gra_ros.core.answers import AnswerPool
+from gra_ros.core.parallel import AnalysisPool, warm_up_pool
+
+def descendants(pid):
+    out = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        for child in (task / "children").read_text().split():
+            out += [int(child), *descendants(int(child))]
+    return out
+
 if __name__ == "__main__":
     pool = AnalysisPool(2)
-    pool.executor()
-    print(" ".join(str(p.pid) for p in multiprocessing.active_children()), flush=True)
+    warm_up_pool(pool)
+    answers = AnswerPool(1)
+    answers.start()
+    print(" ".join(str(p) for p in descendants(os.getpid())), flush=True)
     time.sleep(120)
 """
 
 
 def test_workers_end_when_their_parent_is_killed(tmp_path) -> None:
-    """kill -9 of the process that owns the pool cannot stop its workers: they notice and end on their own."""
+    """kill -9 of the process that owns the pool cannot stop its workers: they notice and end on their own, and so
+    do an answer process, the fork server they came from and multiprocessing's resource tracker."""
     import os
     import signal
     import subprocess
@@ -408,7 +421,7 @@ def test_workers_end_when_their_parent_is_killed(tmp_path) -> None:
     owner = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True)
     try:
         pids = [int(p) for p in owner.stdout.readline().split()]
-        assert len(pids) >= 2  # two workers (and multiprocessing's resource tracker)
+        assert len(pids) == 5  # two workers, an answer process, their fork server, the resource tracker
     finally:
         owner.send_signal(signal.SIGKILL)
         owner.wait(10)

@@ -239,13 +239,18 @@ def test_a_new_mesh_is_analysed_in_the_background_while_the_rest_of_the_scene_go
 
 
 def _spawned_children(pid: int, name: str = "gra_answers") -> list[int]:
-    """The node's child processes shown as ``name`` (the answer processes, the request process)."""
-    kids = []
-    for task in Path(f"/proc/{pid}/task").iterdir():
-        for child in (task / "children").read_text().split():
-            with contextlib.suppress(OSError):
-                if Path(f"/proc/{child}/comm").read_text().strip() == name:
-                    kids.append(int(child))
+    """The node's helper processes shown as ``name`` (the answer processes, the request process): its children
+    and theirs (the answer processes are forked by the helpers' fork server, a child of the node)."""
+    kids, todo = [], [pid]
+    while todo:
+        parent = todo.pop()
+        with contextlib.suppress(OSError):
+            for task in Path(f"/proc/{parent}/task").iterdir():
+                for child in (task / "children").read_text().split():
+                    todo.append(int(child))
+                    with contextlib.suppress(OSError):
+                        if Path(f"/proc/{child}/comm").read_text().strip() == name:
+                            kids.append(int(child))
     return kids
 
 

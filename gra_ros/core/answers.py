@@ -10,7 +10,8 @@ Each process holds the meshes of the last scene it was sent (by content hash; a 
 and the scene objects whose pose did not change, so a request carries the poses, the target's results and the
 jobs. ``prime`` sends a changed scene ahead of the next request (BVHs are built then, not in the call). The
 answers are those of the calling process: the same code on the same values, each end-effector with its own
-generator seeded by the request. Processes are spawned (never forked: a node's DDS threads must not be copied)
+generator seeded by the request. Processes are forked by the helpers' fork server (``children.helper_context``, a
+fresh interpreter with the core loaded; the node itself is never forked: its DDS threads must not be copied)
 and run at the caller's priority; one that dies (a native library crashing on some input) fails that request
 with the reason, and a new one is started for the next: the caller never goes down with it.
 """
@@ -19,7 +20,6 @@ from __future__ import annotations
 
 import contextlib
 import itertools
-import multiprocessing
 import os
 import signal
 import threading
@@ -27,13 +27,14 @@ import time
 import weakref
 from collections import OrderedDict
 from dataclasses import dataclass, replace
+from multiprocessing.context import BaseContext
 from typing import NamedTuple, Sequence
 
 import numpy as np
 
 from . import proximity, touch
 from .analysis import ObjectResult
-from .children import name_process, worker_init
+from .children import helper_context, name_process, worker_init
 from .collision import BVH_CACHE, SceneCollisionChecker
 from .errors import GraError
 from .grasps import Grasp, PackedGrasps
@@ -171,13 +172,12 @@ def serve(conn, parent: int) -> None:
 class _Answerer:
     """One answer process and what it holds (the mesh hashes of the last scene sent to it)."""
 
-    def __init__(self, index: int) -> None:
-        context = multiprocessing.get_context("spawn")
+    def __init__(self, index: int, context: BaseContext) -> None:
         self.conn, child = context.Pipe()
         self.process = context.Process(target=serve, args=(child, os.getpid()), name=f"{ANSWER_PROCESS_NAME}_{index}",
                                        daemon=True)
         # SIGINT blocked while it starts (a child inherits the mask): a terminal's Ctrl-C reaches the whole process
-        # group, and a child interrupted while it imports prints a fatal error; the parent stops its children
+        # group, and a child interrupted while it starts prints a fatal error; the parent stops its children
         mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
         try:
             self.process.start()
@@ -287,15 +287,19 @@ class AnswerPool:
                 self._busy.release()
 
     def _ready(self) -> list[_Answerer]:
-        """(busy held) The processes, started or stopped to match ``processes``; none once closed."""
+        """(busy held) The processes, started or stopped to match ``processes``; none once closed. The helpers'
+        fork server is waited for before the members' lock is taken (``close`` takes it)."""
+        context = None
+        if len(self._answerers) < self.processes:
+            context = helper_context(cancelled=lambda: self._closed)
         with self._members:
             if self._closed:
                 return []
             if len(self._answerers) > self.processes:
                 _close_all(self._answerers[self.processes:])
                 del self._answerers[self.processes:]
-            while len(self._answerers) < self.processes:
-                self._answerers.append(_Answerer(self._started))
+            while context is not None and len(self._answerers) < self.processes:
+                self._answerers.append(_Answerer(self._started, context))
                 self._started += 1
             return list(self._answerers)
 
@@ -315,8 +319,9 @@ class AnswerPool:
         return update
 
     def start(self) -> None:
-        """Start the processes now (they import and load their kernels while the caller waits for a scene: ~1 s
-        each), unless a request or a prime is under way; else the first ``prime`` or request starts them."""
+        """Start the processes now (they start while the caller waits for a scene: forked by the helpers' fork
+        server, which may still be importing the core, ~1 s), unless a request or a prime is under way; else the
+        first ``prime`` or request starts them."""
         if self._closed or not self._busy.acquire(blocking=False):
             return
         try:

@@ -16,7 +16,8 @@ every other object are published at once; when a job comes back the caller is wo
 records (the same bytes as computing them in process). An object whose Alg. 2 comes back for pruned surfaces that
 changed meanwhile is solved in process by the run after, so a neighbour that keeps moving cannot starve it.
 
-Workers are spawned, never forked (a ROS node's DDS threads must not be copied into a child), started when a run
+Workers are forked by the helpers' fork server (``children.helper_context``, a fresh interpreter with the core
+loaded; the node itself is never forked: its DDS threads must not be copied into a child), started when a run
 first has work for them (a restart that finds everything in the persistent cache starts none), and kept; a pool
 that breaks is rebuilt on the next run and that run computes in process.
 """
@@ -35,7 +36,7 @@ from typing import TYPE_CHECKING, Callable, Mapping, NamedTuple, Sequence
 import numpy as np
 
 from . import records
-from .children import worker_init
+from .children import helper_context, worker_init
 from .clustering import ClusteringCache, ClusteringParameters, cluster_mesh
 from .constraints import ConstraintParameters, export_memo, satisfy_constraints
 from .mcg import EndEffector
@@ -199,7 +200,7 @@ def _remember(table: OrderedDict, key, value=None, limit: int = 4096) -> None:
 
 @dataclass
 class AnalysisPool:
-    """A pool of ``processes`` spawned workers (0 or 1: everything in process), started on first use."""
+    """A pool of ``processes`` worker processes (0 or 1: everything in process), started on first use."""
 
     processes: int = 2
     _executor: futures.ProcessPoolExecutor | None = field(default=None, init=False, repr=False)
@@ -211,18 +212,20 @@ class AnalysisPool:
         return self.processes >= 2 and not self._closed
 
     def executor(self) -> futures.ProcessPoolExecutor:
+        # the helpers' fork server first, outside the lock (``discard`` takes it; the server may still be importing)
+        context = helper_context(cancelled=lambda: self.processes < 2 or self._closed)
         with self._lock:
             # switched off or shut down while a run was sending work: that run computes the rest itself
-            if self.processes < 2 or self._closed:
+            if self.processes < 2 or self._closed or context is None:
                 raise futures.process.BrokenProcessPool("the worker processes were switched off")
             if self._executor is None:
-                # every worker is spawned here, with SIGINT blocked (a child inherits the mask): a terminal's
+                # every worker is started here, with SIGINT blocked (a child inherits the mask): a terminal's
                 # Ctrl-C reaches the whole process group, and a worker interrupted while it starts up prints a
                 # fatal error; the parent stops its workers itself
                 mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
                 try:
                     executor = futures.ProcessPoolExecutor(
-                        self.processes, mp_context=multiprocessing.get_context("spawn"), initializer=worker_init,
+                        self.processes, mp_context=context, initializer=worker_init,
                         initargs=(os.getpid(),))
                     # (starting multiprocessing's resource tracker above unblocks SIGINT again: block it anew)
                     signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
@@ -240,7 +243,7 @@ class AnalysisPool:
             executor, self._executor = self._executor, None
         if executor is not None:
             executor.shutdown(wait=False, cancel_futures=True)
-            for child in multiprocessing.active_children():  # this process's own spawned children: the workers
+            for child in multiprocessing.active_children():  # this process's own helpers: the workers
                 if not child.name.startswith(ANSWER_PROCESS_NAME):
                     child.terminate()
 

@@ -68,8 +68,9 @@ class GraspPlanner:
         self.answers.resize(processes)
 
     def start_answers(self) -> None:
-        """Start the answer processes now, ahead of the first scene (they take ~1 s to be ready)."""
-        self.answers.start()
+        """Start the answer processes now, ahead of the first scene, on a thread of their own (the helpers' fork
+        server may still be importing the core, ~1 s, which the caller need not wait for)."""
+        threading.Thread(target=self.answers.start, name="gra_answers_start", daemon=True).start()
 
     def prepare_answers(self, snapshot: SceneSnapshot) -> None:
         """Hand ``snapshot`` to the answer processes ahead of the next request (they build its BVHs now)."""
