@@ -29,6 +29,7 @@ from .cdr import ObjectMeshDecoder
 from .conversions import fill_response, selection_request
 from .core import jit, proximity, touch
 from .core.analysis import AnalysisResult
+from .core.children import stop_helper_server
 from .core.errors import GraError
 from .core.planner import GraspPlanner, RequestError
 from .diagnostics import Health
@@ -323,6 +324,7 @@ class GraNode(Node):
     def stop(self, timeout: float = 1.0) -> bool:
         """Stop the analysis and request threads; False if one is still busy (it publishes nothing more)."""
         self._planner.close()  # first: an analysis waiting for its workers returns at once
+        stop_helper_server()  # the node is going: its helpers' fork server too, even mid-import
         worker = self._worker.stop(timeout)
         requests = self._requests.stop(timeout / 2)
         self._drawing.shutdown(wait=False, cancel_futures=True)

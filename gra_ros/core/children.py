@@ -78,6 +78,7 @@ class _Server:
     thread: threading.Thread | None = None
     ready = threading.Event()
     context: BaseContext | None = None
+    pid: int | None = None  # the server process's (multiprocessing keeps it privately)
 
 
 def start_helper_server() -> None:
@@ -108,6 +109,7 @@ def _launch() -> BaseContext | None:
             signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
             os.environ.update(env)
             forkserver.ensure_running()
+            _Server.pid = getattr(getattr(forkserver, "_forkserver", None), "_forkserver_pid", None)
         finally:
             for key, value in saved.items():
                 if value is None:
@@ -162,3 +164,13 @@ def helper_context(cancelled: Callable[[], bool] = lambda: False) -> BaseContext
         if cancelled():
             return None
     return None if cancelled() else _Server.context
+
+
+def stop_helper_server() -> None:
+    """End the fork server now (its node is stopping). It ends by itself once the node and its helpers have, and
+    while it imports a thread of its own ends it when the node ends; but with numba's cache cold, compiling a
+    kernel holds the GIL that thread needs for seconds, and the server holds the node's stdout and stderr until it
+    ends. It never handles SIGTERM."""
+    if _Server.pid is not None:
+        with contextlib.suppress(OSError):
+            os.kill(_Server.pid, signal.SIGTERM)
