@@ -551,3 +551,43 @@ def test_alg2_per_mesh_is_shared_by_every_scene_and_equals_alg2_on_that_scene_al
             assert np.allclose([c.rotation for c in here], [c.rotation for c in shared], atol=1e-9)
         assert r.subsurfaces and _same_subsurfaces(r.subsurfaces, alone_subs), ee.name
     assert 0 < shared_refines < 0.5 * len(refined), (shared_refines, len(refined))
+
+
+def _filtered_normals_reference(normals, areas, faces, cos_limit, iterations):
+    """The bilateral normal filter written with scipy's sparse product, as clustering had it before its kernel."""
+    from scipy import sparse
+
+    f = len(faces)
+    incidence = sparse.csr_matrix((np.ones(3 * f), (np.repeat(np.arange(f), 3), faces.reshape(-1))))
+    adjacency = (incidence @ incidence.T).tocoo()
+    rows, cols = adjacency.row, adjacency.col
+    current = normals
+    for _ in range(iterations):
+        agree = np.einsum("ij,ij->i", current[rows], current[cols]) >= cos_limit
+        w = sparse.csr_matrix((areas[cols[agree]], (rows[agree], cols[agree])), shape=(f, f))
+        summed = w @ current
+        current = summed / np.maximum(np.linalg.norm(summed, axis=1, keepdims=True), 1e-300)
+    return current
+
+
+@pytest.mark.parametrize("shape", ["noisy_sphere", "box", "noisy_cylinder"])
+def test_the_normal_filter_kernel_gives_the_sparse_products_bits(shape) -> None:
+    """Clustering's normal filter (one numba loop over the neighbour rows) against the sparse-matrix formulation it
+    replaced: the same sums in the same order, so the same bits, on smooth, sharp-edged and scan-like surfaces."""
+    import trimesh
+
+    from gra_ros.core.clustering import _filtered_normals, _welded_faces
+    from gra_ros.core.mesh import mesh_from_arrays
+
+    rng = np.random.default_rng(5)
+    made = {"noisy_sphere": lambda: trimesh.creation.icosphere(4, 0.05),
+            "box": lambda: trimesh.creation.box(extents=[0.06, 0.04, 0.1]).subdivide().subdivide(),
+            "noisy_cylinder": lambda: trimesh.creation.cylinder(0.012, 0.1, sections=48)}[shape]()
+    vertices = made.vertices + (0.0 if shape == "box" else rng.normal(0.0, 2e-4, made.vertices.shape))
+    mesh = mesh_from_arrays(vertices, made.faces)
+    params = ClusteringParameters()
+    faces = _welded_faces(mesh)
+    got = _filtered_normals(mesh, faces, params)
+    want = _filtered_normals_reference(mesh.face_normals, mesh.face_areas, faces, np.cos(params.smoothing_angle),
+                                       params.smoothing_iterations)
+    assert got.tobytes() == np.ascontiguousarray(want).tobytes()

@@ -123,19 +123,44 @@ def _filtered_normals(mesh: TriangleMesh, faces: np.ndarray, params: ClusteringP
         return normals
     from scipy import sparse
 
+    # triangles sharing at least one vertex (and themselves), as CSR rows with their columns ascending
     f = faces.shape[0]
     incidence = sparse.csr_matrix((np.ones(3 * f), (np.repeat(np.arange(f), 3), faces.reshape(-1))))
-    adjacency = (incidence @ incidence.T).tocoo()  # triangles sharing at least one vertex (and themselves)
-    rows, cols = adjacency.row, adjacency.col
-    areas = mesh.face_areas
-    cos_limit = np.cos(params.smoothing_angle)
-    current = normals
-    for _ in range(params.smoothing_iterations):
-        agree = np.einsum("ij,ij->i", current[rows], current[cols]) >= cos_limit
-        w = sparse.csr_matrix((areas[cols[agree]], (rows[agree], cols[agree])), shape=(f, f))
-        summed = w @ current
-        current = summed / np.maximum(np.linalg.norm(summed, axis=1, keepdims=True), 1e-300)
-    return np.ascontiguousarray(current)
+    adjacency = (incidence @ incidence.T).tocsr()
+    adjacency.sort_indices()
+    return _smoothed_normals(normals, np.ascontiguousarray(mesh.face_areas), adjacency.indptr.astype(np.int64),
+                             adjacency.indices.astype(np.int64), float(np.cos(params.smoothing_angle)),
+                             int(params.smoothing_iterations))
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _smoothed_normals(normals: np.ndarray, areas: np.ndarray, indptr: np.ndarray, indices: np.ndarray,
+                      cos_limit: float, iterations: int) -> np.ndarray:
+    """``_filtered_normals``' passes on the neighbour rows (CSR ``indptr`` (F + 1,), ``indices``, ascending in each
+    row): each normal becomes the area-weighted sum of its neighbours' that agree with it within ``cos_limit``,
+    normalised. The sums run in the order the sparse product ``W @ normals`` of scipy runs them (a row's columns
+    ascending, from zero), so the bits are those of that product; one loop instead of ~13 gathered (F, 3) pairs per
+    triangle (a 786k-triangle box: 2.6 -> 0.4 s)."""
+    f = normals.shape[0]
+    current = normals.copy()
+    summed = np.empty_like(current)
+    for _ in range(iterations):
+        for i in range(f):
+            sx = sy = sz = 0.0
+            ax, ay, az = current[i, 0], current[i, 1], current[i, 2]
+            for k in range(indptr[i], indptr[i + 1]):
+                j = indices[k]
+                if ax * current[j, 0] + ay * current[j, 1] + az * current[j, 2] >= cos_limit:
+                    w = areas[j]
+                    sx += w * current[j, 0]
+                    sy += w * current[j, 1]
+                    sz += w * current[j, 2]
+            summed[i, 0], summed[i, 1], summed[i, 2] = sx, sy, sz
+        for i in range(f):
+            sx, sy, sz = summed[i, 0], summed[i, 1], summed[i, 2]
+            length = max(np.sqrt(sx * sx + sy * sy + sz * sz), 1e-300)
+            current[i, 0], current[i, 1], current[i, 2] = sx / length, sy / length, sz / length
+    return current
 
 
 def _make_surface(index: int, mesh: TriangleMesh, face_idx: np.ndarray, epsilon: float, footprint: float,
