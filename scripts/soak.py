@@ -15,8 +15,10 @@ Measured: ``lost_updates`` (sentinel updates no MarkerArray showed within 30 s),
 after the cold analysis, ``rss_after_1min_mib``, ``rss_end_mib``, ``rss_max_mib``), ``pose_intake_delay_max_s``
 (the node's own /diagnostics: header.stamp of a pose to its callback; the largest of its 1 s windows, with
 ``pose_intake_delay_p99_s`` over the windows and ``pose_intake_windows_over_target``), ``versions_monotonic`` (the
-scene_version the node reports never goes back), ``children_rss_end_mib`` (the node's worker and answer
-processes together), ``pose_wait_max_s`` / ``pose_wait_p99_s`` (the node's own share of the intake delay: a pose's
+scene_version the node reports never goes back), ``children_rss_end_mib`` (the node's helper processes
+together: the worker and answer processes, their fork server, the request process; each one's RSS, pages they
+share counted in each), ``node_and_children_pss_end_mib`` (the node and those, each shared page counted once in
+all), ``pose_wait_max_s`` / ``pose_wait_p99_s`` (the node's own share of the intake delay: a pose's
 arrival at the node's middleware to its callback), ``gc_pause_max_s`` (the node's longest garbage collection, with
 ``slow_intake_windows``: each window over the intake target as (pose_wait_max_s, gc_pause_max_s)) and
 ``client_publish_delay_max_s`` (the tracker's share: a pose's stamp to its publish returning; the tracker runs in a
@@ -56,12 +58,28 @@ def rss_mib(pid: int) -> float:
     return float("nan")
 
 
+def pss_mib(pid: int) -> float:
+    """Proportional set size: each page shared with other processes counted by its share (forked helpers share
+    their fork server's pages, which their RSS each counts whole)."""
+    with contextlib.suppress(OSError):
+        for line in Path(f"/proc/{pid}/smaps_rollup").read_text().splitlines():
+            if line.startswith("Pss:"):
+                return int(line.split()[1]) / 1024.0
+    return float("nan")
+
+
 def children_of(pid: int) -> list[int]:
-    """The node's child processes (its worker and answer processes)."""
-    kids = []
-    for task in Path(f"/proc/{pid}/task").iterdir():
+    """The node's helper processes, its children and theirs (the worker and answer processes are forked by the
+    helpers' fork server, a child of the node; the request process)."""
+    kids, todo = [], [pid]
+    while todo:
+        parent = todo.pop()
         with contextlib.suppress(OSError):
-            kids += [int(c) for c in (task / "children").read_text().split()]
+            for task in Path(f"/proc/{parent}/task").iterdir():
+                with contextlib.suppress(OSError):
+                    found = [int(c) for c in (task / "children").read_text().split()]
+                    kids += found
+                    todo += found
     return kids
 
 
@@ -273,7 +291,9 @@ def main() -> int:
         tracker_publish_max = float("nan")
     tracker.join(5)
     rss["end"] = rss_mib(node_proc.pid) if node_proc.poll() is None else float("nan")
-    children_end = sum(rss_mib(c) for c in children_of(node_proc.pid)) if node_proc.poll() is None else float("nan")
+    helpers = children_of(node_proc.pid) if node_proc.poll() is None else []
+    children_end = sum(rss_mib(c) for c in helpers) if helpers else float("nan")
+    pss_end = sum(pss_mib(c) for c in [node_proc.pid, *helpers]) if helpers else float("nan")
     with lock:
         versions = [int(d.get("scene_version", 0)) for d in diag]
         intake = [float(d.get("pose_intake_delay_max_s", "nan")) for d in diag]
@@ -301,6 +321,7 @@ def main() -> int:
         "pose_intake_delay_p99_s": percentile(intake, 99) if intake else float("nan"),
         "pose_intake_windows_over_target": sum(d > TARGETS["pose_intake_delay_max_s"] for d in intake),
         "children_rss_end_mib": children_end,
+        "node_and_children_pss_end_mib": pss_end,
         "pose_wait_max_s": max(waits) if waits else float("nan"),
         "pose_wait_p99_s": percentile(waits, 99) if waits else float("nan"),
         "client_publish_delay_max_s": tracker_publish_max,
@@ -335,7 +356,8 @@ def main() -> int:
           "stamp -> publish: part of the intake delay)")
     for key in ("lost_updates", "sentinel_updates", "service_calls"):
         print(f"  {key:<28}{results[key]:>12}")
-    for key in ("rss_start_mib", "rss_after_1min_mib", "rss_end_mib", "rss_max_mib", "children_rss_end_mib"):
+    for key in ("rss_start_mib", "rss_after_1min_mib", "rss_end_mib", "rss_max_mib", "children_rss_end_mib",
+                "node_and_children_pss_end_mib"):
         print(f"  {key:<28}{results[key]:>12.1f}")
     print(f"  {'RSS growth after 1 min':<28}{growth * 100:>11.1f}%")
     print(f"  {'versions_monotonic':<28}{results['versions_monotonic']!s:>12}")
