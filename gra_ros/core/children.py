@@ -158,7 +158,10 @@ def helper_context(cancelled: Callable[[], bool] = lambda: False) -> BaseContext
     and loaded their kernels (``helper_state``) and forks each helper from that state. A helper is ready in
     milliseconds instead of importing the core itself (~0.9 CPU-s each when spawned) and shares the server's pages
     until it writes them. Waits until the server is up (call it outside locks a stop takes); None if
-    ``cancelled()`` turns true meanwhile. Where the server cannot start, the spawn context, as before."""
+    ``cancelled()`` is or turns true meanwhile (then no server is started for it). Where the server cannot start,
+    the spawn context, as before."""
+    if cancelled():
+        return None
     start_helper_server()
     while not _Server.ready.wait(0.05):
         if cancelled():
