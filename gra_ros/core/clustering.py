@@ -140,7 +140,7 @@ def _smoothed_normals(normals: np.ndarray, areas: np.ndarray, indptr: np.ndarray
     row): each normal becomes the area-weighted sum of its neighbours' that agree with it within ``cos_limit``,
     normalised. The sums run in the order the sparse product ``W @ normals`` of scipy runs them (a row's columns
     ascending, from zero), so the bits are those of that product; one loop instead of ~13 gathered (F, 3) pairs per
-    triangle (a 786k-triangle box: 2.6 -> 0.4 s)."""
+    triangle (a 786k-triangle box: 2.23 -> 0.26 s)."""
     f = normals.shape[0]
     current = normals.copy()
     summed = np.empty_like(current)
