@@ -125,12 +125,27 @@ def assemble_surface_array(shell: GraspableSurfaceArray, elements: list[ElementB
     # where the surfaces count starts: before its own count and those of the (empty) sequences after it
     prefix_end = len(serialize_message(without_ids)) - 4 - _TAIL
     full = serialize_message(shell)
-    if not elements:
-        return full
     little = full[1] == 1  # CDR_LE encapsulation
     count = struct.pack("<I" if little else ">I", len(elements))
-    body = [elements[0].unaligned] + [e.aligned for e in elements[1:]]
-    return b"".join([full[:prefix_end], count, *body, full[prefix_end + 4:]])
+    body = [elements[0].unaligned] + [e.aligned for e in elements[1:]] if elements else []
+    head, tail = bytearray(full[:prefix_end]), full[prefix_end + 4:]
+    if little:  # padding zeroed: rclpy leaves it as the memory held, so equal arrays differed in those bytes
+        frame_end = 4 + 8 + len(_cdr_string(shell.header.frame_id))  # after the header's stamp and frame_id
+        head[frame_end:frame_end + (-(frame_end - 4)) % 8] = _pad(frame_end - 4, 8)
+        zeroed = string_sequences((shell.object_ids, shell.pending_ids), prefix_end)
+        tail = zeroed if len(zeroed) == len(tail) else tail
+    return b"".join([head, count, *body, tail])
+
+
+def string_sequences(sequences, offset: int) -> bytes:
+    """Little-endian CDR of string sequences one after the other, the first at body offset ``offset`` (where the
+    padding before each count and string is measured from), padding zero."""
+    out = bytearray()
+    for sequence in sequences:
+        out += _pad(offset + len(out), 4) + struct.pack("<I", len(sequence))
+        for text in sequence:
+            out += _pad(offset + len(out), 4) + _cdr_string(text)
+    return bytes(out)
 
 
 class CheckedFastPath:

@@ -92,6 +92,9 @@ class OutputBuilder:
         self._encoder = SurfaceEncoder()
         self._markers = MarkerArrayAssembler()
         self._tails = MarkerTailEncoder()
+        # the DELETEALL's bytes after its pose, encoded here (every field at its default) once the tail encoder is
+        # trusted: rclpy's serialisation leaves the padding as the memory held, so equal outputs differed
+        self._delete_all_tail: bytes | None = None
 
     def __len__(self) -> int:
         return len(self._cache)
@@ -173,7 +176,9 @@ class OutputBuilder:
         subsurfaces = result.subsurfaces()
         self._shared_ahead(subsurfaces, simplify)
         markers = result_to_markers(result, header, make).markers
-        tails = [marker_tail(markers[0])] + [tail(m) for m in markers[1:]]
+        if self._delete_all_tail is None and self._tails.trusted:
+            self._delete_all_tail = subsurface_tail((0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 0.0), "", np.zeros((0, 3)))
+        tails = [self._delete_all_tail or marker_tail(markers[0])] + [tail(m) for m in markers[1:]]
 
         # entries of regions gone from the result are released here
         keep = {self._key(s, simplify) for s in subsurfaces}
@@ -258,6 +263,23 @@ class OutputPair:
         return bool(self.marker_stamps) and bool(self.surface_stamps)
 
 
+def same_but_stamps(out: Serialised, sent: tuple[bytes, tuple[int, ...]] | None, also: int | None = None,
+                    first: bool = True) -> bool:
+    """Whether ``out`` holds the bytes ``sent`` (bytes sent before, with the offsets of their header stamps) but
+    for its header stamps and the 8 bytes at ``also`` (the surfaces' ``computation_time``); ``first`` False: but
+    for everything up to the second stamp too (a MarkerArray's DELETEALL, the same in every array, whose padding
+    another process's rclpy filled with what its memory held). False where nothing was sent or a stamp's place is
+    unknown (a slow path made it): that output is sent."""
+    if sent is None or not out.stamps or tuple(out.stamps) != tuple(sent[1]) or len(out.data) != len(sent[0]):
+        return False
+    now, then = restamped(out.data, out.stamps, 0, 0), restamped(sent[0], sent[1], 0, 0)
+    if also is not None:
+        now[also:also + 8] = then[also:also + 8]
+    if not first and len(out.stamps) > 1:
+        now[:out.stamps[1]] = then[:out.stamps[1]]
+    return now == then
+
+
 class OutputPublisher:
     """The node's two latched outputs: ``~/graspable_surfaces`` first (what people watch), then ``~/surfaces``
     unless a newer analysis is already waiting (``superseded()``: it publishes both again). ``last``: the last
@@ -271,29 +293,39 @@ class OutputPublisher:
         self._frozen = False  # whether the first full publish froze what exists (gc.get_freeze_count() walks the
         # whole frozen generation, holding the GIL for 10-40 ms: asked on every publish, it delayed pose intake)
         self.last: OutputPair | None = None
+        self._sent_markers: tuple[bytes, tuple[int, ...]] | None = None  # the last sent, with its stamps' offsets
+        self._sent_surfaces: tuple[bytes, tuple[int, ...]] | None = None
 
     def publish(self, result: AnalysisResult, simplify: float, replayed: OutputPair | None = None) -> None:
         """Both outputs of ``result``. ``replayed``: the stored pair already published for this very scene
         (``replay``); the analysed pair is then only made (the builder's caches), not sent, unless its bytes are
-        not as long as the stored ones': a different content (sent, with a warning)."""
+        not as long as the stored ones': a different content (sent, with a warning). A run that changed nothing
+        (a background job came back, its object still pending) sends nothing: the outputs sent last stand; sent
+        again, every viewer would rebuild its thousands of markers for nothing."""
         header = Header(frame_id=result.frame_id)
         header.stamp = self._node.get_clock().now().to_msg()
         markers = self._builder.markers(result, header, simplify)
-        if replayed is None:
+        same_markers = same_but_stamps(markers, self._sent_markers, first=False)
+        if replayed is None and not same_markers:
             self._send(self._markers, markers)
+            self._sent_markers = (markers.data, markers.stamps)
         if self._superseded():
             return
         surfaces = self._builder.surfaces(result, header, simplify)
+        at = surface_array_offsets(result.frame_id)[1]
+        if replayed is None and same_markers and same_but_stamps(surfaces, self._sent_surfaces, at):
+            return
         if replayed is not None:
             if len(markers.data) == len(replayed.markers) and len(surfaces.data) == len(replayed.surfaces):
                 return
             self._node.get_logger().warning("the outputs stored for this scene differ from its analysis; the "
                                             "analysed ones are published")
             self._send(self._markers, markers)
+            self._sent_markers = (markers.data, markers.stamps)
         self._send(self._surfaces, surfaces)
+        self._sent_surfaces = (surfaces.data, surfaces.stamps)
         self.last = OutputPair(markers=markers.data, marker_stamps=markers.stamps, surfaces=surfaces.data,
-                               surface_stamps=surfaces.stamps,
-                               computation_time_at=surface_array_offsets(result.frame_id)[1])
+                               surface_stamps=surfaces.stamps, computation_time_at=at)
         if not self._frozen:  # the first full publish: what exists now lives as long as the node
             self._frozen = True
             freeze_long_lived()
@@ -306,6 +338,8 @@ class OutputPublisher:
         surfaces = restamped(pair.surfaces, pair.surface_stamps, stamp.sec, stamp.nanosec)
         struct.pack_into("<d", surfaces, pair.computation_time_at, computation_time)
         self._surfaces.publish(bytes(surfaces))
+        self._sent_markers, self._sent_surfaces = (pair.markers, pair.marker_stamps), (pair.surfaces,
+                                                                                       pair.surface_stamps)
 
     def _send(self, publisher, out: Serialised) -> None:
         if out.warning:

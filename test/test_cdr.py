@@ -3,6 +3,7 @@ any number of surfaces, any frame id), and the self-check accepts them."""
 
 from __future__ import annotations
 
+import struct
 from dataclasses import replace
 
 import numpy as np
@@ -24,6 +25,29 @@ def _surface(i: int, rng: np.random.Generator) -> GraspableSurface:
         region=indexed_mesh_msg(rng.random((1 + i % 3, 3, 3))))
 
 
+def _cdr_string(text: str, offset: int) -> bytes:
+    raw = text.encode() + b"\0"
+    return b"\0" * (-offset % 4) + struct.pack("<I", len(raw)) + raw
+
+
+def _head(shell: GraspableSurfaceArray) -> bytes:
+    """Little-endian CDR of a GraspableSurfaceArray up to its surfaces' count, padding zero (this test's own)."""
+    out = b"\0\1\0\0" + struct.pack("<iI", shell.header.stamp.sec, shell.header.stamp.nanosec)
+    out += _cdr_string(shell.header.frame_id, len(out) - 4)
+    out += b"\0" * (-(len(out) - 4) % 8)
+    return out + struct.pack("<Qd", shell.scene_version, shell.computation_time)
+
+
+def _ids(shell: GraspableSurfaceArray, offset: int) -> bytes:
+    """Its object_ids and pending_ids, the first count at body offset ``offset`` (mod 4), padding zero."""
+    out = b""
+    for sequence in (shell.object_ids, shell.pending_ids):
+        out += b"\0" * (-(offset + len(out)) % 4) + struct.pack("<I", len(sequence))
+        for text in sequence:
+            out += _cdr_string(text, offset + len(out))
+    return out
+
+
 @pytest.mark.parametrize("frame", ["", "w", "world", "camera_link"])
 @pytest.mark.parametrize("count", [0, 1, 2, 5])
 def test_assembled_array_decodes_to_the_ordinary_message(frame: str, count: int) -> None:
@@ -37,6 +61,10 @@ def test_assembled_array_decodes_to_the_ordinary_message(frame: str, count: int)
                                      pending_ids=shell.pending_ids, surfaces=surfaces)
     assert deserialize_message(fast, GraspableSurfaceArray) == ordinary
     assert len(fast) == len(serialize_message(ordinary))
+    # every padding byte is zero (rclpy leaves it as the memory held): the head and the ids as encoded here
+    assert fast[:len(_head(shell))] == _head(shell)
+    tails = [_ids(shell, o) for o in range(4)]
+    assert any(fast.endswith(t) and (len(fast) - 4 - len(t)) % 4 == o for o, t in enumerate(tails))
     assembler = SurfaceArrayAssembler()
     data, warning = assembler.serialize_array(shell, [ElementBytes(s) for s in surfaces])
     assert assembler.trusted and warning is None
@@ -219,6 +247,20 @@ def test_marker_tails_from_arrays_decode_to_the_ordinary_marker(count: int) -> N
         assert encoder.trusted and tail is not None
         head = serialize_message(full)[: len(serialize_message(full)) - len(marker_tail(full))]
         assert deserialize_message(head + tail, Marker) == deserialize_message(serialize_message(full), Marker)
+
+
+def test_a_delete_all_tail_encoded_from_defaults_decodes_to_the_ordinary_marker() -> None:
+    """The publisher's DELETEALL tail (every field after the pose at its default, padding zero) is rclpy's."""
+    from visualization_msgs.msg import Marker, MarkerArray
+
+    from gra_ros.cdr import MarkerArrayAssembler, marker_tail, subsurface_tail
+
+    first = Marker(action=Marker.DELETEALL)
+    first.header.frame_id = "world"
+    tail = subsurface_tail((0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 0.0), "", np.zeros((0, 3)))
+    assert len(tail) == len(marker_tail(first))
+    data, _ = MarkerArrayAssembler().serialize_array([first], [tail])
+    assert deserialize_message(data, MarkerArray).markers == [first]
 
 
 def test_a_marker_tail_encoder_that_encodes_differently_is_not_used() -> None:

@@ -5,6 +5,8 @@ intake, a latched burst that must not be published half, and rejections that are
 from __future__ import annotations
 
 import contextlib
+import copy
+import itertools
 import os
 import signal
 import statistics
@@ -236,6 +238,31 @@ def test_a_new_mesh_is_analysed_in_the_background_while_the_rest_of_the_scene_go
     with gra.lock:
         order = [("mug" in m.pending_ids, abs(vertices_of(m, "a")[:, 0].mean() + 0.2) < 0.02) for m in gra.surfaces]
     assert (True, True) in order, (order, moved_first)  # the move was out while the mug was still being analysed
+
+    # the runs woken by the mug's jobs coming back while it was still pending changed nothing: each output was sent
+    # once, so no two arrays in a row are the same but for their stamps (and the surfaces' computation_time). A
+    # start that published stored outputs (another node's, of this very scene) sends its own analysed ones once
+    # more: equal in content, their bytes may differ in the last bits of a point
+    time.sleep(0.5)
+    skip = 1 if "published the outputs stored" in gra.log() else 0
+    with gra.lock:
+        markers, surfaces = list(gra.markers)[skip:], list(gra.surfaces)[skip:]
+    unstamped = [[_unstamped(m) for m in a.markers] for a in markers]
+    assert not _repeats(unstamped), f"a MarkerArray was sent twice: {[len(a) for a in unstamped]}"
+    assert not _repeats([_unstamped(a, computation_time=0.0) for a in surfaces]), "a surfaces array was sent twice"
+
+
+def _unstamped(msg, **fields):
+    """A copy of ``msg`` with its header stamp zero (and ``fields`` set)."""
+    out = copy.deepcopy(msg)
+    out.header.stamp.sec = out.header.stamp.nanosec = 0
+    for name, value in fields.items():
+        setattr(out, name, value)
+    return out
+
+
+def _repeats(items: list) -> bool:
+    return any(a == b for a, b in itertools.pairwise(items))
 
 
 def _spawned_children(pid: int, name: str = "gra_answers") -> list[int]:
