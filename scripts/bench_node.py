@@ -397,12 +397,16 @@ def main() -> int:
                                    ("new_object_unseen_s", "mug_3", mug.vertices * 1.001)):
             msg = object_mesh(oid, vertices, mug.faces, (0.5, 0.3, 0.625 - float(vertices[:, 2].min())))
             with lock:
-                n_before = len(marker_times)
+                n_before, s_before = len(marker_times), len(surfaces)
             t_pub = time.monotonic()
             objects_pub.publish(msg)
-            if not wait(lambda n=n_before: len(marker_times) > n, 120):
-                raise SystemExit(f"no MarkerArray after {oid} was added")
-            out[key[:-2] + "_first_output_s"] = marker_times[n_before] - t_pub  # the scene; oid may be pending
+            # the scene's first output after the ADD (oid may be pending): a MarkerArray, or where the markers did
+            # not change (oid pending has none yet) only ~/surfaces, which lists it in pending_ids
+            if not wait(lambda n=n_before, m=s_before: len(marker_times) > n or len(surfaces) > m, 120):
+                raise SystemExit(f"no output after {oid} was added")
+            with lock:
+                firsts = marker_times[n_before:n_before + 1] + [t for t, _ in surfaces[s_before:s_before + 1]]
+            out[key[:-2] + "_first_output_s"] = min(firsts) - t_pub
             text = f"{oid} ".encode()  # its markers' text starts with its id
 
             def shown(t0=t_pub, text=text) -> bool:
@@ -500,7 +504,7 @@ def main() -> int:
     print(f"{'new object, known mesh s':28} {out['new_object_known_s']:>10.3f}  <= 0.05 (ADD -> markers)")
     print(f"{'new object, unseen mesh s':28} {out['new_object_unseen_s']:>10.3f}  <= 0.2")
     print(f"{'  the rest of the scene out s':28} {out['new_object_unseen_first_output_s']:>10.3f}  "
-          "(the first MarkerArray after the ADD; the new object still analysed in the background)")
+          "(the first output after the ADD; the new object still analysed in the background)")
     print(f"{'re-cut p50 / p95 s':28} {out['recut_p50_s']:>10.3f}  {out['recut_p95_s']:.3f} (<= 0.2 p95)")
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)

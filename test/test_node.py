@@ -178,19 +178,21 @@ def test_service_prunes_candidate_grasps(gra: GraHarness) -> None:
     assert still_serving.success and still_serving.reports[0].valid_grasp_count == 1, still_serving.message
 
 
-@pytest.mark.parametrize(
-    ("fields", "words"),
-    [
-        ({"target_id": "nope"}, "unknown target_id 'nope'"),
-        ({"target_id": "table"}, "is an obstacle"),
-        ({"target_id": "a", "end_effectors": ["suction_cup"]}, "unknown end-effectors ['suction_cup']"),
-    ],
-)
-def test_service_rejects_bad_requests(gra: GraHarness, fields, words) -> None:
+BAD_REQUESTS = [
+    ({"target_id": "nope"}, "unknown target_id 'nope'"),
+    ({"target_id": "table"}, "is an obstacle"),
+    ({"target_id": "a", "end_effectors": ["suction_cup"]}, "unknown end-effectors ['suction_cup']"),
+]
+
+
+def test_service_rejects_bad_requests(gra: GraHarness) -> None:
+    """Each bad request in turn, on one node: refused with the reason; a good one is answered after them."""
     table_and_boxes(gra, {"a": (0.0, 0.0)})
     gra.wait_version_covering({"table", "a"})
-    resp = gra.call(**fields)
-    assert not resp.success and words in resp.message, resp.message
+    for fields, words in BAD_REQUESTS:
+        resp = gra.call(**fields)
+        assert not resp.success and words in resp.message, (fields, resp.message)
+    assert gra.call(target_id="a", end_effectors=["parallel_gripper"], max_grasps=1).success
 
 
 def test_service_on_empty_scene(gra: GraHarness) -> None:
@@ -211,54 +213,59 @@ def _bad_meshes():
                   "too_many": (too_many, "more than max_faces")}
 
 
-@pytest.mark.parametrize("kind", ["nan", "index", "empty", "too_many"])
-def test_bad_meshes_rejected_scene_kept(tmp_path, ros_domain, kind) -> None:
+def test_bad_meshes_rejected_scene_kept(tmp_path, ros_domain) -> None:
+    """Each bad mesh in turn tries to replace the good 'a', on one node: each is rejected with its reason (published
+    and logged), the scene stays the one before all of them, the service answers on it, the node keeps running."""
     h = GraHarness(tmp_path, {"max_faces": 1000})
     try:
         table_and_boxes(h, {"a": (0.0, 0.0)})
         before = h.wait_version_covering({"table", "a"})
-        mesh, words = _bad_meshes()[kind]
-        h.add("a", mesh, pose(0.0, 0.0, 0.05))  # tries to replace the good 'a'
-        h.wait_for(lambda: any(words in e for e in h.errors), 10, f"an input error naming '{words}'")
-        assert any("'a'" in e and "previous scene is kept" in e for e in h.errors)
-        assert words in h.log()  # logged, not only published
-        resp = h.call(target_id="a", end_effectors=["parallel_gripper"], max_grasps=1)
-        assert resp.success and resp.scene_version == before.scene_version, resp.message
-        assert h.proc.poll() is None
+        for n, (kind, (mesh, words)) in enumerate(_bad_meshes().items()):
+            if n:
+                time.sleep(1.05)  # the log says a rejection at most once a second (~/input_errors each one)
+            h.add("a", mesh, pose(0.0, 0.0, 0.05))
+            h.wait_for(lambda w=words: any(w in e for e in h.errors), 10, f"an input error naming '{words}' ({kind})")
+            assert any(words in e and "'a'" in e and "previous scene is kept" in e for e in h.errors), kind
+            assert words in h.log(), kind  # logged, not only published
+            resp = h.call(target_id="a", end_effectors=["parallel_gripper"], max_grasps=1)
+            assert resp.success and resp.scene_version == before.scene_version, (kind, resp.message)
+            assert h.proc.poll() is None, kind
     finally:
         assert h.close() == 0
 
 
-@pytest.mark.parametrize(
-    ("kind", "words"),
-    [
-        ("zero_quaternion", "zero length"),
-        ("nan_quaternion", "finite"),
-        ("wrong_frame", "frame 'camera' but this node works in frame 'world'"),
-        ("unknown_remove", "REMOVE of unknown object 'ghost'"),
-        ("mismatched", "2 ids but 1 poses"),
-    ],
-)
-def test_bad_poses_and_ids_rejected(gra: GraHarness, kind, words) -> None:
+BAD_POSES = [
+    ("zero_quaternion", "zero length"),
+    ("nan_quaternion", "finite"),
+    ("wrong_frame", "frame 'camera' but this node works in frame 'world'"),
+    ("unknown_remove", "REMOVE of unknown object 'ghost'"),
+    ("mismatched", "2 ids but 1 poses"),
+]
+
+
+def test_bad_poses_and_ids_rejected(gra: GraHarness) -> None:
+    """Each bad pose update or id in turn, on one node: rejected with its reason, nothing changes, the service
+    answers on the scene before them."""
+    from gra_ros_interfaces.msg import ObjectPoses
+
     table_and_boxes(gra, {"a": (0.0, 0.0)})
     before = gra.wait_version_covering({"table", "a"})
-    if kind == "zero_quaternion":
-        gra.move({"a": pose(0.1, 0, 0.05, (0.0, 0.0, 0.0, 0.0))})
-    elif kind == "nan_quaternion":
-        gra.move({"a": pose(0.1, 0, 0.05, (float("nan"), 0.0, 0.0, 1.0))})
-    elif kind == "wrong_frame":
-        gra.move({"a": pose(0.1, 0, 0.05)}, frame="camera")
-    elif kind == "unknown_remove":
-        gra.remove("ghost")
-    else:
-        from gra_ros_interfaces.msg import ObjectPoses
-
-        gra.poses.publish(ObjectPoses(ids=["a", "table"], poses=[pose()]))
-    gra.wait_for(lambda: any(words in e for e in gra.errors), 10, f"an input error naming '{words}'")
-    time.sleep(0.3)
-    assert gra.latest_surfaces().scene_version == before.scene_version  # nothing changed
-    resp = gra.call(target_id="a", end_effectors=["parallel_gripper"], max_grasps=1)
-    assert resp.success and resp.scene_version == before.scene_version
+    for kind, words in BAD_POSES:
+        if kind == "zero_quaternion":
+            gra.move({"a": pose(0.1, 0, 0.05, (0.0, 0.0, 0.0, 0.0))})
+        elif kind == "nan_quaternion":
+            gra.move({"a": pose(0.1, 0, 0.05, (float("nan"), 0.0, 0.0, 1.0))})
+        elif kind == "wrong_frame":
+            gra.move({"a": pose(0.1, 0, 0.05)}, frame="camera")
+        elif kind == "unknown_remove":
+            gra.remove("ghost")
+        else:
+            gra.poses.publish(ObjectPoses(ids=["a", "table"], poses=[pose()]))
+        gra.wait_for(lambda w=words: any(w in e for e in gra.errors), 10, f"an input error naming '{words}'")
+        time.sleep(0.3)
+        assert gra.latest_surfaces().scene_version == before.scene_version, kind  # nothing changed
+        resp = gra.call(target_id="a", end_effectors=["parallel_gripper"], max_grasps=1)
+        assert resp.success and resp.scene_version == before.scene_version, (kind, resp.message)
 
 
 def test_add_replaces_remove_removes_and_pose_waits_for_mesh(gra: GraHarness) -> None:
