@@ -92,9 +92,6 @@ class OutputBuilder:
         self._encoder = SurfaceEncoder()
         self._markers = MarkerArrayAssembler()
         self._tails = MarkerTailEncoder()
-        # the DELETEALL's bytes after its pose, encoded here (every field at its default) once the tail encoder is
-        # trusted: rclpy's serialisation leaves the padding as the memory held, so equal outputs differed
-        self._delete_all_tail: bytes | None = None
 
     def __len__(self) -> int:
         return len(self._cache)
@@ -176,9 +173,7 @@ class OutputBuilder:
         subsurfaces = result.subsurfaces()
         self._shared_ahead(subsurfaces, simplify)
         markers = result_to_markers(result, header, make).markers
-        if self._delete_all_tail is None and self._tails.trusted:
-            self._delete_all_tail = subsurface_tail((0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 0.0), "", np.zeros((0, 3)))
-        tails = [self._delete_all_tail or marker_tail(markers[0])] + [tail(m) for m in markers[1:]]
+        tails = [marker_tail(markers[0])] + [tail(m) for m in markers[1:]]
 
         # entries of regions gone from the result are released here
         keep = {self._key(s, simplify) for s in subsurfaces}
@@ -267,17 +262,24 @@ def same_but_stamps(out: Serialised, sent: tuple[bytes, tuple[int, ...]] | None,
                     first: bool = True) -> bool:
     """Whether ``out`` holds the bytes ``sent`` (bytes sent before, with the offsets of their header stamps) but
     for its header stamps and the 8 bytes at ``also`` (the surfaces' ``computation_time``); ``first`` False: but
-    for everything up to the second stamp too (a MarkerArray's DELETEALL, the same in every array, whose padding
-    another process's rclpy filled with what its memory held). False where nothing was sent or a stamp's place is
+    for everything up to the second stamp too (a MarkerArray's DELETEALL, the same in every array, serialised by
+    rclpy, which leaves its padding as the memory held). False where nothing was sent or a stamp's place is
     unknown (a slow path made it): that output is sent."""
     if sent is None or not out.stamps or tuple(out.stamps) != tuple(sent[1]) or len(out.data) != len(sent[0]):
         return False
-    now, then = restamped(out.data, out.stamps, 0, 0), restamped(sent[0], sent[1], 0, 0)
-    if also is not None:
-        now[also:also + 8] = then[also:also + 8]
+
+    # the byte ranges left out, in order: each stamp (8 bytes), ``also``, the DELETEALL
+    skipped = [(at, at + 8) for at in out.stamps] + ([(also, also + 8)] if also is not None else [])
     if not first and len(out.stamps) > 1:
-        now[:out.stamps[1]] = then[:out.stamps[1]]
-    return now == then
+        skipped.append((0, out.stamps[1]))
+
+    # the rest compared gap by gap (slices compare by memcmp; a run that moved something differs early)
+    now, then, start = out.data, sent[0], 0
+    for lo, hi in sorted(skipped):
+        if lo > start and now[start:lo] != then[start:lo]:
+            return False
+        start = max(start, hi)
+    return now[start:] == then[start:]
 
 
 class OutputPublisher:

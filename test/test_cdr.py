@@ -249,20 +249,6 @@ def test_marker_tails_from_arrays_decode_to_the_ordinary_marker(count: int) -> N
         assert deserialize_message(head + tail, Marker) == deserialize_message(serialize_message(full), Marker)
 
 
-def test_a_delete_all_tail_encoded_from_defaults_decodes_to_the_ordinary_marker() -> None:
-    """The publisher's DELETEALL tail (every field after the pose at its default, padding zero) is rclpy's."""
-    from visualization_msgs.msg import Marker, MarkerArray
-
-    from gra_ros.cdr import MarkerArrayAssembler, marker_tail, subsurface_tail
-
-    first = Marker(action=Marker.DELETEALL)
-    first.header.frame_id = "world"
-    tail = subsurface_tail((0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 0.0), "", np.zeros((0, 3)))
-    assert len(tail) == len(marker_tail(first))
-    data, _ = MarkerArrayAssembler().serialize_array([first], [tail])
-    assert deserialize_message(data, MarkerArray).markers == [first]
-
-
 def test_a_marker_tail_encoder_that_encodes_differently_is_not_used() -> None:
     from visualization_msgs.msg import Marker
 
