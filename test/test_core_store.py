@@ -25,7 +25,7 @@ from gra_ros.core.mesh import load_mesh
 from gra_ros.core.parallel import AnalysisPool, Background
 from gra_ros.core.scene import SceneObject, SceneSnapshot
 from gra_ros.core.selection import select_end_effector
-from gra_ros.core.store import FILE_NAME, DiskStore, digest
+from gra_ros.core.store import FILE_NAME, OLDEST_FIRST_SQL, TOTAL_SQL, DiskStore, digest
 from gra_ros.core.transforms import RigidTransform, rpy_to_matrix
 
 
@@ -73,6 +73,29 @@ def test_entries_round_trip_and_the_least_recently_used_go_first(tmp_path: Path)
     assert 3 <= len(kept) < 12 and kept == order[-len(kept):]
     store.resize(0)
     assert len(store) == 0
+
+
+def test_the_size_total_and_eviction_read_an_index_only_also_in_a_file_an_older_release_made(tmp_path: Path) -> None:
+    """The bytes total (read at every open) and eviction's oldest-first walk must not read the table: each of
+    its rows holds the start of a record, so walking it reads a page per entry (0.6 s at start for a 1.4 GB cache
+    the OS had not read yet). A file made with the older index only is given the new one, its entries kept."""
+    with sqlite3.connect(tmp_path / FILE_NAME) as db:  # the layout the release before wrote
+        db.execute("CREATE TABLE entries (key TEXT PRIMARY KEY, kind TEXT NOT NULL, size INTEGER NOT NULL, "
+                   "used REAL NOT NULL, checksum BLOB NOT NULL, value BLOB NOT NULL)")
+        db.execute("CREATE INDEX entries_used ON entries (used)")
+        db.execute("INSERT INTO entries VALUES ('old', 'test', 3, 1.0, x'00', x'000000')")
+    store = DiskStore(tmp_path, max_bytes=1 << 20)
+    for n in range(3):
+        store.put(f"k{n}", "test", _arrays(n))
+    assert int(store.get("k1")["n"]) == 1 and store.contains("old")
+    store.close()
+    with sqlite3.connect(tmp_path / FILE_NAME) as db:
+        for sql in (TOTAL_SQL, OLDEST_FIRST_SQL):
+            plan = " ".join(row[-1] for row in db.execute(f"EXPLAIN QUERY PLAN {sql}"))
+            assert "COVERING INDEX" in plan, (sql, plan)
+        indexes = {row[0] for row in db.execute("SELECT name FROM sqlite_master WHERE type = 'index'")}
+        assert "entries_used" not in indexes, indexes
+        assert [k for k, _ in db.execute(OLDEST_FIRST_SQL)] == ["old", "k0", "k1", "k2"]
 
 
 def test_a_read_writes_its_use_only_when_the_last_one_is_old(tmp_path: Path) -> None:

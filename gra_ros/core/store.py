@@ -31,6 +31,8 @@ FORMAT_VERSION = 2  # 2: ``pack``'s own layout instead of .npz
 FILE_NAME = "results.sqlite"
 USE_RESOLUTION_S = 600.0  # s: an entry's last use is written again on a read only once it is this old
 OPEN_RETRY_S = 30.0  # s: how long a cache that another process is creating right now is waited for
+TOTAL_SQL = "SELECT COALESCE(SUM(size), 0) FROM entries"  # the stored values' bytes
+OLDEST_FIRST_SQL = "SELECT key, size FROM entries ORDER BY used"  # what eviction walks
 
 
 def source_fingerprint(label: str, paths: Iterable[Path]) -> str:
@@ -181,8 +183,11 @@ class DiskStore:
                 db.execute("PRAGMA synchronous=NORMAL")
                 db.execute("CREATE TABLE IF NOT EXISTS entries (key TEXT PRIMARY KEY, kind TEXT NOT NULL, "
                            "size INTEGER NOT NULL, used REAL NOT NULL, checksum BLOB NOT NULL, value BLOB NOT NULL)")
-                db.execute("CREATE INDEX IF NOT EXISTS entries_used ON entries (used)")
-                self._total = int(db.execute("SELECT COALESCE(SUM(size), 0) FROM entries").fetchone()[0])
+                # the size total and the eviction's oldest-first walk read this index alone: on the table itself
+                # they read a page per entry (0.6 s each for a 1.4 GB file that the OS has not cached yet)
+                db.execute("CREATE INDEX IF NOT EXISTS entries_lru ON entries (used, size, key)")
+                db.execute("DROP INDEX IF EXISTS entries_used")  # what this release's index replaces
+                self._total = int(db.execute(TOTAL_SQL).fetchone()[0])
                 return db
             except sqlite3.OperationalError as exc:
                 db.close()
@@ -276,12 +281,12 @@ class DiskStore:
     def _evict(self) -> None:
         """(lock held) When the values exceed ``max_bytes``, delete the least recently used until they fill 90 % of
         it: the scan runs once per tenth of the bound written, not on every write."""
-        total = self._total = int(self._db.execute("SELECT COALESCE(SUM(size), 0) FROM entries").fetchone()[0])
+        total = self._total = int(self._db.execute(TOTAL_SQL).fetchone()[0])
         if total <= self.max_bytes:
             return
         goal = 0.9 * self.max_bytes
         doomed = []
-        for key, size in self._db.execute("SELECT key, size FROM entries ORDER BY used"):
+        for key, size in self._db.execute(OLDEST_FIRST_SQL):
             if total <= goal:
                 break
             doomed.append((key,))
@@ -305,7 +310,7 @@ class DiskStore:
             if self._db is None:
                 return 0
             try:
-                return int(self._db.execute("SELECT COALESCE(SUM(size), 0) FROM entries").fetchone()[0])
+                return int(self._db.execute(TOTAL_SQL).fetchone()[0])
             except sqlite3.Error:
                 return 0
 
