@@ -20,7 +20,20 @@ from gra_ros.core.clustering import ClusteringCache, ClusteringParameters, clust
 from gra_ros.core.collision import SceneCollisionChecker
 from gra_ros.core.grasps import anchor_in_solids, diverse_order
 from gra_ros.core.mesh import load_mesh, mesh_from_arrays
-from gra_ros.core.planar import GRID, difference, dilate, erode, holds_disk, intersection, slab_shadow, snap, union
+from gra_ros.core.planar import (
+    GRID,
+    GRID_SCALE,
+    SNAP_CLEARANCE,
+    difference,
+    dilate,
+    erode,
+    holds_disk,
+    intersection,
+    rounded_ring,
+    slab_shadow,
+    snap,
+    union,
+)
 from gra_ros.core.scene import SceneObject
 from gra_ros.core.selection import select_end_effector
 from gra_ros.core.transforms import RigidTransform, rpy_to_matrix
@@ -293,6 +306,11 @@ def test_snap_gives_geos_snap_rounding_bit_for_bit() -> None:
     cases.append(shapely.Polygon([(0, 0), (0.01, 0.01), (0.01, 0), (0, 0.01)]))  # a bow-tie (invalid)
     cases.append(shapely.Polygon([(0, 0), (0.01, 0), (0.01, 0.01), (0, 0.01)], [[(0.002, 0.002), (0.004, 0.002),
                                                                                  (0.004, 0.004)]]))  # a hole
+    for _ in range(300):  # a notch whose tip comes within 0.05-2 um of a slanted edge: GEOS nodes it (in ~1 of 5)
+        slope, x, y0 = rng.uniform(-0.01, 0.01), rng.uniform(0.002, 0.008), rng.uniform(-0.01, 0.01)
+        gap = rng.uniform(5e-8, 2e-6)
+        cases.append(shapely.Polygon([(0, y0), (0.01, y0 + 0.01 * slope), (0.01, y0 + 0.01), (x, y0 + slope * x + gap),
+                                      (0, y0 + 0.01)]))
     for geom in cases:
         try:
             want = shapely.to_wkb(_geos_snap(geom))
@@ -301,6 +319,35 @@ def test_snap_gives_geos_snap_rounding_bit_for_bit() -> None:
                 snap(geom)
             continue
         assert shapely.to_wkb(snap(geom)) == want, geom.wkt[:300]
+
+
+def test_the_pointwise_snap_refuses_a_ring_exactly_where_a_vertex_comes_near_another_edge() -> None:
+    """``rounded_ring``'s refusals against a brute-force look at every vertex and every edge it is not an end of
+    (shapely's distances): rings with one vertex moved to within 0-3 um of a random point of another edge, its
+    ends included."""
+    rng = np.random.default_rng(8)
+    checked = refused = 0
+    for _ in range(800):
+        n = int(rng.integers(5, 40))
+        ang = np.sort(rng.uniform(0, 2 * np.pi, n))
+        xy = np.c_[np.cos(ang), np.sin(ang)] * rng.uniform(0.005, 0.05) + rng.uniform(-0.3, 0.3, 2)
+        v, e = rng.choice(n, 2, replace=False)
+        a, b = xy[e], xy[(e + 1) % n]
+        if v in (e, (e + 1) % n):
+            continue
+        towards = rng.normal(size=2)
+        xy[v] = a + rng.uniform(0, 1) * (b - a) + towards / np.linalg.norm(towards) * rng.uniform(0, 3e-6)
+        ring = np.vstack([xy, xy[:1]])
+        if not shapely.Polygon(ring).is_valid:
+            continue
+        lines = [shapely.LineString(ring[i:i + 2]) for i in range(n)]
+        closest = min(shapely.distance(shapely.Point(ring[p]), lines[i]) for i in range(n) for p in range(n)
+                      if p not in (i, (i + 1) % n))
+        got = rounded_ring(ring, GRID_SCALE, SNAP_CLEARANCE).shape[0] == 0
+        assert got == (closest <= SNAP_CLEARANCE * (1 + 1e-9)), (closest, got)
+        checked += 1
+        refused += got
+    assert checked > 250 and 50 < refused < checked - 50
 
 
 def test_reasons_name_what_stopped_the_end_effector(end_effectors) -> None:
