@@ -309,8 +309,7 @@ class OutputPublisher:
         markers = self._builder.markers(result, header, simplify)
         same_markers = same_but_stamps(markers, self._sent_markers, first=False)
         if replayed is None and not same_markers:
-            self._send(self._markers, markers)
-            self._sent_markers = (markers.data, markers.stamps)
+            self._sent_markers = self._send(self._markers, markers)
         if self._superseded():
             return
         surfaces = self._builder.surfaces(result, header, simplify)
@@ -322,10 +321,8 @@ class OutputPublisher:
                 return
             self._node.get_logger().warning("the outputs stored for this scene differ from its analysis; the "
                                             "analysed ones are published")
-            self._send(self._markers, markers)
-            self._sent_markers = (markers.data, markers.stamps)
-        self._send(self._surfaces, surfaces)
-        self._sent_surfaces = (surfaces.data, surfaces.stamps)
+            self._sent_markers = self._send(self._markers, markers)
+        self._sent_surfaces = self._send(self._surfaces, surfaces)
         self.last = OutputPair(markers=markers.data, marker_stamps=markers.stamps, surfaces=surfaces.data,
                                surface_stamps=surfaces.stamps, computation_time_at=at)
         if not self._frozen:  # the first full publish: what exists now lives as long as the node
@@ -343,7 +340,9 @@ class OutputPublisher:
         self._sent_markers, self._sent_surfaces = (pair.markers, pair.marker_stamps), (pair.surfaces,
                                                                                        pair.surface_stamps)
 
-    def _send(self, publisher, out: Serialised) -> None:
+    def _send(self, publisher, out: Serialised) -> tuple[bytes, tuple[int, ...]]:
+        """Publish ``out``; what was sent, as ``same_but_stamps`` compares with it (bytes, stamps' offsets)."""
         if out.warning:
             self._node.get_logger().warning(out.warning)
         publisher.publish(out.data)
+        return out.data, out.stamps
