@@ -69,13 +69,13 @@ def test_ctrl_c_during_a_cold_analysis_exits_at_once_20_times(ros_domain) -> Non
     delays = [0.05 + 0.05 * (i % 10) for i in range(20)]  # from the debounce into the analysis
     with ThreadPoolExecutor(max_workers=4) as pool:  # four nodes at a time: the machine is busy, as in real use
         results = list(pool.map(_ctrl_c_during_cold_analysis, delays))
-    # a Ctrl-C ends the node within a second as a rule (0.7-0.9 s median, 1.0-1.3 s at most over 20 on this
+    # a Ctrl-C ends the node within a second as a rule (0.7-0.9 s median, 0.9-1.3 s at most over 20 on this
     # machine); four at a time beside the other test worker, on a slow hour, one took 2.02 s: a hang is what fails
     for rc, took, log in results:
         assert rc == 0 and took <= 3.0, f"rc {rc} after {took:.2f} s:\n{log[-2000:]}"
         assert "Traceback" not in log and "ERROR" not in log, log[-2000:]
-    took = sorted(t for _, t, _ in results)
-    assert took[len(took) // 2] <= 1.5, took
+    exits = sorted(took for _, took, _ in results)
+    assert exits[len(exits) // 2] <= 1.5, exits
 
 
 _HANGING_STOP = """
