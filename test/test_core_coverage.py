@@ -19,7 +19,17 @@ from gra_ros.core.clustering import ClusteringCache, ClusteringParameters, clust
 from gra_ros.core.collision import SceneCollisionChecker
 from gra_ros.core.grasps import anchor_in_solids, diverse_order
 from gra_ros.core.mesh import load_mesh, mesh_from_arrays
-from gra_ros.core.planar import difference, dilate, erode, holds_disk, intersection, slab_shadow, union
+from gra_ros.core.planar import (
+    GRID,
+    difference,
+    dilate,
+    erode,
+    holds_disk,
+    intersection,
+    slab_shadow,
+    snap,
+    union,
+)
 from gra_ros.core.scene import SceneObject
 from gra_ros.core.selection import select_end_effector
 from gra_ros.core.transforms import RigidTransform, rpy_to_matrix
@@ -103,6 +113,29 @@ def test_union_keeps_both_disjoint_polygons_of_the_real_case() -> None:
     assert abs(u.area - (a.area + b.area)) < 1e-9, (u.area, a.area, b.area)
     assert abs(difference(u, a).area - b.area) < 1e-9
     assert abs(intersection(u, b).area - b.area) < 1e-9
+
+
+def test_snapped_regions_sit_on_the_grid_and_later_overlays_float() -> None:
+    """``snap`` puts every vertex on the 1 um grid, so a sub-grid jitter (a scene moved and back) gives the same
+    bytes; its result carries no grid precision, so an overlay of two snapped regions is GEOS's floating one (a
+    crossing of two slanted edges off the grid), not a snap-rounding one at 1.5-2x the cost."""
+    square = shapely.Polygon([(0.0417, 0.0123), (0.0727, 0.0143), (0.0707, 0.0453), (0.0397, 0.0433)])
+    a = snap(affinity.rotate(square, 0.3, origin="centroid", use_radians=True))
+    jittered = affinity.translate(affinity.rotate(square, 0.3, origin="centroid", use_radians=True), 3e-10, -2e-10)
+    assert shapely.to_wkb(snap(jittered)) == shapely.to_wkb(a)
+
+    # on the grid, and no precision model left on it
+    xy = shapely.get_coordinates(a)
+    assert np.abs(xy / GRID - np.round(xy / GRID)).max() < 1e-6
+    assert shapely.get_precision(a) == 0.0
+
+    # an overlay of snapped regions is the floating one: some crossing lies off the grid
+    b = snap(affinity.translate(affinity.rotate(square, 1.1, origin="centroid", use_radians=True),
+                                0.0123457, 0.0031))
+    cut = intersection(a, b)
+    assert cut.area > 0.0 and shapely.equals_exact(cut, shapely.intersection(a, b, grid_size=None), 0.0)
+    off = shapely.get_coordinates(cut) / GRID
+    assert np.abs(off - np.round(off)).max() > 1e-3
 
 
 # a region of a real scene (paper_dense_dvd, the crayons) with 7 vertices and an 8.24 mm inscribed circle that

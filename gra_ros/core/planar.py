@@ -34,8 +34,14 @@ def content_key(geom: BaseGeometry) -> bytes:
 def snap(geom: BaseGeometry) -> BaseGeometry:
     """Snap to a 1 um grid and normalise (canonical ring order and start). Regions computed through the scene frame
     carry 1e-16 noise that a rigid motion of the scene changes, and simplification depends on where a ring starts;
-    snapped and normalised, equal regions are equal representations and give equal results downstream."""
-    return geom if geom.is_empty else shapely.normalize(shapely.set_precision(geom, GRID))
+    snapped and normalised, equal regions are equal representations and give equal results downstream.
+
+    The result carries a floating precision model, not the grid: GEOS snap-rounds every later overlay of an input
+    with a grid precision, which costs more than its floating overlay; the wrappers below redo a floating overlay
+    that fails with snap rounding (see doc/performance_history.md for what the switch changed)."""
+    if geom.is_empty:
+        return geom
+    return shapely.set_precision(shapely.normalize(shapely.set_precision(geom, GRID)), 0.0)
 
 
 @dataclass(frozen=True, eq=False)
