@@ -6,6 +6,7 @@ from types import SimpleNamespace
 
 import fcl
 import numpy as np
+import pytest
 import shapely
 import trimesh
 import trimesh.creation as tc
@@ -21,11 +22,14 @@ from gra_ros.core.grasps import anchor_in_solids, diverse_order
 from gra_ros.core.mesh import load_mesh, mesh_from_arrays
 from gra_ros.core.planar import (
     GRID,
+    GRID_SCALE,
+    SNAP_CLEARANCE,
     difference,
     dilate,
     erode,
     holds_disk,
     intersection,
+    rounded_ring,
     slab_shadow,
     snap,
     union,
@@ -136,6 +140,83 @@ def test_snapped_regions_sit_on_the_grid_and_later_overlays_float() -> None:
     assert cut.area > 0.0 and shapely.equals_exact(cut, shapely.intersection(a, b, grid_size=None), 0.0)
     off = shapely.get_coordinates(cut) / GRID
     assert np.abs(off - np.round(off)).max() > 1e-3
+
+
+def _geos_snap(geom):
+    """The snap GEOS's own snap rounding gives (an overlay), normalised: the reference for ``snap``."""
+    return shapely.normalize(shapely.set_precision(geom, GRID))
+
+
+def test_snap_gives_geos_snap_rounding_bit_for_bit() -> None:
+    """``snap`` rounds a ring's vertices itself where that is what GEOS's snap rounding gives: the same WKB bytes
+    on noisy regions at scene-like offsets and turns, on coordinates half a grid step off, on a ring through zero
+    from below (-0.0), and on rings where GEOS nodes or merges (a vertex a micron from another edge, two vertices
+    within a grid step, a spike, a bow-tie): those must come out as GEOS makes them too."""
+    rng = np.random.default_rng(5)
+    cases = []
+    for n in (4, 5, 12, 40, 120, 300):  # 300: past the pointwise path's length limit
+        for _ in range(40):
+            ang = np.sort(rng.uniform(0, 2 * np.pi, n))
+            radius = rng.uniform(0.002, 0.1) * (1 + 0.05 * rng.standard_normal(n))
+            xy = np.c_[radius * np.cos(ang), radius * np.sin(ang)] + rng.uniform(-0.5, 0.5, 2)
+            poly = shapely.Polygon(xy)
+            if poly.is_valid:
+                cases.append(affinity.rotate(poly, rng.uniform(0, 360), origin=(0, 0)))
+    steps = np.array([[0, 0], [3, 0], [3, 2], [0, 2]], dtype=float)
+    cases.append(shapely.Polygon((steps + 0.5) * GRID * 1000 + 0.5 * GRID))  # every coordinate on a half step
+    cases.append(shapely.Polygon([(-1e-19, -0.01), (0.01, -1e-19), (-1e-19, 0.01), (-0.01, 1e-19)]))
+    near = [(0, 0), (0.01, 0), (0.01, 0.01), (0.005, 0.0000012), (0, 0.01)]  # a vertex 1.2 um from an edge
+    cases.append(shapely.Polygon(near))
+    cases.append(shapely.Polygon([(0, 0), (0.01, 0), (0.0100004, 0.0000003), (0.01, 0.01), (0, 0.01)]))
+    cases.append(shapely.Polygon([(0, 0), (0.01, 0), (0.01, 0.005), (0.02, 0.0050004), (0.01, 0.0050009),
+                                  (0.01, 0.01), (0, 0.01)]))  # a spike thinner than a grid step
+    cases.append(shapely.Polygon([(0, 0), (0.01, 0.01), (0.01, 0), (0, 0.01)]))  # a bow-tie (invalid)
+    cases.append(shapely.Polygon([(0, 0), (0.01, 0), (0.01, 0.01), (0, 0.01)], [[(0.002, 0.002), (0.004, 0.002),
+                                                                                 (0.004, 0.004)]]))  # a hole
+    for _ in range(300):  # a notch whose tip comes within 0.05-2 um of a slanted edge: GEOS nodes it (in ~1 of 5)
+        slope, x, y0 = rng.uniform(-0.01, 0.01), rng.uniform(0.002, 0.008), rng.uniform(-0.01, 0.01)
+        gap = rng.uniform(5e-8, 2e-6)
+        cases.append(shapely.Polygon([(0, y0), (0.01, y0 + 0.01 * slope), (0.01, y0 + 0.01), (x, y0 + slope * x + gap),
+                                      (0, y0 + 0.01)]))
+    for geom in cases:
+        try:
+            want = shapely.to_wkb(_geos_snap(geom))
+        except shapely.errors.GEOSException:  # GEOS refuses the bow-tie: so must snap
+            with pytest.raises(shapely.errors.GEOSException):
+                snap(geom)
+            continue
+        got = snap(geom)
+        assert shapely.to_wkb(got) == want, geom.wkt[:300]
+        assert shapely.get_precision(got) == 0.0
+
+
+def test_the_pointwise_snap_refuses_a_ring_exactly_where_a_vertex_comes_near_another_edge() -> None:
+    """``rounded_ring``'s refusals against a brute-force look at every vertex and every edge it is not an end of
+    (shapely's distances): rings with one vertex moved to within 0-3 um of a random point of another edge, its
+    ends included."""
+    rng = np.random.default_rng(8)
+    checked = refused = 0
+    for _ in range(800):
+        n = int(rng.integers(5, 40))
+        ang = np.sort(rng.uniform(0, 2 * np.pi, n))
+        xy = np.c_[np.cos(ang), np.sin(ang)] * rng.uniform(0.005, 0.05) + rng.uniform(-0.3, 0.3, 2)
+        v, e = rng.choice(n, 2, replace=False)
+        a, b = xy[e], xy[(e + 1) % n]
+        if v in (e, (e + 1) % n):
+            continue
+        towards = rng.normal(size=2)
+        xy[v] = a + rng.uniform(0, 1) * (b - a) + towards / np.linalg.norm(towards) * rng.uniform(0, 3e-6)
+        ring = np.vstack([xy, xy[:1]])
+        if not shapely.Polygon(ring).is_valid:
+            continue
+        lines = [shapely.LineString(ring[i:i + 2]) for i in range(n)]
+        closest = min(shapely.distance(shapely.Point(ring[p]), lines[i]) for i in range(n) for p in range(n)
+                      if p not in (i, (i + 1) % n))
+        got = rounded_ring(ring, GRID_SCALE, SNAP_CLEARANCE).shape[0] == 0
+        assert got == (closest <= SNAP_CLEARANCE * (1 + 1e-9)), (closest, got)
+        checked += 1
+        refused += got
+    assert checked > 250 and 50 < refused < checked - 50
 
 
 # a region of a real scene (paper_dense_dvd, the crayons) with 7 vertices and an 8.24 mm inscribed circle that

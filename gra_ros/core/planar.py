@@ -41,7 +41,85 @@ def snap(geom: BaseGeometry) -> BaseGeometry:
     that fails with snap rounding (see doc/performance_history.md for what the switch changed)."""
     if geom.is_empty:
         return geom
+    fast = _snapped_pointwise(geom)
+    if fast is not None:
+        return fast
     return shapely.set_precision(shapely.normalize(shapely.set_precision(geom, GRID)), 0.0)
+
+
+GRID_SCALE = 1.0 / GRID  # GEOS's scale for a grid size (1e6 exactly)
+SNAP_CLEARANCE = 1.5 * GRID  # m (> a grid diagonal): a vertex this far from other edges stays apart once rounded
+POINTWISE_MAX_VERTICES = 256  # longer rings take GEOS's path
+
+
+def _snapped_pointwise(geom: BaseGeometry) -> BaseGeometry | None:
+    """``snap`` of a polygon without holes by rounding each vertex, where that is what GEOS's snap rounding gives:
+    every vertex rounded as GEOS rounds it (halves up), no vertex within ``SNAP_CLEARANCE`` of an edge other than
+    its own two (GEOS would node the edge there), and the result valid; None otherwise (GEOS's path then). GEOS's
+    snap rounding is an overlay, 20 us + 0.65 us per vertex; this is a few us for a typical 20-50-vertex region.
+    The copy keeps the input's precision model, which is floating but after a fallback overlay (1 nm grid)."""
+    if shapely.get_type_id(geom) != shapely.GeometryType.POLYGON or shapely.get_num_interior_rings(geom):
+        return None
+    ring = shapely.get_coordinates(geom)
+    if not 4 <= len(ring) <= POINTWISE_MAX_VERTICES:
+        return None
+    rounded = rounded_ring(ring, GRID_SCALE, SNAP_CLEARANCE)
+    if rounded.shape[0] == 0:
+        return None
+    out = shapely.set_coordinates(geom, rounded)  # a copy (half the cost of building a polygon)
+    if not shapely.is_valid(out):
+        return None
+    out = shapely.normalize(out)
+    return out if shapely.get_precision(out) == 0.0 else shapely.set_precision(out, 0.0)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def round_half_up(v: float) -> float:
+    """``v`` rounded to an integer as GEOS's fixed precision model rounds (``util::round``, Java's Math.round:
+    halves up; a value in (-0.5, 0] gives -0.0, which WKB keeps)."""
+    whole = np.trunc(v)
+    part = abs(v - whole)
+    if v >= 0.0:
+        return np.floor(v) if part < 0.5 else (np.ceil(v) if part > 0.5 else whole + 1.0)
+    return np.ceil(v) if part < 0.5 else (np.floor(v) if part > 0.5 else whole)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def rounded_ring(ring: np.ndarray, scale: float, clearance: float) -> np.ndarray:
+    """A closed ring (N, 2) (first vertex repeated last) with each coordinate rounded as GEOS rounds it to the
+    grid of ``scale`` (round(x * scale) / scale); (0, 2) where that is not what snap rounding gives: a vertex lies
+    within ``clearance`` of an edge it is not an end of (edges are matched to vertices by a sweep over the
+    vertices sorted by x). A clearance over a grid diagonal also rules out two consecutive vertices that round to
+    one point (GEOS would merge them): each is that close to the other's far edge."""
+    n = ring.shape[0] - 1
+    out = np.empty_like(ring)
+    for i in range(n + 1):
+        out[i, 0] = round_half_up(ring[i, 0] * scale) / scale
+        out[i, 1] = round_half_up(ring[i, 1] * scale) / scale
+
+    # every edge against the vertices inside its box widened by the clearance, found by x in sorted order
+    order = np.argsort(ring[:n, 0])
+    xs = ring[order, 0]
+    near = clearance * clearance
+    for e in range(n):  # edge e runs from vertex e to e + 1
+        ax, ay, bx, by = ring[e, 0], ring[e, 1], ring[e + 1, 0], ring[e + 1, 1]
+        lo_y, hi_y = min(ay, by) - clearance, max(ay, by) + clearance
+        dx, dy = bx - ax, by - ay
+        length2 = dx * dx + dy * dy
+        first = np.searchsorted(xs, min(ax, bx) - clearance, side="left")
+        last = np.searchsorted(xs, max(ax, bx) + clearance, side="right")
+        for k in range(first, last):
+            v = order[k]
+            if v == e or v == (e + 1) % n:
+                continue
+            px, py = ring[v, 0], ring[v, 1]
+            if py < lo_y or py > hi_y:
+                continue
+            t = 0.0 if length2 == 0.0 else max(0.0, min(1.0, ((px - ax) * dx + (py - ay) * dy) / length2))
+            qx, qy = ax + t * dx - px, ay + t * dy - py
+            if qx * qx + qy * qy <= near:
+                return out[:0]
+    return out
 
 
 @dataclass(frozen=True, eq=False)
