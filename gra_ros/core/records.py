@@ -45,8 +45,8 @@ if TYPE_CHECKING:  # clustering stores its results through this module
 
 def _geometries(geoms: Sequence[BaseGeometry | None]) -> dict[str, np.ndarray]:
     """Geometries (None allowed) as arrays: their WKB in one byte buffer with (N + 1,) offsets, whether each is
-    present, and each one's precision grid (``planar.snap`` gives results a 1 um grid that GEOS then uses for
-    every operation on them; WKB does not carry it)."""
+    present, and each one's precision grid (0 for floating; the fallback overlays of ``planar`` leave a 1 nm grid
+    on their results, which GEOS then uses for every operation on them; WKB does not carry it)."""
     blobs = [b"" if g is None else shapely.to_wkb(g) for g in geoms]
     sizes = np.array([len(b) for b in blobs], dtype=np.int64)
     return {"wkb": np.frombuffer(b"".join(blobs), dtype=np.uint8), "offsets": np.concatenate([[0], np.cumsum(sizes)]),
