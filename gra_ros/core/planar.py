@@ -56,8 +56,8 @@ def _snapped_pointwise(geom: BaseGeometry) -> BaseGeometry | None:
     """``snap`` of a polygon without holes by rounding each vertex, where that is what GEOS's snap rounding gives:
     every vertex rounded as GEOS rounds it (halves up), no vertex within ``SNAP_CLEARANCE`` of an edge other than
     its own two (GEOS would node the edge there), and the result valid; None otherwise (GEOS's path then). GEOS's
-    snap rounding is an overlay, 20 us + 0.65 us per vertex; this is a few us for a typical 20-50-vertex region.
-    The copy keeps the input's precision model, which is floating but after a fallback overlay (1 nm grid)."""
+    snap rounding is an overlay (~80 us for a 42-vertex ring here); this ~35 us, most of it shapely's per-call
+    overheads and the validity check. A fallback overlay's 1 nm grid, which the copy would keep, is dropped."""
     if shapely.get_type_id(geom) != shapely.GeometryType.POLYGON or shapely.get_num_interior_rings(geom):
         return None
     ring = shapely.get_coordinates(geom)
