@@ -41,10 +41,9 @@ def snap(geom: BaseGeometry) -> BaseGeometry:
     that fails with snap rounding (see doc/performance_history.md for what the switch changed)."""
     if geom.is_empty:
         return geom
-    fast = _snapped_pointwise(geom)
-    if fast is not None:
-        return fast
-    return shapely.set_precision(shapely.normalize(shapely.set_precision(geom, GRID)), 0.0)
+    rounded = _rounded_pointwise(geom)
+    out = shapely.normalize(shapely.set_precision(geom, GRID) if rounded is None else rounded)
+    return out if shapely.get_precision(out) == 0.0 else shapely.set_precision(out, 0.0)
 
 
 GRID_SCALE = 1.0 / GRID  # GEOS's scale for a grid size (1e6 exactly)
@@ -52,12 +51,12 @@ SNAP_CLEARANCE = 1.5 * GRID  # m (> a grid diagonal): a vertex this far from oth
 POINTWISE_MAX_VERTICES = 256  # longer rings take GEOS's path
 
 
-def _snapped_pointwise(geom: BaseGeometry) -> BaseGeometry | None:
-    """``snap`` of a polygon without holes by rounding each vertex, where that is what GEOS's snap rounding gives:
+def _rounded_pointwise(geom: BaseGeometry) -> BaseGeometry | None:
+    """GEOS's snap rounding of a polygon without holes, made by rounding each vertex where that is what it gives:
     every vertex rounded as GEOS rounds it (halves up), no vertex within ``SNAP_CLEARANCE`` of an edge other than
     its own two (GEOS would node the edge there), and the result valid; None otherwise (GEOS's path then). GEOS's
     snap rounding is an overlay (~80 us for a 42-vertex ring here); this ~35 us, most of it shapely's per-call
-    overheads and the validity check. A fallback overlay's 1 nm grid, which the copy would keep, is dropped."""
+    overheads and the validity check. The copy keeps the input's precision model (``snap`` drops it)."""
     if shapely.get_type_id(geom) != shapely.GeometryType.POLYGON or shapely.get_num_interior_rings(geom):
         return None
     ring = shapely.get_coordinates(geom)
@@ -67,10 +66,7 @@ def _snapped_pointwise(geom: BaseGeometry) -> BaseGeometry | None:
     if rounded.shape[0] == 0:
         return None
     out = shapely.set_coordinates(geom, rounded)  # a copy (half the cost of building a polygon)
-    if not shapely.is_valid(out):
-        return None
-    out = shapely.normalize(out)
-    return out if shapely.get_precision(out) == 0.0 else shapely.set_precision(out, 0.0)
+    return out if shapely.is_valid(out) else None
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
