@@ -115,6 +115,7 @@ class GraNode(Node):
         # holds up intake or parameters
         self._requests = ServiceHost(self, "select_end_effector", self._on_select, self.get_logger().error,
                                      self.get_logger().info, answered=self._draw_answer)
+        self._requests.launch()  # its process starts while this one goes on starting; answers begin below
         self.create_timer(0.5, self._housekeeping, callback_group=inputs)
         self.create_timer(1.0, lambda: self._diagnostics.publish(self._health.array(
             self.get_clock().now().to_msg(), self._planner.cache_bytes() / 2**20)), callback_group=inputs)

@@ -10,6 +10,7 @@ ROS down itself, and the process exits 0. A second signal while stopping exits a
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import faulthandler
 import gc
 import os
@@ -76,20 +77,25 @@ def fail(program: str, message: str, code: int = 2) -> int:
 
 
 def exit_now(code: int) -> None:
-    """End the process without interpreter finalisation (after flushing the standard streams)."""
+    """End the process without interpreter finalisation, after flushing the standard streams: Python's and the C
+    library's (rcutils writes the console log through C stdio, which a file or pipe buffers fully)."""
     for stream in (sys.stdout, sys.stderr):
         with contextlib.suppress(OSError, ValueError):
             stream.flush()
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None).fflush(None)
     os._exit(code)
 
 
 def run_node(program: str, factory: Callable, args: list[str] | None) -> int:
     """A node's whole life: ROS up, the node built (a GraError there, e.g. a bad parameter or scene file, is one
-    line and exit 2), spun on one thread until a signal, stopped and destroyed; exit 0. A node whose ``stop()``
-    says a worker is still inside native code leaves without interpreter finalisation (which could crash under it;
-    nothing it holds needs saving). A stop that hangs for ``STOP_LIMIT_S`` ends the process anyway (status 1,
-    every thread's stack on stderr), and a crash in native code (SIGSEGV, SIGBUS, SIGFPE, SIGABRT, SIGILL) prints
-    every thread's Python stack on stderr before the process dies, so the log says where."""
+    line and exit 2), spun on one thread until a signal, stopped and destroyed, ROS shut down (that also flushes
+    and closes the ROS log file); then the process leaves without interpreter finalisation, status 0: nothing it
+    holds needs saving, a worker still inside native code could crash under the teardown, and tearing down an
+    interpreter with numba, scipy and shapely loaded was ~0.5 s of every Ctrl-C. A stop that hangs for
+    ``STOP_LIMIT_S`` ends the process anyway (status 1, every thread's stack on stderr), and a crash in native
+    code (SIGSEGV, SIGBUS, SIGFPE, SIGABRT, SIGILL) prints every thread's Python stack on stderr before the
+    process dies, so the log says where."""
     from rclpy.executors import SingleThreadedExecutor
 
     from .core.errors import GraError
@@ -116,6 +122,5 @@ def run_node(program: str, factory: Callable, args: list[str] | None) -> int:
             node.get_logger().info("stopping while an analysis runs: it is abandoned")
         executor.shutdown(timeout_sec=1.0)
         shutdown(node)
-    if not finished:
-        exit_now(0)
-    return 0
+    exit_now(0)
+    return 0  # not reached

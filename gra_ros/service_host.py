@@ -41,6 +41,7 @@ from gra_ros_interfaces.srv import SelectEndEffector
 
 from .core.children import name_process, worker_init
 from .request_values import RequestValues, request_values
+from .runtime import exit_now
 
 PROCESS_NAME = "gra_requests"
 RESTART_PAUSE_S = 1.0  # between a request process's end and the next one's start (no crash loop at full speed)
@@ -96,6 +97,7 @@ def serve(conn, parent: int, names: HostNames) -> None:
         executor.shutdown(timeout_sec=0.5)
         node.destroy_node()
         rclpy.try_shutdown(context=context)
+    exit_now(0)  # out of the ROS graph now; an interpreter's teardown would only delay the node's own stop
 
 
 class ServiceHost:
@@ -118,7 +120,15 @@ class ServiceHost:
         self._thread = threading.Thread(target=self._run, name=f"{name}_requests", daemon=True)
         self.pid: int | None = None  # the request process's, once it is ready
 
+    def launch(self) -> None:
+        """Start the first request process now (``start`` then serves it): its interpreter and rclpy start on the
+        other core while the node itself is still starting, instead of after it (~0.3 s earlier to the service)."""
+        if self._process is None:
+            self._spawn()
+
     def start(self) -> None:
+        """Answer on a thread of its own (from now on, requests reach ``answer``), starting the request process
+        if ``launch`` has not."""
         self._thread.start()
 
     def _spawn(self) -> None:
@@ -135,8 +145,11 @@ class ServiceHost:
 
     def _run(self) -> None:
         pause = RESTART_PAUSE_S
+        launched = self._process is not None  # the first process, started by ``launch``
         while not self._stopping.is_set():
-            self._spawn()
+            if not launched:
+                self._spawn()
+            launched = False
             served = self._serve_one()
             if self._stopping.is_set():
                 return

@@ -78,6 +78,54 @@ def test_ctrl_c_during_a_cold_analysis_exits_at_once_20_times(ros_domain) -> Non
     assert exits[len(exits) // 2] <= 1.5, exits
 
 
+def test_ctrl_c_leaves_the_graph_at_once_and_keeps_every_log_line(tmp_path, ros_domain) -> None:
+    """The node leaves without interpreter finalisation once ROS is down (``runtime.exit_now``), and so does its
+    request process. Both must have left the ROS graph, not merely gone quiet until their lease expires (Fast
+    DDS: 20 s; a node that skips its ROS shutdown stays listed: this fails then), and the log must be whole on
+    the console (here on stdout into a file, as a launch file's log or a journal gets it) and in the ROS log
+    file."""
+    import rclpy
+
+    console, log_dir = tmp_path / "console.log", tmp_path / "ros_log"
+    env = product_env(PYTHONUNBUFFERED="1", RCUTILS_LOGGING_USE_STDOUT="1", ROS_LOG_DIR=str(log_dir))
+    env.pop("RCUTILS_LOGGING_BUFFERED_STREAM", None)  # rcutils leaves stdout as the C library buffers it
+    with open(console, "w") as out:
+        p = subprocess.Popen([str(GRA_NODE)], stdout=out, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        watcher = rclpy.create_node("graph_watcher", context=context)
+
+        def names() -> set[str]:
+            return {name for name, _ in watcher.get_node_names_and_namespaces()}
+
+        def wait(predicate, timeout: float) -> bool:
+            deadline = time.monotonic() + timeout
+            while time.monotonic() < deadline:
+                if predicate():
+                    return True
+                time.sleep(0.02)
+            return False
+
+        from gra_ros_interfaces.srv import SelectEndEffector
+
+        client = watcher.create_client(SelectEndEffector, "/gra/select_end_effector")
+        assert client.wait_for_service(timeout_sec=30.0), console.read_text()
+        assert wait(lambda: {"gra", "_gra_requests"} <= names(), 10.0), names()
+        os.killpg(p.pid, signal.SIGINT)
+        assert p.wait(timeout=20) == 0, console.read_text()
+        # a participant that leaves says so; one that only vanished would stay in the graph for its lease
+        assert wait(lambda: not {"gra", "_gra_requests"} & names(), 5.0), names()
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+        rclpy.shutdown(context=context)
+    text = console.read_text()
+    assert "ready: frame 'world'" in text and "select_end_effector served at" in text, text
+    files = list(log_dir.glob("*.log"))
+    assert any("ready: frame 'world'" in f.read_text() for f in files), [f.name for f in files]
+
+
 _HANGING_STOP = """
 import sys, time
 from rclpy.node import Node
