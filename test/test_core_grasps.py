@@ -56,12 +56,20 @@ def independent_boxes(effector, grasp: Grasp, retract: float = 0.0) -> list[tupl
     return out
 
 
+_BVHS: dict[str, fcl.BVHModel] = {}  # the test's own models, once per mesh content (a scene's are ~0.25 s to build)
+
+
 def bvh_of(mesh) -> fcl.BVHModel:
-    """The test's own fcl model of a mesh (not the package's cached one)."""
-    bvh = fcl.BVHModel()
-    bvh.beginModel(len(mesh.vertices), len(mesh.faces))
-    bvh.addSubModel(mesh.vertices, mesh.faces.astype(np.int32))
-    bvh.endModel()
+    """The test's own fcl model of a mesh (not the package's cached one), built once per mesh content."""
+    bvh = _BVHS.get(mesh.content_hash)
+    if bvh is None:
+        if len(_BVHS) >= 64:
+            _BVHS.clear()
+        bvh = fcl.BVHModel()
+        bvh.beginModel(len(mesh.vertices), len(mesh.faces))
+        bvh.addSubModel(mesh.vertices, mesh.faces.astype(np.int32))
+        bvh.endModel()
+        _BVHS[mesh.content_hash] = bvh
     return bvh
 
 
