@@ -78,7 +78,7 @@ def fail(program: str, message: str, code: int = 2) -> int:
 
 def exit_now(code: int) -> None:
     """End the process without interpreter finalisation, after flushing the standard streams: Python's and the C
-    library's (rcutils writes the console log through C stdio, which a file or pipe buffers fully)."""
+    library's (output a native library left in a C stdio buffer, as a file or pipe buffers it, is not lost)."""
     for stream in (sys.stdout, sys.stderr):
         with contextlib.suppress(OSError, ValueError):
             stream.flush()

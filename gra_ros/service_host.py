@@ -122,7 +122,7 @@ class ServiceHost:
 
     def launch(self) -> None:
         """Start the first request process now (``start`` then serves it): its interpreter and rclpy start on the
-        other core while the node itself is still starting, instead of after it (~0.3 s earlier to the service)."""
+        other core while the node itself is still starting, instead of after it (the service ~0.4 s sooner)."""
         if self._process is None:
             self._spawn()
 
