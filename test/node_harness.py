@@ -82,11 +82,8 @@ class GraHarness:
         self._spinning.set()
         self._spin = threading.Thread(target=self._spin_until_closed, daemon=True)
         self._spin.start()
-        # rclpy's wait_for_service looks every 0.25 s (ros2/rclpy#58): a set-up waited 0.12 s more on average
-        deadline = time.monotonic() + 30.0
-        while not self.client.service_is_ready():
-            assert time.monotonic() < deadline, "gra_node did not come up:\n" + self.log()
-            time.sleep(0.01)
+        # not rclpy's wait_for_service, which looks every 0.25 s (ros2/rclpy#58): 0.12 s more per set-up on average
+        self.wait_for(self.client.service_is_ready, 30.0, "gra_node to come up (its select_end_effector service)")
 
     def _spin_until_closed(self) -> None:
         """Spin in short steps so close() can stop the thread before anything it uses is destroyed (rclpy does not
