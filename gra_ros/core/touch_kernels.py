@@ -4,8 +4,10 @@
 of an anchored pinch (the far pad's start, its touch, the anchor pad's touch) at once for hands that close along
 one line (a sampled point's Θ turns about the normal; a re-aimed hand on its own), with the same bits: one
 candidate set for the three, ordered coarsely by depth (``BUCKET``), so a pad stops walking where no nearer touch
-can be. ``touch`` calls ``first_touch`` for open hands and ``pinch`` for pinches; ``exit_depths`` is the full scan
-that ``pinch``'s far-pad start is tested against (not compiled at start-up: nothing in a service call runs it).
+can be; each pad's hand walks its buckets once, branch-free over the points of a bucket, keeping the points that
+may touch with the first as it goes. ``touch`` calls ``first_touch`` for open hands and ``pinch`` for pinches;
+``exit_depths`` is the full scan that ``pinch``'s far-pad start is tested against (not compiled at start-up:
+nothing in a service call runs it).
 
 Why: these scans were a fifth of a service call's grasp generation; most of it was reading the same few
 thousand points three times and sorting them for every hand.
@@ -297,42 +299,32 @@ def _first_touch_on(line, nrm: np.ndarray, axis: np.ndarray, x: np.ndarray, z: n
                     begin: np.ndarray, sign: float, anchored: bool, travel: float
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``first_touch`` on a ``_line`` that holds its candidates, the same bits: its own candidates are the line's
-    that ``candidates`` would keep; the buckets are walked nearest first, a hand stopping at the first that cannot
-    hold a nearer touch; the touching points are summed in candidate order, as the scan sums them."""
+    that ``candidates`` would keep; the buckets are walked nearest first, once per hand: every point inside the
+    pad within ``TOUCH_DEPTH`` of the nearest met so far is kept with its travel, and the walk stops at the first
+    bucket that cannot hold a point within ``TOUCH_DEPTH`` of the nearest; the kept points within it of the
+    nearest are summed in candidate order, as the scan sums them."""
     rel, idx, s_all, d2_all, starts, lows, highs, up, down, _, big = line
     r_count, n, b_count = axis.shape[0], rel.shape[0], lows.shape[0]
     lo, hi = _travel_range(begin, sign, travel)
     radius = _reach(rect)
-    own = np.empty(n, dtype=np.bool_)
-    for p in range(n):  # the candidates first_touch would take
-        own[p] = lo <= s_all[p] <= hi and d2_all[p] - s_all[p] * s_all[p] <= radius * radius
+    rr = radius * radius
     first = np.full(r_count, np.inf)
     pick = np.full(r_count, -1, dtype=np.int64)
     normal = np.zeros((r_count, 3))
-    touching = np.empty(n, dtype=np.int64)
+    kept = np.empty(n + 1, dtype=np.int64)  # + 1: the slot the last point is written to when it is not kept
+    kept_t = np.empty(n + 1)
+    r0, r1, r2, r3 = rect[0], rect[1], rect[2], rect[3]
     for r in range(r_count):
         floor, e = sign * begin[r], _slack(axis, r, big)
         best = np.inf
         if anchored and -sign * begin[r] >= 0.0:
             best = 0.0
 
-        # the first point met: no bucket from where the depth ahead reaches best (less the slack) is nearer
-        for i in range(b_count):
-            b = _bucket_at(i, b_count, sign)
-            if _ahead(b, sign, up, down) - e >= best:
-                break
-            if _deepest(b, sign, lows, highs) + e < floor:
-                continue
-            for p in range(starts[b], starts[b + 1]):
-                if own[p]:
-                    t, inside = _met(rel, p, sign, axis[r], x[r], z[r], rect)
-                    if inside and floor <= t < best:
-                        best = t
-        first[r] = best
-        if not np.isfinite(best):
-            continue
-
-        # the points touching with it, then their normals and the one nearest the centre line in candidate order
+        # one walk: no bucket from where the depth ahead passes best + TOUCH_DEPTH (less the slack) holds a point
+        # that is met first or touches with the first; a point kept while best was larger is filtered below
+        ax, ay, az = sign * axis[r, 0], sign * axis[r, 1], sign * axis[r, 2]
+        xx, xy, xz = x[r, 0], x[r, 1], x[r, 2]
+        zx, zy, zz = z[r, 0], z[r, 1], z[r, 2]
         m = 0
         for i in range(b_count):
             b = _bucket_at(i, b_count, sign)
@@ -340,15 +332,41 @@ def _first_touch_on(line, nrm: np.ndarray, axis: np.ndarray, x: np.ndarray, z: n
                 break
             if _deepest(b, sign, lows, highs) + e < floor:
                 continue
-            for p in range(starts[b], starts[b + 1]):
-                if own[p]:
-                    t, inside = _met(rel, p, sign, axis[r], x[r], z[r], rect)
-                    if inside and floor <= t <= best + TOUCH_DEPTH:
-                        touching[m] = p
-                        m += 1
-        hits = touching[:m][np.argsort(idx[touching[:m]])]  # in candidate order
+            for p in range(starts[b], starts[b + 1]):  # without branches: every point is written, the kept counted
+                dx, dy, dz = rel[p, 0], rel[p, 1], rel[p, 2]
+                t = dx * ax + dy * ay + dz * az
+                u = dx * xx + dy * xy + dz * xz
+                w = dx * zx + dy * zy + dz * zz
+                own = (lo <= s_all[p]) & (s_all[p] <= hi) & (d2_all[p] - s_all[p] * s_all[p] <= rr)  # first_touch's
+                keep = (own & (r0 <= u) & (u <= r1) & (r2 <= w) & (w <= r3) & (floor <= t)
+                        & (t <= best + TOUCH_DEPTH))
+                kept[m], kept_t[m] = p, t
+                m += keep
+                best = min(best, t) if keep else best
+        first[r] = best
+        if not np.isfinite(best):
+            continue
+
+        # the points touching with the first, their normals and the one nearest the centre line in candidate order
+        c = 0
+        for k in range(m):
+            if kept_t[k] <= best + TOUCH_DEPTH:
+                kept[c] = kept[k]
+                c += 1
+        hits = kept[:c][np.argsort(idx[kept[:c]])]  # in candidate order
         pick[r] = _press(rel, idx, nrm, hits, x[r], z[r], normal[r])
     return first, pick, normal
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _exit_own(line, sign: float, rr: float, deepest: float) -> np.ndarray:
+    """Which of a ``_line``'s candidates ``exit_depths`` along ``sign * axis`` would take (n,): for the full scan."""
+    s_all, d2_all = line[2], line[3]
+    own = np.empty(s_all.shape[0], dtype=np.bool_)
+    for p in range(s_all.shape[0]):
+        t = sign * s_all[p]
+        own[p] = TOUCH_DEPTH <= t <= deepest and d2_all[p] - t * t <= rr
+    return own
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -360,13 +378,10 @@ def _exit_depths_on(line, nrm: np.ndarray, axis: np.ndarray, sign: float, x: np.
     shallowest: two extremes per bucket, and most hands stop after a few buckets. A hand whose buckets interleave
     by rounding, or whose decision is within rounding of ``gap``, takes the full scan (``_exit_scan``)."""
     rel, idx, s_all, d2_all, starts, lows, highs, up, down, width, big = line
-    r_count, n, b_count = axis.shape[0], rel.shape[0], lows.shape[0]
+    r_count, b_count = axis.shape[0], lows.shape[0]
     out = np.full(r_count, np.inf)
     radius = _reach(rect)
-    own = np.empty(n, dtype=np.bool_)
-    for p in range(n):  # the candidates exit_depths would take (its depth is sign * s)
-        t = sign * s_all[p]
-        own[p] = TOUCH_DEPTH <= t <= limit + gap and d2_all[p] - t * t <= radius * radius
+    rr = radius * radius
     deepest = limit + gap
     r0, r1, r2, r3 = rect[0], rect[1], rect[2], rect[3]
     for r in range(r_count):
@@ -375,7 +390,8 @@ def _exit_depths_on(line, nrm: np.ndarray, axis: np.ndarray, sign: float, x: np.
         zx, zy, zz = z[r, 0], z[r, 1], z[r, 2]
         e = _slack(axis, r, big)
         if not gap > 2.0 * (width + 2.0 * e):  # a bucket could hold an exit and the point after it
-            out[r] = _exit_by_index(rel, idx, own, nrm, np.array([ax, ay, az]), x[r], z[r], rect, gap, limit)
+            out[r] = _exit_by_index(rel, idx, _exit_own(line, sign, rr, deepest), nrm, np.array([ax, ay, az]), x[r],
+                                    z[r], rect, gap, limit)
             continue
         held = False  # the last non-empty bucket's deepest point, waiting for the point after it
         held_s, held_p, held_f = 0.0, 0, 0.0  # its depth, point index and facing
@@ -402,7 +418,9 @@ def _exit_depths_on(line, nrm: np.ndarray, axis: np.ndarray, sign: float, x: np.
                 s = dx * ax + dy * ay + dz * az
                 u = dx * xx + dy * xy + dz * xz
                 w = dx * zx + dy * zy + dz * zz
-                inside = own[q] & (s > TOUCH_DEPTH) & (s <= deepest) & (r0 <= u) & (u <= r1) & (r2 <= w) & (w <= r3)
+                t = sign * s_all[q]  # whether exit_depths would take it: its depth is sign * s
+                own = (t >= TOUCH_DEPTH) & (t <= deepest) & (d2_all[q] - t * t <= rr)
+                inside = own & (s > TOUCH_DEPTH) & (s <= deepest) & (r0 <= u) & (u <= r1) & (r2 <= w) & (w <= r3)
                 if inside and s < lo_s:
                     lo_s, lo_q = s, q
                 if inside and s >= hi_s:
@@ -425,7 +443,8 @@ def _exit_depths_on(line, nrm: np.ndarray, axis: np.ndarray, sign: float, x: np.
                 held = False
                 break  # the walk ends at the first point deeper than the limit
         if full:
-            out[r] = _exit_by_index(rel, idx, own, nrm, np.array([ax, ay, az]), x[r], z[r], rect, gap, limit)
+            out[r] = _exit_by_index(rel, idx, _exit_own(line, sign, rr, deepest), nrm, np.array([ax, ay, az]), x[r],
+                                    z[r], rect, gap, limit)
         elif not decided and held and held_f > 0.0:  # nothing follows the last point
             out[r] = held_s
     return out
