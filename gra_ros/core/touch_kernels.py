@@ -410,7 +410,7 @@ def _exit_depths_on(line, nrm: np.ndarray, axis: np.ndarray, sign: float, x: np.
                 continue
 
             # the bucket's shallowest and deepest points inside the pad (its members ascend by index: ties go to
-            # the lower and the higher index); one pass without branches but the two updates
+            # the lower and the higher index); one pass without branches
             lo_s, lo_q = np.inf, -1
             hi_s, hi_q = -np.inf, -1
             for q in range(starts[b], starts[b + 1]):
@@ -421,10 +421,10 @@ def _exit_depths_on(line, nrm: np.ndarray, axis: np.ndarray, sign: float, x: np.
                 t = sign * s_all[q]  # whether exit_depths would take it: its depth is sign * s
                 own = (t >= TOUCH_DEPTH) & (t <= deepest) & (d2_all[q] - t * t <= rr)
                 inside = own & (s > TOUCH_DEPTH) & (s <= deepest) & (r0 <= u) & (u <= r1) & (r2 <= w) & (w <= r3)
-                if inside and s < lo_s:
-                    lo_s, lo_q = s, q
-                if inside and s >= hi_s:
-                    hi_s, hi_q = s, q
+                lower = inside & (s < lo_s)
+                higher = inside & (s >= hi_s)
+                lo_s, lo_q = (s, q) if lower else (lo_s, lo_q)
+                hi_s, hi_q = (s, q) if higher else (hi_s, hi_q)
             if lo_q < 0:
                 continue
             lo_p, hi_p = idx[lo_q], idx[hi_q]
