@@ -125,3 +125,17 @@ def test_re_aimed_hands_each_on_their_own_line_give_the_scans_bits() -> None:
                     assert same(got[0], want[0][r:r + 1]), (k, r, anchor)
                     assert same(got[1], [w[r:r + 1] for w in want[1]]), (k, r, anchor)
                     assert same(got[2], [w[r:r + 1] for w in want[2]]), (k, r, anchor)
+
+
+def test_buckets_wider_than_the_touch_depth_give_the_scans_bits() -> None:
+    # a hand reaching over a metre has buckets wider than TOUCH_DEPTH: within one bucket (walked in point order) a
+    # point kept while the nearest met was deeper can lie more than TOUCH_DEPTH behind the final nearest, and must
+    # not be summed (the walk's filter); points scattered in depth through a 4 cm cube, normals any way
+    rng = np.random.default_rng(5)
+    points = np.ascontiguousarray(rng.uniform(-0.02, 0.02, (3000, 3)))
+    normals = rng.normal(size=(3000, 3))
+    normals = np.ascontiguousarray(normals / np.linalg.norm(normals, axis=1, keepdims=True))
+    assert 2.0 * (1.5 + 0.014 + 2 * TOUCH_DEPTH + 1.514) / 4096 > TOUCH_DEPTH  # the buckets' width (MAX_BUCKETS)
+    for k in rng.choice(len(points), 25, replace=False):
+        for rects in (PAD, TIP):
+            check(points, normals, points[k], normals[k], rects, rng, limit=1.5)
