@@ -213,13 +213,18 @@ def _exit_by_index(rel: np.ndarray, idx: np.ndarray, keep: np.ndarray, nrm: np.n
 # -- one closing line, three calls ---------------------------------------------------------------------------------
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _line(points: np.ndarray, origin: np.ndarray, axis: np.ndarray, radius: float, reach: float):
+def _line(points: np.ndarray, origin: np.ndarray, axis: np.ndarray, radius: float, reach: float, x0: np.ndarray,
+          z: np.ndarray, rects: np.ndarray):
     """The candidates of hands closing along ``axis[0]`` through ``origin``: within ``radius`` of the line and
     ``reach`` of ``origin`` along it, in buckets of their depth s ``BUCKET`` apart (a counting sort, each bucket in
     candidate order, that is by point index). Returns rel (n, 3), idx (n,), s and the squared distance d2 (n,)
     as ``candidates`` computes them, in that order; the bucket starts (B + 1,), each bucket's smallest and
     largest s (B,; inf and -inf when empty), the smallest s from bucket b on and the largest up to b (B,), the
-    width, and the largest coordinate."""
+    width, and the largest coordinate.
+
+    A single hand (R = 1: a re-aimed pinch) keeps only the points inside one of its pads' rectangles (``rects``
+    (2, 4); pad 0's x ``x0[0]``, pad 1's mirrored; ``z[0]``), tested with the walks' arithmetic, since a walk
+    takes no point outside its pad: on a small object most of the cylinder around the line is outside both."""
     p_count = points.shape[0]
     rel = np.empty((p_count, 3))
     idx = np.empty(p_count, dtype=np.int64)
@@ -227,10 +232,22 @@ def _line(points: np.ndarray, origin: np.ndarray, axis: np.ndarray, radius: floa
     d2_all = np.empty(p_count)
     n = 0
     big = 0.0
+    # a single hand: its pads' rectangles (pad 0's x, pad 1's mirrored: u negated, which is exact), as scalars
+    single = axis.shape[0] == 1
+    xx = xy = xz = zx = zy = zz = 0.0
+    if single:
+        xx, xy, xz, zx, zy, zz = x0[0, 0], x0[0, 1], x0[0, 2], z[0, 0], z[0, 1], z[0, 2]
+    a0, a1, a2, a3 = rects[0, 0], rects[0, 1], rects[0, 2], rects[0, 3]
+    b0, b1, b2, b3 = rects[1, 0], rects[1, 1], rects[1, 2], rects[1, 3]
     for p in range(p_count):
         dx, dy, dz = points[p, 0] - origin[0], points[p, 1] - origin[1], points[p, 2] - origin[2]
         d2 = dx * dx + dy * dy + dz * dz
         s = dx * axis[0, 0] + dy * axis[0, 1] + dz * axis[0, 2]
+        if single:  # inside neither pad: no walk takes it
+            u = dx * xx + dy * xy + dz * xz
+            w = dx * zx + dy * zy + dz * zz
+            if not ((a0 <= u <= a1 and a2 <= w <= a3) or (b0 <= -u <= b1 and b2 <= w <= b3)):
+                continue
         if -reach <= s <= reach and d2 - s * s <= radius * radius:
             rel[n, 0], rel[n, 1], rel[n, 2] = dx, dy, dz
             idx[n], s_all[n], d2_all[n] = p, s, d2
@@ -467,7 +484,7 @@ def pinch(points: np.ndarray, nrm: np.ndarray, origin: np.ndarray, axis: np.ndar
     # one candidate set for all three: the reach holds the exit's range and both pads' travel
     reach = limit + gap + 2.0 * TOUCH_DEPTH + travel
     radius = max(_reach(rects[0]), _reach(rects[1]))
-    line = _line(points, origin, axis, radius, reach)
+    line = _line(points, origin, axis, radius, reach, x0, z, rects)
 
     exits = _exit_depths_on(line, nrm, axis, side, x_far, z, rects[far], gap, limit)
     begin = np.empty(axis.shape[0])
