@@ -376,13 +376,20 @@ def _first_touch_on(line, nrm: np.ndarray, axis: np.ndarray, x: np.ndarray, z: n
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
+def _exit_takes(s: float, d2: float, sign: float, rr: float, deepest: float) -> bool:
+    """Whether ``exit_depths`` along ``sign * axis`` takes a ``_line`` candidate at depth s and squared distance
+    d2 (its depth there is sign * s; within the pad's reach, squared ``rr``); without branches."""
+    t = sign * s
+    return (t >= TOUCH_DEPTH) & (t <= deepest) & (d2 - t * t <= rr)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def _exit_own(line, sign: float, rr: float, deepest: float) -> np.ndarray:
-    """Which of a ``_line``'s candidates ``exit_depths`` along ``sign * axis`` would take (n,): for the full scan."""
+    """``_exit_takes`` of every candidate of a ``_line`` (n,): for the full scan."""
     s_all, d2_all = line[2], line[3]
     own = np.empty(s_all.shape[0], dtype=np.bool_)
     for p in range(s_all.shape[0]):
-        t = sign * s_all[p]
-        own[p] = TOUCH_DEPTH <= t <= deepest and d2_all[p] - t * t <= rr
+        own[p] = _exit_takes(s_all[p], d2_all[p], sign, rr, deepest)
     return own
 
 
@@ -435,8 +442,7 @@ def _exit_depths_on(line, nrm: np.ndarray, axis: np.ndarray, sign: float, x: np.
                 s = dx * ax + dy * ay + dz * az
                 u = dx * xx + dy * xy + dz * xz
                 w = dx * zx + dy * zy + dz * zz
-                t = sign * s_all[q]  # whether exit_depths would take it: its depth is sign * s
-                own = (t >= TOUCH_DEPTH) & (t <= deepest) & (d2_all[q] - t * t <= rr)
+                own = _exit_takes(s_all[q], d2_all[q], sign, rr, deepest)
                 inside = own & (s > TOUCH_DEPTH) & (s <= deepest) & (r0 <= u) & (u <= r1) & (r2 <= w) & (w <= r3)
                 lower = inside & (s < lo_s)
                 higher = inside & (s >= hi_s)
