@@ -591,3 +591,90 @@ def test_the_normal_filter_kernel_gives_the_sparse_products_bits(shape) -> None:
     want = _filtered_normals_reference(mesh.face_normals, mesh.face_areas, faces, np.cos(params.smoothing_angle),
                                        params.smoothing_iterations)
     assert got.tobytes() == np.ascontiguousarray(want).tobytes()
+
+
+def test_the_sweep_map_lands_each_point_where_it_meets_the_destination_plane() -> None:
+    """``sweep_map`` against the geometry it stands for, on random planes and directions: a source point q moved
+    along the direction by its travel t lies on the destination plane, at the map's image in that plane's axes
+    (the reference intersects the line with the plane on its own)."""
+    from gra_ros.core.constraints import sweep_map
+
+    rng = np.random.default_rng(13)
+    mapped = 0
+    for _ in range(500):
+        src, dst, direction = _random_sweep(rng)
+        mapping = sweep_map(src, dst, direction)
+        if mapping is None:
+            assert abs(dst.normal @ direction) < 1e-6 or abs(src.normal @ direction) < 1e-6
+            continue
+        for xy in rng.uniform(-0.05, 0.05, (4, 2)):
+            q = src.origin + xy[0] * src.axes[0] + xy[1] * src.axes[1]
+            t = (dst.normal @ (dst.origin - q)) / (dst.normal @ direction)  # line meets plane
+            landed = q + t * direction
+            image = mapping.matrix @ xy + mapping.offset
+            assert abs(mapping.alpha + mapping.beta @ xy - t) <= 1e-9 * max(1.0, abs(t))
+            assert np.allclose(dst.axes[:2] @ (landed - dst.origin), image, atol=1e-9 * max(1.0, abs(t)))
+        mapped += 1
+    assert mapped > 400
+
+
+def test_snap_affine_gives_the_bits_of_snapping_shapelys_affine_image() -> None:
+    """``snap_affine`` rounds a sweep's image straight from the transformed coordinates: the same bits (WKB) as
+    ``snap(affinity.affine_transform(...))`` on random polygons, with holes, multipolygons and long rings (the
+    paths it hands to ``snap``), and maps that put vertices on grid halves."""
+    import shapely
+    from shapely import affinity
+
+    from gra_ros.core.planar import snap, snap_affine
+
+    rng = np.random.default_rng(14)
+    shapes = []
+    for _ in range(150):
+        centre = rng.uniform(-0.05, 0.05, 2)
+        ring = shapely.Polygon(centre + rng.uniform(0.004, 0.02) * np.c_[np.cos(t := np.sort(rng.uniform(0, 6.28, 9))),
+                                                                            np.sin(t)])
+        shapes.append(ring)
+        shapes.append(ring.buffer(0.003, quad_segs=int(rng.integers(1, 90))))  # up to ~400 vertices
+        shapes.append(shapely.box(*centre, *(centre + 0.02)).difference(shapely.box(*(centre + 0.005),
+                                                                                     *(centre + 0.01))))
+        shapes.append(shapely.MultiPolygon([shapely.box(*centre, *(centre + 0.01)),
+                                            shapely.box(*(centre + 0.02), *(centre + 0.03))]))
+    for geom in shapes:
+        m = rng.normal(size=(2, 2))
+        coefficients = [*m.ravel().tolist(), *rng.uniform(-0.1, 0.1, 2).tolist()]
+        if rng.random() < 0.2:
+            coefficients = [1.0, 0.0, 0.0, 1.0, 0.5e-6, -1.5e-6]  # every vertex moves by grid halves
+        expected = snap(affinity.affine_transform(geom, coefficients))
+        assert shapely.to_wkb(snap_affine(geom, coefficients)) == shapely.to_wkb(expected)
+    assert snap_affine(shapely.Polygon(), [1.0, 0.0, 0.0, 1.0, 0.0, 0.0]).is_empty
+
+
+def test_match_keys_group_rows_by_their_bits_even_when_hashes_collide() -> None:
+    """MATCH's dedupe key (``row_classes``) numbers rows by a hash of their bits: it must group exactly as a
+    byte-wise ``np.unique`` of the rows does, on rows with many repeats, and also on two different rows built to
+    have the same hash (then it falls back to the byte-wise grouping)."""
+    from gra_ros.core.constraints import ROW_HASH, row_classes
+
+    def same_grouping(a: np.ndarray, b: np.ndarray) -> bool:  # equal partitions, whatever the numbering
+        return len(set(zip(a.tolist(), b.tolist(), strict=True))) == len(set(a.tolist())) == len(set(b.tolist()))
+
+    def bytewise(rows: np.ndarray) -> np.ndarray:
+        return np.unique(rows.view(np.dtype((np.void, 8 * rows.shape[1]))).ravel(), return_inverse=True)[1].ravel()
+
+    rng = np.random.default_rng(15)
+    table = np.round(rng.uniform(-1, 1, (40, 7)), 3)
+    table[:, :2] = rng.integers(0, 9, (40, 2))  # surfaces, as MATCH's rows start
+    rows = table[rng.integers(0, 40, 5000)]
+    classes = row_classes(rows)
+    assert len(set(classes.tolist())) <= 40 and same_grouping(classes, bytewise(rows))
+
+    # two rows whose bits differ but hash alike: d0 * m0 + d1 * m1 = 0 modulo 2**64
+    bits = rng.integers(0, 2**62, (3, 2), dtype=np.uint64)
+    step = np.uint64(4096)
+    inverse = pow(int(ROW_HASH[1]), -1, 2**64)
+    bits[1] = bits[0] + np.array([step, np.uint64((-int(step) * int(ROW_HASH[0]) * inverse) % 2**64)], dtype=np.uint64)
+    colliding = bits.view(np.float64)
+    hashed = (bits * ROW_HASH[:2]).sum(axis=1, dtype=np.uint64)
+    assert hashed[0] == hashed[1] and not np.array_equal(bits[0], bits[1])
+    classes = row_classes(colliding)
+    assert classes[0] != classes[1] and same_grouping(classes, bytewise(colliding))

@@ -31,7 +31,6 @@ from typing import NamedTuple, Sequence
 
 import numpy as np
 import shapely
-from shapely import affinity
 from shapely.geometry.base import BaseGeometry
 
 from .mcg import DistanceEdge, EndEffector, GraspMode
@@ -43,13 +42,13 @@ from .planar import (
     erode,
     intersection,
     open_region,
-    snap,
+    snap_affine,
     triangle_areas,
     union2,
 )
 from .pruning import PrunedSurface
 from .surfaces import GraspableSubsurface, Surface, SurfaceSet, read_only
-from .transforms import RigidTransform, cross3, cross_norms, rotation_about_axis
+from .transforms import RigidTransform, cross3, cross_norms, rotations_about_axis
 
 
 @dataclass(frozen=True)
@@ -123,26 +122,36 @@ class SweepMap(NamedTuple):
 
 def sweep_map(src_frame: PlaneFrame, dst_frame: PlaneFrame, direction: np.ndarray) -> SweepMap | None:
     """The ``SweepMap`` from ``src_frame``'s plane to ``dst_frame``'s along ``direction``; None where the
-    direction runs along the destination plane or sees the source plane edge-on."""
-    n = dst_frame.normal
-    denom = float(n @ direction)
+    direction runs along the destination plane or sees the source plane edge-on.
+
+    A source point o + x u + y v travels t = alpha + beta . (x, y) to meet the destination plane (normal n) and
+    lands, in the destination's axes (U, V), at ``matrix`` (x, y) + ``offset``: the columns are u and v each
+    carried along by beta's share of the direction. In plain floats: it runs per refined contact pair, where
+    numpy's call overheads on 3-vectors cost 10x the arithmetic."""
+    (nx, ny, nz), d, o = dst_frame.normal.tolist(), direction.tolist(), src_frame.origin.tolist()
+    denom = nx * d[0] + ny * d[1] + nz * d[2]
     if abs(denom) < 1e-9:
         return None
-    u, v = src_frame.axes[0], src_frame.axes[1]
-    alpha = float(n @ (dst_frame.origin - src_frame.origin)) / denom
-    beta = np.array([-(n @ u), -(n @ v)]) / denom
+    u, v = src_frame.axes[0].tolist(), src_frame.axes[1].tolist()
+    big_u, big_v = dst_frame.axes[0].tolist(), dst_frame.axes[1].tolist()
+    gap = [q - p for q, p in zip(dst_frame.origin.tolist(), o, strict=True)]
+    alpha = (nx * gap[0] + ny * gap[1] + nz * gap[2]) / denom
+    bu = -(nx * u[0] + ny * u[1] + nz * u[2]) / denom
+    bv = -(nx * v[0] + ny * v[1] + nz * v[2]) / denom
 
-    def image(xy: np.ndarray) -> np.ndarray:
-        q = src_frame.origin + xy[0] * u + xy[1] * v
-        t = alpha + beta @ xy
-        return dst_frame.to_local(q + t * direction)[:2]
+    # the images of the source's origin and unit axes, relative to the destination's origin
+    start = [alpha * d[i] - gap[i] for i in range(3)]
+    ex = [u[i] + bu * d[i] for i in range(3)]
+    ey = [v[i] + bv * d[i] for i in range(3)]
 
-    o, ex, ey = image(np.zeros(2)), image(np.array([1.0, 0.0])), image(np.array([0.0, 1.0]))
-    a, d = ex - o
-    b, e = ey - o
-    if abs(a * e - b * d) < 1e-12:
+    def dot(w: list, x: list) -> float:
+        return w[0] * x[0] + w[1] * x[1] + w[2] * x[2]
+
+    a, b, dd, e = dot(big_u, ex), dot(big_u, ey), dot(big_v, ex), dot(big_v, ey)
+    if abs(a * e - b * dd) < 1e-12:
         return None
-    return SweepMap(alpha, beta, np.array([[a, b], [d, e]]), o)
+    return SweepMap(alpha, np.array([bu, bv]), np.array([[a, b], [dd, e]]), np.array([dot(big_u, start),
+                                                                                  dot(big_v, start)]))
 
 
 def _corners(bounds) -> np.ndarray:
@@ -178,9 +187,10 @@ def sweep_along(mapping: SweepMap | None, src_region: BaseGeometry, t_min: float
         return EMPTY
     alpha, beta = mapping.alpha, mapping.beta
     x0, y0, x1, y1 = src_region.bounds
-    travel = alpha + _corners((x0, y0, x1, y1)) @ beta
-    if t_min <= travel.min() and travel.max() <= t_max:  # the whole region travels a distance in range
-        return snap(affinity.affine_transform(src_region, mapping.coefficients))
+    bx, by = beta.tolist()
+    travel = [alpha + x * bx + y * by for x, y in ((x0, y0), (x1, y0), (x0, y1), (x1, y1))]
+    if t_min <= min(travel) and max(travel) <= t_max:  # the whole region travels a distance in range
+        return snap_affine(src_region, mapping.coefficients)
     # the strip alpha + beta.(x, y) in [t_min, t_max], as a polygon covering the source region
     reach = 2.0 * (abs(x0) + abs(x1) + abs(y0) + abs(y1)) + 1.0
     bb = float(beta @ beta)
@@ -196,7 +206,7 @@ def sweep_along(mapping: SweepMap | None, src_region: BaseGeometry, t_min: float
     part = src_region if strip is None else intersection(src_region, strip)
     if part.is_empty:
         return EMPTY
-    return snap(affinity.affine_transform(part, mapping.coefficients))
+    return snap_affine(part, mapping.coefficients)
 
 
 def _perpendicular(v: np.ndarray) -> np.ndarray:
@@ -263,13 +273,13 @@ class BestFits(NamedTuple):
     ok: np.ndarray  # (T, S) within delta (and, once edges are applied, within reach)
 
 
-def _best_fits(option: tuple[np.ndarray, np.ndarray], rots: list[np.ndarray], normals: np.ndarray,
+def _best_fits(option: tuple[np.ndarray, np.ndarray], rots: np.ndarray, normals: np.ndarray,
                delta: float | np.ndarray) -> BestFits:
     """For one contact with own rotation samples ``option`` (thetas, pad normals in the hand frame), under each of
     T hand rotations: per surface the best rotation sample (T, S), its normal mismatch (T, S) and whether that is
     within delta (T, S; ``delta`` may be per surface, (S,)); [thetas, best, best_err, ok]."""
     thetas, local_normals = option
-    pads = np.concatenate([local_normals @ rot.T for rot in rots])  # (T * Q, 3)
+    pads = (local_normals @ rots.transpose(0, 2, 1)).reshape(-1, 3)  # (T * Q, 3)
     err = _angles(pads, -normals).reshape(len(rots), len(thetas), len(normals))
     best = err.argmin(axis=1)
     best_err = np.take_along_axis(err, best[:, None, :], axis=1)[:, 0, :]
@@ -306,15 +316,36 @@ class _Block(NamedTuple):
     rows: np.ndarray  # (H, 2k + 3 or 2k + 6) surfaces, own rotations, the hand's rotation rounded
 
 
+ROW_HASH = np.random.default_rng(20261225).integers(1, 2**63, size=64, dtype=np.uint64) | np.uint64(1)
+
+
+def row_classes(rows: np.ndarray) -> np.ndarray:
+    """(H,) int: equal exactly where rows of ``rows`` (H, W) float64 are equal bit for bit, numbered in no
+    particular order. A 64-bit hash of each row's bits grouped by one integer sort (a byte-wise ``np.unique`` of
+    the rows sorts 10x slower on a scan's 10^5 hits), then checked: rows with one hash must have the same bits,
+    else numpy's byte-wise grouping decides."""
+    bits = np.ascontiguousarray(rows, dtype=np.float64).view(np.uint64)
+    if bits.shape[1] > len(ROW_HASH):
+        return np.unique(bits.view(np.dtype((np.void, 8 * bits.shape[1]))).ravel(), return_inverse=True)[1].ravel()
+
+    # the hash: the columns' bits times odd constants, summed modulo 2**64
+    hashed = (bits * ROW_HASH[: bits.shape[1]]).sum(axis=1, dtype=np.uint64)
+
+    # its classes, exact when every row equals its class's first row
+    _, first, classes = np.unique(hashed, return_index=True, return_inverse=True)
+    classes = classes.ravel()
+    if (bits == bits[first[classes]]).all():
+        return classes
+    return np.unique(bits.view(np.dtype((np.void, 8 * bits.shape[1]))).ravel(), return_inverse=True)[1].ravel()
+
+
 def _joined(blocks: Sequence[_Block], k: int) -> MatchHits:
     """The blocks' hits as one ``MatchHits`` (one rotation table; key rows numbered by their content)."""
     if not blocks:
         return MatchHits(np.empty((0, 3, 3)), np.empty(0, dtype=np.int32), np.empty((0, k), dtype=np.int32),
                          np.empty((0, k)), np.empty(0), np.empty((0, 4), dtype=np.int32), np.empty(0, dtype=np.int64))
     offsets = np.cumsum([0] + [len(b.rotations) for b in blocks[:-1]])
-    rows = np.ascontiguousarray(np.concatenate([b.rows for b in blocks]))  # compared as bytes: no -0.0 in them
-    _, key = np.unique(rows.view(np.dtype((np.void, rows.dtype.itemsize * rows.shape[1]))).ravel(),
-                       return_inverse=True)
+    key = row_classes(np.concatenate([b.rows for b in blocks]))  # compared as bits: no -0.0 in them
     return MatchHits(np.concatenate([b.rotations for b in blocks]),
                      np.concatenate([b.rotation + o for b, o in zip(blocks, offsets, strict=True)]).astype(np.int32),
                      np.concatenate([b.mapping for b in blocks]).astype(np.int32),
@@ -322,7 +353,7 @@ def _joined(blocks: Sequence[_Block], k: int) -> MatchHits:
                      np.concatenate([b.order for b in blocks]).astype(np.int32), key.ravel().astype(np.int64))
 
 
-def _match_block(mode: GraspMode, a: int, first: int, turns: list, rots: list, fits: dict[int, BestFits],
+def _match_block(mode: GraspMode, a: int, first: int, turns: list, rots: np.ndarray, fits: dict[int, BestFits],
                  any_rotation: bool) -> _Block | None:
     """Every combination of surfaces that meets all the other contacts under each turn of the hand, with ``a``
     as the first contact's surface, listed as a nested loop would (turn, then each other contact's surface)."""
@@ -355,12 +386,12 @@ def _match_block(mode: GraspMode, a: int, first: int, turns: list, rots: list, f
             error = error + fits[j].error[turn, mapping[:, j]]
 
     # the dedupe key: the surfaces, the contacts' rotations and the hand rotation (pad normal, x axis) rounded
-    rot_key = np.round(np.array([rot @ mode.contacts[0].normal for rot in rots]), 6)
+    rot_key = np.round(rots @ mode.contacts[0].normal, 6)
     if any_rotation:
-        rot_key = np.concatenate([rot_key, np.round(np.array([rot[:, 0] for rot in rots]), 6)], axis=1)
+        rot_key = np.concatenate([rot_key, np.round(rots[:, :, 0], 6)], axis=1)
     key = np.concatenate([mapping, angles, rot_key[turn]], axis=1) + 0.0  # + 0.0: -0.0 and 0.0 are one key
-    samples = np.array([(first, a, si, ti) for si, ti, _ in turns], dtype=np.int64)
-    return _Block(np.asarray(rots), turn, mapping, angles, error, samples[turn], key)
+    samples = np.array([(first, a, si, ti) for si, ti in turns], dtype=np.int64)
+    return _Block(rots, turn, mapping, angles, error, samples[turn], key)
 
 
 def _best_candidates(hits: MatchHits, spreads: np.ndarray, params: ConstraintParameters) -> list[Candidate]:
@@ -417,14 +448,18 @@ def _match_hits(mode: GraspMode, faces: _Faces, reach, delta: float, params: Con
     for a, frame_a in enumerate(faces.frames):
         dmin_a, dmax_a = reach(a)
         # within delta the pad need not be exactly anti-parallel to the surface: tilt the hand a little too
-        tilts = [np.eye(3)]
+        tilts = [np.eye(3)[None]]
         if tilt > 0:
-            tilts += [rotation_about_axis(ax, sign * tilt) for ax in frame_a.axes[:2] for sign in (1.0, -1.0)]
-        spin_rots = [rotation_about_axis(normals[a], phi) for phi in spins]
-        turns = [(si, ti, tr @ sr) for (si, sr), (ti, tr) in itertools.product(enumerate(spin_rots), enumerate(tilts))]
+            tilts += [rotations_about_axis(ax, np.array([tilt, -tilt])) for ax in frame_a.axes[:2]]
+        tilt_rots = np.concatenate(tilts)  # (U, 3, 3)
+        spin_rots = rotations_about_axis(normals[a], spins)  # (P, 3, 3)
+
+        # every turn of the hand, spin-major: turn (si, ti) = tilt ti after spin si, (P * U, 3, 3)
+        turn_rots = (tilt_rots[None] @ spin_rots[:, None]).reshape(-1, 3, 3)
+        turns = list(itertools.product(range(len(spin_rots)), range(len(tilt_rots))))
         for first in range(k):
             base = align_contact(mode.contacts[first].normal, frame_a)
-            rots = [turn @ base for _, _, turn in turns]
+            rots = turn_rots @ base
             # per other contact, for all turns at once: its best own rotation and mismatch against every surface
             # the extra allowance of curved strips is capped at delta (looser pairs explode into assignments)
             tolerances = delta + np.minimum(spreads + spreads[a], delta)

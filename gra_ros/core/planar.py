@@ -42,8 +42,34 @@ def snap(geom: BaseGeometry) -> BaseGeometry:
     if geom.is_empty:
         return geom
     rounded = _rounded_pointwise(geom)
-    out = shapely.normalize(shapely.set_precision(geom, GRID) if rounded is None else rounded)
+    return _normalised(shapely.set_precision(geom, GRID) if rounded is None else rounded)
+
+
+def _normalised(rounded: BaseGeometry) -> BaseGeometry:
+    """``snap``'s last step: canonical ring order and start, floating precision."""
+    out = shapely.normalize(rounded)
     return out if shapely.get_precision(out) == 0.0 else shapely.set_precision(out, 0.0)
+
+
+def snap_affine(geom: BaseGeometry, coefficients: Sequence[float]) -> BaseGeometry:
+    """``snap(shapely.affinity.affine_transform(geom, coefficients))`` (2-D: [a, b, d, e, xoff, yoff]), the same
+    bits: the image's coordinates are computed as shapely computes them, and a polygon without holes is rounded
+    from them at once instead of from a transformed copy (a sweep's image, thousands per scan)."""
+    if geom.is_empty:
+        return geom
+    a, b, d, e, xoff, yoff = coefficients
+
+    def image(coords: np.ndarray) -> np.ndarray:  # shapely's ``affine_transform``'s arithmetic, term for term
+        x, y = coords.T
+        return np.stack([a * x + b * y + xoff, d * x + e * y + yoff]).T
+
+    if shapely.get_type_id(geom) == shapely.GeometryType.POLYGON and not shapely.get_num_interior_rings(geom):
+        ring = image(shapely.get_coordinates(geom))
+        rounded = _rounded_pointwise_ring(geom, ring)
+        if rounded is not None:
+            return _normalised(rounded)
+        return snap(shapely.set_coordinates(geom, ring))
+    return snap(shapely.transform(geom, image))
 
 
 GRID_SCALE = 1.0 / GRID  # GEOS's scale for a grid size (1e6 exactly)
@@ -59,7 +85,12 @@ def _rounded_pointwise(geom: BaseGeometry) -> BaseGeometry | None:
     overheads and the validity check. The copy keeps the input's precision model (``snap`` drops it)."""
     if shapely.get_type_id(geom) != shapely.GeometryType.POLYGON or shapely.get_num_interior_rings(geom):
         return None
-    ring = shapely.get_coordinates(geom)
+    return _rounded_pointwise_ring(geom, shapely.get_coordinates(geom))
+
+
+def _rounded_pointwise_ring(geom: BaseGeometry, ring: np.ndarray) -> BaseGeometry | None:
+    """``_rounded_pointwise`` of a polygon without holes whose ring is ``ring`` (N, 2) (``geom``'s own, or the
+    image of ``geom``'s under a map): a copy of ``geom`` with those coordinates rounded, or None."""
     if not 4 <= len(ring) <= POINTWISE_MAX_VERTICES:
         return None
     rounded = rounded_ring(ring, GRID_SCALE, SNAP_CLEARANCE)
