@@ -678,3 +678,19 @@ def test_match_keys_group_rows_by_their_bits_even_when_hashes_collide() -> None:
     assert hashed[0] == hashed[1] and not np.array_equal(bits[0], bits[1])
     classes = row_classes(colliding)
     assert classes[0] != classes[1] and same_grouping(classes, bytewise(colliding))
+
+
+def test_assignments_are_grouped_and_ordered_as_numpy_orders_the_rows() -> None:
+    """MATCH groups its hits by assignment (the surfaces' tuple) in lexicographic order; ``_sorted_rows`` reads
+    the rows as numbers to sort them once: the same groups, order and inverse as ``np.unique(axis=0)``, for one
+    to four contacts, and past 64 bits (its fallback)."""
+    from gra_ros.core.constraints import _sorted_rows
+
+    rng = np.random.default_rng(16)
+    for k, high in ((1, 50), (2, 600), (3, 6000), (4, 40), (4, 2**20)):
+        rows = rng.integers(0, high, (3000, k))[rng.integers(0, 3000, 9000)]
+        groups, inverse = _sorted_rows(rows)
+        expected, expected_inverse = np.unique(rows, axis=0, return_inverse=True)
+        assert np.array_equal(groups, expected) and np.array_equal(inverse, expected_inverse.ravel())
+        assert np.array_equal(groups[inverse], rows)
+    assert _sorted_rows(np.empty((0, 2), dtype=np.intp))[0].shape == (0, 2)

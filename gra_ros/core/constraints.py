@@ -101,7 +101,7 @@ def _context(pruned: Sequence[PrunedSurface], delta: float, radius: float, param
 
 def _turned(candidates: list[Candidate], rotation: np.ndarray) -> list[Candidate]:
     """MATCH candidates of an object that turned by ``rotation`` (scene frame) since they were found."""
-    return [replace(c, rotation=rotation @ c.rotation) for c in candidates]
+    return [c._replace(rotation=rotation @ c.rotation) for c in candidates]
 
 
 class SweepMap(NamedTuple):
@@ -244,9 +244,10 @@ def _box_distance_range(b1: np.ndarray, b2: np.ndarray) -> tuple[np.ndarray, np.
     return np.linalg.norm(gap, axis=-1), np.linalg.norm(far, axis=-1)
 
 
-@dataclass(frozen=True)
-class Candidate:
-    """A MATCH SURFACE hit: one surface per contact and a hand rotation under which every pad meets its normal."""
+class Candidate(NamedTuple):
+    """A MATCH SURFACE hit: one surface per contact and a hand rotation under which every pad meets its normal.
+    (A named tuple: a scan's MATCH makes 10^4 of them, a frozen dataclass costs 5x as much to make; compared by
+    identity only.)"""
 
     mapping: tuple[int, ...]  # surface index (into the pruned list) per contact
     rotation: np.ndarray  # hand rotation (scene frame)
@@ -394,6 +395,21 @@ def _match_block(mode: GraspMode, a: int, first: int, turns: list, rots: np.ndar
     return _Block(rots, turn, mapping, angles, error, samples[turn], key)
 
 
+def _sorted_rows(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``np.unique(rows, axis=0, return_inverse=True)`` for rows (H, k) of non-negative ints: the distinct rows in
+    lexicographic order and each row's index among them, by one sort of the rows read as numbers in base
+    max + 1 (``axis=0`` sorts the rows as records, 5x slower on a scan's 10^4 hits)."""
+    base = int(rows.max()) + 1 if rows.size else 1
+    if rows.shape[1] * np.log2(base) >= 62:  # the numbers would not fit in 64 bits
+        groups, inverse = np.unique(rows, axis=0, return_inverse=True)
+        return groups, inverse.ravel()
+    code = np.zeros(len(rows), dtype=np.int64)
+    for column in rows.T.astype(np.int64):
+        code = code * base + column
+    _, first, inverse = np.unique(code, return_index=True, return_inverse=True)
+    return rows[first], inverse.ravel()
+
+
 def _best_candidates(hits: MatchHits, spreads: np.ndarray, params: ConstraintParameters) -> list[Candidate]:
     """The hits, each dedupe key at its first occurrence (at most ``max_assignments`` x
     ``rotations_per_assignment`` of them), then per assignment (the surfaces' tuple) the best-aligned few
@@ -413,8 +429,7 @@ def _best_candidates(hits: MatchHits, spreads: np.ndarray, params: ConstraintPar
     ranked = np.lexsort((order[:, 3], order[:, 2], order[:, 1], order[:, 0], rounded))
 
     # per assignment its first few in that ranking; assignments in the order of their surfaces' tuples
-    groups, group_of = np.unique(mapping, axis=0, return_inverse=True)
-    group_of = group_of.ravel()
+    groups, group_of = _sorted_rows(mapping)
     by_group = ranked[np.argsort(group_of[ranked], kind="stable")]
     starts = np.searchsorted(group_of[by_group], np.arange(len(groups)))
     rank = np.arange(len(by_group)) - starts[group_of[by_group]]
@@ -422,8 +437,9 @@ def _best_candidates(hits: MatchHits, spreads: np.ndarray, params: ConstraintPar
                      params.rotations_per_assignment)
     chosen = by_group[(rank < limit[group_of[by_group]]) & (group_of[by_group] < params.max_assignments)]
     rotations = kept.rotations[kept.rotation[chosen]]  # a copy: the candidates must not hold the table alive
-    return [Candidate(tuple(mapping[h].tolist()), rotations[n], tuple(kept.angles[h].tolist()),
-                      float(kept.error[h]), tuple(order[h].tolist())) for n, h in enumerate(chosen.tolist())]
+    rows = zip(mapping[chosen].tolist(), kept.angles[chosen].tolist(), kept.error[chosen].tolist(),
+               order[chosen].tolist(), strict=True)  # Python numbers, converted once per field
+    return [Candidate(tuple(m), rotations[n], tuple(a), e, tuple(o)) for n, (m, a, e, o) in enumerate(rows)]
 
 
 class _Faces(NamedTuple):
