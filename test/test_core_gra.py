@@ -694,3 +694,24 @@ def test_assignments_are_grouped_and_ordered_as_numpy_orders_the_rows() -> None:
         assert np.array_equal(groups, expected) and np.array_equal(inverse, expected_inverse.ravel())
         assert np.array_equal(groups[inverse], rows)
     assert _sorted_rows(np.empty((0, 2), dtype=np.intp))[0].shape == (0, 2)
+
+
+def test_the_sweep_pairs_plain_float_arithmetic_has_numpys_bits() -> None:
+    """``_sweep_pairs`` computes each pair's direction, its cosine to the plane and the sweep cache's rounded key
+    in plain floats; they must be the bits numpy's ``linalg.norm``, ``@`` and ``round(.., 9)`` give on 3-vectors
+    (what it computed before, and what the cached sweeps were keyed by), on random vectors over six decades."""
+    import math
+
+    rng = np.random.default_rng(17)
+    for _ in range(20_000):
+        d = rng.normal(size=3) * 10 ** rng.uniform(-5, 1)
+        n = rng.normal(size=3)
+        n /= np.linalg.norm(n)
+        x, y, z = d.tolist()
+        norm = math.sqrt(x * x + y * y + z * z)
+        assert norm == float(np.linalg.norm(d))
+        sd = d / norm
+        a, b, c = sd.tolist()
+        nx, ny, nz = n.tolist()
+        assert nx * a + ny * b + nz * c == float(n @ sd)
+        assert tuple(round(v * 1e9) / 1e9 for v in (a, b, c)) == tuple(np.round(sd, 9).tolist())

@@ -26,6 +26,7 @@ sweep direction (an affine map of the plane).
 from __future__ import annotations
 
 import itertools
+import math
 from dataclasses import dataclass, field, replace
 from typing import NamedTuple, Sequence
 
@@ -592,10 +593,12 @@ def refine_assignment(mode: GraspMode, cand: Candidate, pruned: Sequence[PrunedS
             regions[i] = EMPTY if swept.is_empty else intersection(regions[i], swept)
             if regions[i].is_empty:
                 return None
-        # only places where a whole contact disk fits count (opening shrinks, so checking per pass is exact)
-        regions = [_opened(r, s.surface.footprint, opened) for r, s in zip(regions, surf, strict=True)]
-        if any(r.is_empty for r in regions):
-            return None
+        # only places where a whole contact disk fits count (opening shrinks, so checking per pass is exact);
+        # one contact left with no room is the end, whatever the others' openings
+        for index, s in enumerate(surf):
+            regions[index] = _opened(regions[index], s.surface.footprint, opened)
+            if regions[index].is_empty:
+                return None
         if all(abs(r.area - b) <= 1e-12 for r, b in zip(regions, before, strict=False)):
             break
     return regions
@@ -616,26 +619,32 @@ class _SweepPair(NamedTuple):
 
 def _sweep_pairs(mode: GraspMode, cand: Candidate, surf: list[PrunedSurface], pos: list[np.ndarray],
                  params: ConstraintParameters) -> list[_SweepPair]:
-    """The ordered contact pairs whose MCG distance edge constrains a sweep, in ``permutations`` order."""
+    """The ordered contact pairs whose MCG distance edge constrains a sweep, in ``permutations`` order.
+
+    In plain floats (it runs per refinement): the bits of numpy's norm, dot and ``round(.., 9)`` on 3-vectors,
+    which sum in order without fused multiply-adds (checked against them in ``test_core_gra``)."""
     out = []
+    points = [q.tolist() for q in pos]
     for i, j in itertools.permutations(range(len(mode.contacts)), 2):
         edge = mode.edge(i, j)
         if edge is None:
             continue
-        d = pos[i] - pos[j]
-        norm = float(np.linalg.norm(d))
+        d = [a - b for a, b in zip(points[i], points[j], strict=True)]
+        norm = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
         if norm < 1e-9:
             continue
-        sd = d / norm
-        if abs(float(surf[i].normal @ sd)) < params.min_sweep_cosine:
+        sd = [x / norm for x in d]
+        nx, ny, nz = surf[i].normal.tolist()
+        if abs(nx * sd[0] + ny * sd[1] + nz * sd[2]) < params.min_sweep_cosine:
             continue  # both contacts on (nearly) one plane: the distance is not a sweep constraint
         # a curved strip is no plane: its sweep is off by up to the strips' deviation from their planes, so the
         # swept region is widened by that (and a footprint, so a band along the antipodal line survives)
         slack = 0.0
         if surf[i].surface.curved or surf[j].surface.curved:
             slack = surf[i].surface.deviation + surf[j].surface.deviation + surf[i].surface.footprint
-        key = (cand.mapping[j], cand.mapping[i], tuple(np.round(sd, 9)), edge.min_distance, edge.max_distance)
-        out.append(_SweepPair(i, j, edge, slack, key, sd))
+        key = (cand.mapping[j], cand.mapping[i], tuple(round(x * 1e9) / 1e9 for x in sd), edge.min_distance,
+               edge.max_distance)
+        out.append(_SweepPair(i, j, edge, slack, key, np.array(sd)))
     return out
 
 
