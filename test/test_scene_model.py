@@ -61,3 +61,27 @@ def test_snapshots_are_immutable_and_independent() -> None:
     snap = m.snapshot()
     m.set_poses({"a": at(0.5)})
     assert np.allclose(snap.objects["a"].pose.translation, 0.0) and snap.version == 1
+
+
+def test_boxes_overlap_takes_the_same_decisions_through_its_kernel() -> None:
+    """``boxes_overlap`` loops over large stacks of boxes in a kernel: the same answers as numpy's comparisons on
+    random 2-D and 3-D boxes, boxes that touch exactly (bounds included) and NaN bounds (never overlapping)."""
+    import numpy as np
+
+    from gra_ros.core.scene import BOXES_KERNEL_MIN, boxes_overlap
+
+    rng = np.random.default_rng(18)
+    for dim in (2, 3):
+        low = rng.uniform(-1, 1, (5000, dim))
+        boxes = np.stack([low, low + rng.uniform(0, 0.3, (5000, dim))], axis=1)
+        boxes[:50, 0, 0] = np.nan
+        box = np.array([np.full(dim, -0.2), np.full(dim, 0.3)])
+        boxes[50:100, 0] = box[1] + 0.05  # touching once grown by the margin below
+        boxes[50:100, 1] = boxes[50:100, 0] + 0.1
+        for margin in (0.0, 0.05):
+            got = boxes_overlap(box, boxes, margin)
+            expected = np.all((boxes[:, 0] <= box[1] + margin) & (boxes[:, 1] >= box[0] - margin), axis=-1)
+            assert got.shape == (5000,) and np.array_equal(got, expected)
+            assert np.array_equal(boxes_overlap(box, boxes[: BOXES_KERNEL_MIN - 1], margin),
+                                  expected[: BOXES_KERNEL_MIN - 1])
+        assert boxes_overlap(box, boxes, 0.05)[50:100].all() and not boxes_overlap(box, boxes)[:50].any()

@@ -9,6 +9,7 @@ from typing import Iterable, Mapping
 
 import numpy as np
 
+from .jit import njit
 from .mesh import TriangleMesh
 from .transforms import RigidTransform
 
@@ -76,6 +77,30 @@ class SceneSnapshot:
         )
 
 
+BOXES_KERNEL_MIN = 256  # boxes from which ``boxes_overlap`` takes the kernel (below, numpy's call is cheaper)
+
+
 def boxes_overlap(a: np.ndarray, b: np.ndarray, margin: float = 0.0) -> np.ndarray:
-    """Whether axis-aligned boxes overlap once grown by ``margin``; a is (2, D), b is (..., 2, D) (D = 3 or 2)."""
-    return np.all((b[..., 0, :] <= a[1] + margin) & (b[..., 1, :] >= a[0] - margin), axis=-1)
+    """Whether axis-aligned boxes overlap once grown by ``margin``; a is (2, D), b is (..., 2, D) (D = 3 or 2).
+
+    A flat stack of many boxes (a mesh's triangles against one surface's box, per surface of a scan) takes one
+    loop that stops at a box's first separating axis, instead of numpy's four (N, D) temporaries: the same
+    comparisons of the same numbers."""
+    low, high = a[0] - margin, a[1] + margin
+    if b.ndim == 3 and b.shape[0] >= BOXES_KERNEL_MIN and b.dtype == np.float64 and a.dtype == np.float64:
+        return _overlapping(np.ascontiguousarray(b), np.ascontiguousarray(low), np.ascontiguousarray(high))
+    return np.all((b[..., 0, :] <= high) & (b[..., 1, :] >= low), axis=-1)
+
+
+@njit(cache=True, nogil=True)
+def _overlapping(boxes: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """(N,) whether each box (N, 2, D) meets the box [low, high] (D,), bounds included."""
+    out = np.empty(boxes.shape[0], dtype=np.bool_)
+    for i in range(boxes.shape[0]):
+        hit = True
+        for d in range(boxes.shape[2]):
+            if not (boxes[i, 0, d] <= high[d] and boxes[i, 1, d] >= low[d]):
+                hit = False
+                break
+        out[i] = hit
+    return out
