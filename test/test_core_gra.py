@@ -696,10 +696,12 @@ def test_assignments_are_grouped_and_ordered_as_numpy_orders_the_rows() -> None:
     assert _sorted_rows(np.empty((0, 2), dtype=np.intp))[0].shape == (0, 2)
 
 
-def test_the_sweep_pairs_plain_float_arithmetic_has_numpys_bits() -> None:
+def test_the_sweep_pairs_plain_float_arithmetic_agrees_with_numpy() -> None:
     """``_sweep_pairs`` computes each pair's direction, its cosine to the plane and the sweep cache's rounded key
-    in plain floats; they must be the bits numpy's ``linalg.norm``, ``@`` and ``round(.., 9)`` give on 3-vectors
-    (what it computed before, and what the cached sweeps were keyed by), on random vectors over six decades."""
+    in plain floats, summed in order: within an ulp or two of numpy's ``linalg.norm`` and ``@`` on 3-vectors
+    (whose BLAS kernel may round the last bit either way from one process to the next: seen in CI, so plain
+    floats are also the deterministic choice), and the key exactly ``np.round(.., 9)``'s, on random vectors over
+    six decades."""
     import math
 
     rng = np.random.default_rng(17)
@@ -709,9 +711,9 @@ def test_the_sweep_pairs_plain_float_arithmetic_has_numpys_bits() -> None:
         n /= np.linalg.norm(n)
         x, y, z = d.tolist()
         norm = math.sqrt(x * x + y * y + z * z)
-        assert norm == float(np.linalg.norm(d))
+        assert abs(norm - float(np.linalg.norm(d))) <= 2 * math.ulp(norm)
         sd = d / norm
         a, b, c = sd.tolist()
         nx, ny, nz = n.tolist()
-        assert nx * a + ny * b + nz * c == float(n @ sd)
+        assert abs(nx * a + ny * b + nz * c - float(n @ sd)) <= 4 * math.ulp(1.0)
         assert tuple(round(v * 1e9) / 1e9 for v in (a, b, c)) == tuple(np.round(sd, 9).tolist())

@@ -621,8 +621,9 @@ def _sweep_pairs(mode: GraspMode, cand: Candidate, surf: list[PrunedSurface], po
                  params: ConstraintParameters) -> list[_SweepPair]:
     """The ordered contact pairs whose MCG distance edge constrains a sweep, in ``permutations`` order.
 
-    In plain floats (it runs per refinement): the bits of numpy's norm, dot and ``round(.., 9)`` on 3-vectors,
-    which sum in order without fused multiply-adds (checked against them in ``test_core_gra``)."""
+    In plain floats, summed in order (it runs per refinement, where numpy's calls on 3-vectors cost 10x the
+    arithmetic): numpy's norm and dot to an ulp (its BLAS kernel may round the last bit either way from one
+    process to the next; these do not), its ``round(.., 9)`` exactly (``test_core_gra``)."""
     out = []
     points = [q.tolist() for q in pos]
     for i, j in itertools.permutations(range(len(mode.contacts)), 2):
