@@ -407,6 +407,61 @@ def test_a_pool_shut_down_under_a_run_starts_no_new_workers() -> None:
     assert not workers(), workers()
 
 
+_STOPPED_FIRST = """
+import sys
+assert "concurrent.futures.process" not in sys.modules  # a fresh interpreter, as a node before its first pool
+from scenes import box_on_table, scene
+from gra_ros.core import parallel
+from gra_ros.core.analysis import analyze
+from gra_ros.core.clustering import ClusteringCache
+from gra_ros.core.mcg import load_end_effectors
+
+
+class Stopping(parallel.AnalysisPool):
+    \"\"\"Shut down between a run's check that it is enabled and its first job (a Ctrl-C at that moment).\"\"\"
+
+    @property
+    def enabled(self):
+        return True
+
+
+if __name__ == "__main__":
+    pool = Stopping(2)
+    pool.shutdown()
+    try:
+        pool.executor()
+    except Exception as exc:
+        print(type(exc).__name__, flush=True)
+    parallel.MIN_WORK = 0  # these small boxes are sent to the pool too
+    many = scene(*(box_on_table(f"box{i}", (0.05, 0.06, 0.1 + 0.01 * i), x=0.2 * i) for i in range(4)))
+    result = analyze(many, load_end_effectors(sys.argv[1:]), cache=ClusteringCache(), pool=pool)
+    print(len(result.subsurfaces()), flush=True)
+"""
+
+
+def test_a_pool_shut_down_before_its_first_use_refuses_work_and_the_run_computes_it(tmp_path) -> None:
+    """A node stopped before its first cold analysis reached the workers (Ctrl-C in the first second): in a fresh
+    interpreter, where nothing has imported ``concurrent.futures.process`` yet, the pool must refuse work with
+    ``BrokenProcessPool``, which the run catches and then computes in process; it raised AttributeError
+    (``futures.process`` is only there once a ProcessPoolExecutor was made), and the node logged "analysis
+    failed" (seen once in the Ctrl-C test's 20 runs)."""
+    import os
+    import subprocess
+    import sys
+
+    from conftest import END_EFFECTORS
+
+    script = tmp_path / "stopped_first.py"
+    script.write_text(_STOPPED_FIRST)
+    here = str(Path(__file__).parent)  # for ``scenes``
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([here, os.environ.get("PYTHONPATH", "")]))
+    out = subprocess.run([sys.executable, str(script), *map(str, END_EFFECTORS)], capture_output=True, text=True,
+                         timeout=300, env=env)
+    assert out.returncode == 0, out.stderr[-3000:]
+    refused, subsurfaces = out.stdout.split()
+    assert refused == "BrokenProcessPool" and int(subsurfaces) > 0, out.stdout
+
+
 _POOL_OWNER = """
 import os, sys, time
 from pathlib import Path

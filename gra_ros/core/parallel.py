@@ -30,6 +30,7 @@ import os
 import signal
 import threading
 from collections import OrderedDict
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Callable, Mapping, NamedTuple, Sequence
 
@@ -217,7 +218,7 @@ class AnalysisPool:
         with self._lock:
             # switched off or shut down while a run was sending work: that run computes the rest itself
             if self.processes < 2 or self._closed or context is None:
-                raise futures.process.BrokenProcessPool("the worker processes were switched off")
+                raise BrokenProcessPool("the worker processes were switched off")
             if self._executor is None:
                 # every worker is started here, with SIGINT blocked (a child inherits the mask): a terminal's
                 # Ctrl-C reaches the whole process group, and a worker interrupted while it starts up prints a
@@ -294,7 +295,7 @@ def prefetch(pool: AnalysisPool, scene: SceneSnapshot, effectors: Sequence[EndEf
     store = MemoryStore()
     try:
         _Prefetch(pool, scene, params, cache, disk, store).run(work)
-    except (futures.process.BrokenProcessPool, RuntimeError):  # a worker died (killed, out of memory) or the pool
+    except (BrokenProcessPool, RuntimeError):  # a worker died (killed, out of memory) or the pool
         pool.discard()  # was shut down under the run: what came back is used
     return store
 
@@ -326,7 +327,7 @@ class _Prefetch:
                 kind, effector, obj, key = self.pending.pop(job)
                 try:
                     result = job.result()
-                except futures.process.BrokenProcessPool:
+                except BrokenProcessPool:
                     raise
                 except Exception:  # a numeric failure: the run computes it in process and reports it
                     continue
@@ -468,7 +469,7 @@ class Background:
                 return False
         try:
             job = self.pool.executor().submit(fn, *args)
-        except (futures.process.BrokenProcessPool, RuntimeError):  # broken or shut down: this run computes it
+        except (BrokenProcessPool, RuntimeError):  # broken or shut down: this run computes it
             self.pool.discard()
             return False
         with self._lock:
