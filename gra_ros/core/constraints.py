@@ -155,6 +155,19 @@ def sweep_map(src_frame: PlaneFrame, dst_frame: PlaneFrame, direction: np.ndarra
                                                                                   dot(big_v, start)]))
 
 
+def _box_corners(bounds: tuple[float, float, float, float]) -> tuple[tuple[float, float], ...]:
+    """The corners of one box (x0, y0, x1, y1) as plain floats, in ``_corners``' order."""
+    x0, y0, x1, y1 = bounds
+    return (x0, y0), (x1, y0), (x0, y1), (x1, y1)
+
+
+def _corner_travels(mapping: SweepMap, corners: Sequence[tuple[float, float]]) -> list[float]:
+    """How far each corner travels under ``mapping`` (alpha + beta . (x, y)), in plain floats: it runs per refined
+    pair, where numpy's call overhead on 4 corners costs 10x the arithmetic."""
+    bx, by = mapping.beta.tolist()
+    return [mapping.alpha + x * bx + y * by for x, y in corners]
+
+
 def _corners(bounds) -> np.ndarray:
     """(..., 4, 2) corners of 2-D boxes (..., 4) given as (x0, y0, x1, y1), as shapely's ``bounds`` gives one."""
     b = np.asarray(bounds, dtype=np.float64)
@@ -188,8 +201,7 @@ def sweep_along(mapping: SweepMap | None, src_region: BaseGeometry, t_min: float
         return EMPTY
     alpha, beta = mapping.alpha, mapping.beta
     x0, y0, x1, y1 = src_region.bounds
-    bx, by = beta.tolist()
-    travel = [alpha + x * bx + y * by for x, y in ((x0, y0), (x1, y0), (x0, y1), (x1, y1))]
+    travel = _corner_travels(mapping, _box_corners((x0, y0, x1, y1)))
     if t_min <= min(travel) and max(travel) <= t_max:  # the whole region travels a distance in range
         return snap_affine(src_region, mapping.coefficients)
     # the strip alpha + beta.(x, y) in [t_min, t_max], as a polygon covering the source region
@@ -328,7 +340,7 @@ def row_classes(rows: np.ndarray) -> np.ndarray:
     else numpy's byte-wise grouping decides."""
     bits = np.ascontiguousarray(rows, dtype=np.float64).view(np.uint64)
     if bits.shape[1] > len(ROW_HASH):
-        return np.unique(bits.view(np.dtype((np.void, 8 * bits.shape[1]))).ravel(), return_inverse=True)[1].ravel()
+        return _bytewise_classes(bits)
 
     # the hash: the columns' bits times odd constants, summed modulo 2**64
     hashed = (bits * ROW_HASH[: bits.shape[1]]).sum(axis=1, dtype=np.uint64)
@@ -338,6 +350,11 @@ def row_classes(rows: np.ndarray) -> np.ndarray:
     classes = classes.ravel()
     if (bits == bits[first[classes]]).all():
         return classes
+    return _bytewise_classes(bits)
+
+
+def _bytewise_classes(bits: np.ndarray) -> np.ndarray:
+    """(H,) ``row_classes`` by numpy's byte-wise grouping of the rows (H, W) of 64-bit words."""
     return np.unique(bits.view(np.dtype((np.void, 8 * bits.shape[1]))).ravel(), return_inverse=True)[1].ravel()
 
 
@@ -686,10 +703,9 @@ def _misses(mapping: SweepMap | None, src_region: BaseGeometry, dst_region: Base
         return False  # left to the exact path
     # ``_boxes_miss`` for one sweep in plain floats: it runs per refined pair, where numpy's call overhead on
     # 4 corners costs 10x the arithmetic
-    x0, y0, x1, y1 = src_region.bounds
-    corners = ((x0, y0), (x1, y0), (x0, y1), (x1, y1))
-    (bx, by), ((a, b), (d, e)), (ox, oy) = mapping.beta.tolist(), mapping.matrix.tolist(), mapping.offset.tolist()
-    travel = [mapping.alpha + x * bx + y * by for x, y in corners]
+    corners = _box_corners(src_region.bounds)
+    ((a, b), (d, e)), (ox, oy) = mapping.matrix.tolist(), mapping.offset.tolist()
+    travel = _corner_travels(mapping, corners)
     if max(travel) < distances[0] - BOUNDS_MARGIN or min(travel) > distances[1] + BOUNDS_MARGIN:
         return True
     xs = [a * x + b * y + ox for x, y in corners]

@@ -66,9 +66,9 @@ def snap_affine(geom: BaseGeometry, coefficients: Sequence[float]) -> BaseGeomet
     if shapely.get_type_id(geom) == shapely.GeometryType.POLYGON and not shapely.get_num_interior_rings(geom):
         ring = image(shapely.get_coordinates(geom))
         rounded = _rounded_pointwise_ring(geom, ring)
-        if rounded is not None:
-            return _normalised(rounded)
-        return snap(shapely.set_coordinates(geom, ring))
+        if rounded is None:  # what ``snap`` of the image does then (its pointwise try would fail the same way)
+            rounded = shapely.set_precision(shapely.set_coordinates(geom, ring), GRID)
+        return _normalised(rounded)
     return snap(shapely.transform(geom, image))
 
 
