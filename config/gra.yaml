@@ -30,6 +30,8 @@
     target_ratio: 0.8               # clustering: share of surfaces that must hold a contact
     normal_tolerance_deg: 20.0      # delta (IV-C), when an end-effector file sets none
     spin_step_deg: 30.0             # spin sampling about the first contact's normal (IV-C)
+    rotations_per_assignment: 6     # hand rotations refined per assignment (IV-C); fewer = faster, less area
+    curved_rotations_per_assignment: 2 # the same for an assignment with a curved strip (line contact)
     pruning_tolerance_m: 0.0005     # geometry this far below a surface still prunes it (IV-B)
     seed: 0                         # random seed of grasp sampling (fixed seed: repeatable answers)
     debounce_s: 0.05                # after a mesh or parameter change, wait this long so a burst lands in one analysis

@@ -142,6 +142,12 @@ SPECS: tuple[ParamSpec, ...] = (
        "delta (IV-C), when an end-effector file sets none"),
     _d("spin_step_deg", 30.0, 1.0, 180.0, "constraints: sampling of the spin about the first contact's normal",
        "spin sampling about the first contact's normal (IV-C)"),
+    _i("rotations_per_assignment", 6, 1, 64, "constraints: best-aligned hand rotations refined per contact-to-surface "
+       "assignment (fewer: a faster cold analysis, less graspable area; see the README's trade-off table)",
+       "hand rotations refined per assignment (IV-C); fewer = faster, less area"),
+    _i("curved_rotations_per_assignment", 2, 1, 64, "constraints: the same for an assignment with a curved strip "
+       "(a line contact; its sweeps are widened, so each costs more)",
+       "the same for an assignment with a curved strip (line contact)"),
     _d("pruning_tolerance_m", 0.0005, 0.0, 0.05, "pruning: geometry this far below a surface still prunes it",
        "geometry this far below a surface still prunes it (IV-B)"),
     _i("seed", 0, 0, 2**31 - 1, "random seed of grasp sampling (fixed seed: repeatable answers)"),
@@ -155,8 +161,8 @@ BY_NAME: Mapping[str, ParamSpec] = {s.name: s for s in SPECS}
 
 # parameters whose change needs a new analysis (the others act on intake, the service or the display)
 ANALYSIS = frozenset({"end_effector_files", "initial_epsilon_deg", "epsilon_step_deg", "max_epsilon_deg",
-                      "target_ratio", "normal_tolerance_deg", "spin_step_deg", "pruning_tolerance_m",
-                      "marker_simplify_m"})
+                      "target_ratio", "normal_tolerance_deg", "spin_step_deg", "rotations_per_assignment",
+                      "curved_rotations_per_assignment", "pruning_tolerance_m", "marker_simplify_m"})
 
 
 def share_dir() -> Path:
@@ -265,8 +271,11 @@ class Settings:
             max_epsilon=math.radians(self["max_epsilon_deg"]),
             target_ratio=self["target_ratio"],
         )
-        constraints = ConstraintParameters(normal_tolerance=math.radians(self["normal_tolerance_deg"]),
-                                           spin_step=math.radians(self["spin_step_deg"]))
+        constraints = ConstraintParameters(
+            normal_tolerance=math.radians(self["normal_tolerance_deg"]), spin_step=math.radians(self["spin_step_deg"]),
+            rotations_per_assignment=self["rotations_per_assignment"],
+            curved_rotations_per_assignment=self["curved_rotations_per_assignment"],
+        )
         return GraParameters(clustering, constraints, self["pruning_tolerance_m"])
 
 
@@ -350,5 +359,5 @@ def yaml_text() -> str:
         comment = s.yaml_comment or s.description
         if s.read_only:
             comment = "read-only; " + comment
-        lines.append(f"{entry:<36}# {comment}")
+        lines.append(f"{entry.ljust(max(36, len(entry) + 1))}# {comment}")  # a long name: one space
     return "\n".join(lines) + "\n"

@@ -717,3 +717,38 @@ def test_the_sweep_pairs_plain_float_arithmetic_agrees_with_numpy() -> None:
         nx, ny, nz = n.tolist()
         assert abs(nx * a + ny * b + nz * c - float(n @ sd)) <= 4 * math.ulp(1.0)
         assert tuple(round(v * 1e9) / 1e9 for v in (a, b, c)) == tuple(np.round(sd, 9).tolist())
+
+
+def test_fewer_rotations_per_assignment_refine_a_subset_and_cached_solves_keep_them_apart(end_effectors) -> None:
+    """``rotations_per_assignment`` (and the curved one) bound how many hand rotations Alg. 2 refines per
+    assignment; each assignment's regions are the union over those refined, so fewer rotations can only give less
+    area per end-effector, object and mode (the speed / area knob of the README's table), and a run with other
+    values on the same caches computes its own: the same bytes as on fresh ones."""
+    from gra_ros.core.analysis import GraParameters
+    from gra_ros.core.constraints import ConstraintParameters
+
+    bar = SceneObject("bar", primitive_mesh({"cylinder": {"radius": 0.01, "height": 0.2}}),
+                      RigidTransform(np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]]), [-0.15, 0.0, 0.01]))
+    sc = scene(box_on_table("box", (0.05, 0.07, 0.12)), bar)
+    ees = end_effectors
+    few = GraParameters(constraints=ConstraintParameters(rotations_per_assignment=1,
+                                                         curved_rotations_per_assignment=1))
+    shared = ClusteringCache()
+    default = analyze(sc, ees, cache=shared)
+    after = analyze(sc, ees, few, cache=shared)  # the same caches, other Alg. 2 parameters
+    alone = analyze(sc, ees, few, cache=ClusteringCache())
+
+    def areas(result) -> dict:
+        out: dict = {}
+        for s in result.subsurfaces():
+            key = (s.end_effector, s.object_id, s.grasp_mode)
+            out[key] = out.get(key, 0.0) + s.area
+        return out
+
+    many, one = areas(default), areas(after)
+    assert set(one) <= set(many)
+    for key, area in one.items():
+        assert area <= many[key] * (1 + 1e-9), key
+    assert sum(one.values()) < 0.9 * sum(many.values())  # the hand's tripods on the box: 182 against 606 cm^2
+    assert [(s.end_effector, s.object_id, s.grasp_mode, s.area, s.region.wkb) for s in after.subsurfaces()] == \
+        [(s.end_effector, s.object_id, s.grasp_mode, s.area, s.region.wkb) for s in alone.subsurfaces()]

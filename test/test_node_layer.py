@@ -59,6 +59,23 @@ def test_start_values_checked_in_one_place() -> None:
         Settings.create({"thetadeg": 20.0})
 
 
+def test_rotations_per_assignment_reach_alg2_and_need_a_new_analysis() -> None:
+    """The speed / area knob of Alg. 2 (``rotations_per_assignment``, ``curved_rotations_per_assignment``): an
+    integer in [1, 64], into ``ConstraintParameters``, and a change of it is a new analysis."""
+    base = Settings.create()
+    assert (base.gra.constraints.rotations_per_assignment, base.gra.constraints.curved_rotations_per_assignment) \
+        == (6, 2)
+    fewer = base.changed(coerce_changes({"rotations_per_assignment": 3, "curved_rotations_per_assignment": 1}))
+    assert (fewer.gra.constraints.rotations_per_assignment, fewer.gra.constraints.curved_rotations_per_assignment) \
+        == (3, 1)
+    assert fewer.needs_analysis(base) and fewer.gra != base.gra
+    for change, words in [({"rotations_per_assignment": 0}, "outside [1, 64]"),
+                          ({"curved_rotations_per_assignment": 65}, "outside [1, 64]"),
+                          ({"rotations_per_assignment": 2.5}, "must be integer")]:
+        with pytest.raises(ParameterError, match=words.replace("[", r"\[").replace("]", r"\]")):
+            coerce_changes(change)
+
+
 def test_unchanged_end_effector_files_keep_the_same_effectors_and_need_no_analysis(tmp_path) -> None:
     s = Settings.create()
     again = s.changed({"end_effector_files": [""]})
