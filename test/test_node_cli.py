@@ -348,10 +348,6 @@ def test_parameter_changes_reanalyse_only_when_the_output_changes(tmp_path, ros_
         assert len(h.surfaces) == count and "analysis" not in h.log().split("ready")[-1].split("scene_version")[-1]
         assert _set(h, "normal_tolerance_deg", 25.0).successful  # changes the output: a new scene_version
         h.wait_for(lambda: h.surfaces[-1].scene_version > before.scene_version, 30, "a new version")
-        tolerance = h.surfaces[-1]
-        assert _set(h, "rotations_per_assignment", 1).successful  # Alg. 2's speed / area knob: a new analysis
-        h.wait_for(lambda: h.surfaces[-1].scene_version > tolerance.scene_version, 30, "a version with 1 rotation")
-        assert sum(x.area for x in h.surfaces[-1].surfaces) <= sum(x.area for x in tolerance.surfaces) * (1 + 1e-9)
         # a pose stream logs one summary line, not one INFO line per analysis
         for i in range(40):
             h.move({"a": pose(0.002 * (i + 1), 0.0, 0.05)})
@@ -359,6 +355,10 @@ def test_parameter_changes_reanalyse_only_when_the_output_changes(tmp_path, ros_
         time.sleep(1.0)
         info = [line for line in h.log().splitlines() if "[INFO]" in line and "scene_version" in line]
         assert len(info) <= 3, info
+        settled = h.surfaces[-1]
+        assert _set(h, "rotations_per_assignment", 1).successful  # Alg. 2's speed / area knob: a new analysis
+        h.wait_for(lambda: h.surfaces[-1].scene_version > settled.scene_version, 30, "a version with 1 rotation")
+        assert sum(x.area for x in h.surfaces[-1].surfaces) <= sum(x.area for x in settled.surfaces) * (1 + 1e-9)
     finally:
         assert h.close() == 0
 
