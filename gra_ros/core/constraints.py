@@ -580,7 +580,8 @@ def scene_candidates(mode: GraspMode, hits: MatchHits, pruned: Sequence[PrunedSu
 def refine_assignment(mode: GraspMode, cand: Candidate, pruned: Sequence[PrunedSurface],
                       params: ConstraintParameters, sweeps: dict | None = None,
                       opened: dict | None = None) -> list[BaseGeometry] | None:
-    """Pairwise SWEEP + INTERSECT until stable; None when some contact has nowhere left to go.
+    """Pairwise SWEEP + INTERSECT until stable (at most ``params.passes``; one where the first is the fixed point
+    already: ``_settled_in_one_pass``); None when some contact has nowhere left to go.
 
     ``sweeps`` caches first-pass sweeps of whole pruned surfaces, which many assignments share; ``opened`` the
     openings by region content (the rotations of one assignment often reach equal regions).
@@ -617,6 +618,8 @@ def refine_assignment(mode: GraspMode, cand: Candidate, pruned: Sequence[PrunedS
             if regions[index].is_empty:
                 return None
         if all(abs(r.area - b) <= 1e-12 for r, b in zip(regions, before, strict=False)):
+            break
+        if pass_index == 0 and _settled_in_one_pass(surf, pairs, maps):
             break
     return regions
 
@@ -664,6 +667,31 @@ def _sweep_pairs(mode: GraspMode, cand: Candidate, surf: list[PrunedSurface], po
                edge.max_distance)
         out.append(_SweepPair(i, j, edge, slack, key, np.array(sd)))
     return out
+
+
+PARALLEL_BETA = 1e-9  # a sweep whose travel changes less than this per metre across its plane: parallel planes
+
+
+def _settled_in_one_pass(surf: list[PrunedSurface], pairs: list[_SweepPair],
+                         maps: dict[int, SweepMap | None]) -> bool:
+    """Whether a refinement's first pass is its fixed point already: two contacts on parallel planes, each swept
+    onto the other without slack (a translation between the planes: an isometry of their frames, one travel for
+    every point) and opened by one footprint. Region 1 is then the image of region 0 (before and after the
+    openings, which commute with an isometry), so a second pass would intersect each with itself and open it again
+    (idempotent): nothing changes in exact arithmetic, and numerically the openings' simplification would only
+    shave its tolerance off again (up to 8.6 % of a region on the boxes of the dense DVD scenes, 1-2 % typically).
+    ``maps`` gets the pairs' maps it lacks."""
+    if len(surf) != 2 or len(pairs) != 2 or surf[0].surface.footprint != surf[1].surface.footprint:
+        return False
+    for n, pair in enumerate(pairs):
+        if pair.slack != 0.0:
+            return False
+        if n not in maps:
+            maps[n] = sweep_map(surf[pair.j].frame, surf[pair.i].frame, pair.direction)
+        mapping = maps[n]
+        if mapping is None or max(abs(b) for b in mapping.beta.tolist()) > PARALLEL_BETA:
+            return False
+    return True
 
 
 def _opened(region: BaseGeometry, radius: float, memo: dict | None) -> BaseGeometry:
