@@ -752,3 +752,50 @@ def test_fewer_rotations_per_assignment_refine_a_subset_and_cached_solves_keep_t
     assert sum(one.values()) < 0.9 * sum(many.values())  # the hand's tripods on the box: 182 against 606 cm^2
     assert [(s.end_effector, s.object_id, s.grasp_mode, s.area, s.region.wkb) for s in after.subsurfaces()] == \
         [(s.end_effector, s.object_id, s.grasp_mode, s.area, s.region.wkb) for s in alone.subsurfaces()]
+
+
+def test_a_refinement_on_parallel_planes_stops_at_its_fixed_point(end_effectors, monkeypatch) -> None:
+    """Two contacts on parallel faces (a box across its width, cut by a turned neighbour leaning on it): each such
+    refinement stops after one pass, where each region is the other's image under its sweep (the fixed point: a
+    pad on any point of one has its partner's disk on the other), up to the openings' simplification; a pair with
+    slack (a curved strip) or another footprint is not settled so."""
+    from dataclasses import replace
+
+    from gra_ros.core import constraints as c
+    from gra_ros.core.planar import GRID, SIMPLIFY_TOLERANCE
+    from gra_ros.core.transforms import rpy_to_matrix
+
+    settled: list = []
+    refine = c.refine_assignment
+
+    def recording(mode, cand, pruned, params, sweeps=None, opened=None):
+        regions = refine(mode, cand, pruned, params, sweeps, opened)
+        surf = [pruned[s] for s in cand.mapping]
+        pos = [cand.rotation @ mode.contact_pose(j, cand.angles[j]).position for j in range(len(mode.contacts))]
+        pairs = c._sweep_pairs(mode, cand, surf, pos, params)
+        if regions is not None and c._settled_in_one_pass(surf, pairs, {}):
+            one = refine(mode, cand, pruned, replace(params, passes=1))
+            settled.append((surf, pairs, regions, one))
+        return regions
+
+    monkeypatch.setattr(c, "refine_assignment", recording)
+    turned = SceneObject("leaning", primitive_mesh({"box": [0.04, 0.04, 0.1]}),
+                         RigidTransform(rpy_to_matrix(0.0, 0.0, np.deg2rad(30.0)), [0.051, 0.0, 0.05]))
+    analyze(scene(box_on_table("box", (0.06, 0.06, 0.10)), turned), end_effectors[:1], cache=ClusteringCache())
+    assert len(settled) >= 4
+    for surf, pairs, regions, one in settled:
+        assert [r.wkb for r in regions] == [r.wkb for r in one]  # it stopped after its first pass
+        back = pairs[1]  # contact 0's region carried onto contact 1's plane
+        image = c.sweep_along(c.sweep_map(surf[back.j].frame, surf[back.i].frame, back.direction), regions[0],
+                              back.edge.min_distance, back.edge.max_distance)
+        assert regions[1].hausdorff_distance(image) <= 2 * SIMPLIFY_TOLERANCE + 2 * GRID
+    surf, pairs, _, _ = settled[0]
+    assert not c._settled_in_one_pass(surf, [pairs[0]._replace(slack=1e-3), pairs[1]], {})
+    assert not c._settled_in_one_pass([surf[0], _with_footprint(surf[1], 0.5 * surf[1].surface.footprint)], pairs, {})
+
+
+def _with_footprint(pruned, footprint: float):
+    """``pruned`` whose surface holds another footprint (the rest as it is)."""
+    from dataclasses import replace
+
+    return replace(pruned, surface=replace(pruned.surface, footprint=footprint))
