@@ -109,3 +109,44 @@ def test_precompute_on_a_local_ray_cluster(tmp_path, end_effectors) -> None:
     assert out.returncode == 0, out.stdout + out.stderr
     assert "on Ray at" in out.stdout and out.stdout.count("  stored  ") == 4, out.stdout
     _check_cache_is_used_and_changes_nothing(cache_dir, catalogue, end_effectors, MESHES[:1])
+
+
+KERNEL_CHECK = """
+import sys
+from gra_ros.core import jit
+from gra_ros.core.planner import GraspPlanner, SelectionRequest
+from gra_ros.core.scene_files import load_scene
+from gra_ros.params import Settings
+from gra_ros.tools import precompute
+
+
+def signatures():
+    return {f"{k.func.__module__}.{k.__name__}": set(k.dispatcher.signatures) for k in jit.kernels()
+            if k.dispatcher is not None}
+
+
+if __name__ == "__main__":
+    assert precompute.main(["--kernels"]) == 0
+    warmed = signatures()
+    settings = Settings.create()
+    planner = GraspPlanner()
+    scene = load_scene(sys.argv[1])
+    planner.select(scene, settings.effectors, settings.gra, SelectionRequest(target_id="mug", n_samples=100))
+    planner.close()
+    for name, sigs in signatures().items():
+        for sig in sorted(map(str, sigs - warmed.get(name, set()))):
+            print("compiled after the warm-up:", name, sig)
+"""
+
+
+def test_the_kernel_warm_up_compiles_every_signature_a_real_request_calls(tmp_path) -> None:
+    # in a fresh interpreter: after `precompute --kernels` (what scripts/setup runs), a request on the default
+    # scene's real mug (clustering, pruning, Alg. 2, grasps, fingers, collisions; both end-effectors) calls no
+    # kernel with argument types the warm-up did not compile (each would compile at a node's first request)
+    script = tmp_path / "kernel_check.py"
+    script.write_text(KERNEL_CHECK)
+    done = subprocess.run([sys.executable, str(script), str(REPO / "config" / "scenes" / "default_tabletop.yaml")],
+                          capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "numba kernels compiled or loaded" in done.stdout, done.stdout
+    assert "compiled after the warm-up" not in done.stdout, done.stdout

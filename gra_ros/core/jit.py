@@ -58,6 +58,11 @@ def materialize_all() -> None:
         kernel.compiled()
 
 
+def kernels() -> tuple[Kernel, ...]:
+    """Every kernel decorated here so far (those of the modules imported)."""
+    return tuple(_KERNELS)
+
+
 def njit(**options: Any) -> Callable[[Callable], Kernel]:
     """``numba.njit(**options)`` at the first call of the module's kernels (keyword options only)."""
     return lambda func: Kernel(func, options)

@@ -2,6 +2,7 @@
 
     ros2 run gra_ros precompute MESH_DIR_OR_FILE... [--end-effector-files YAML...] [--params-file gra.yaml]
                                 [--cache-dir DIR] [--cache-mb 2048] [--processes N] [--ray ADDRESS]
+    ros2 run gra_ros precompute --kernels
 
 For every mesh (``.obj``, ``.stl``, ``.ply``, ``.off``, ``.glb``; directories are searched recursively) and every
 end-effector it stores what a node computes per mesh whatever the scene: the clustering (Sec. IV-A) and the
@@ -14,6 +15,10 @@ Work runs on local processes (``--processes``, default: every core) or on an exi
 workspace sourced). Results are written by this process only, so the cache needs to be reachable here alone: copy
 it (one SQLite file) to every robot, or run precompute on each. Meshes already in the cache are skipped. Exit
 status 0 when every mesh was stored, 1 when some failed (each named with its reason), 2 for bad arguments.
+
+``--kernels`` first compiles every numba kernel into numba's cache (``NUMBA_CACHE_DIR``, else ``__pycache__``
+beside the installed modules), ~20-30 s once after each build, so that a node's first start does not compile
+them in each of its processes (``scripts/setup`` does this after its build); alone, it needs no mesh.
 """
 
 from __future__ import annotations
@@ -34,6 +39,7 @@ from ..core.mcg import EndEffector
 from ..core.mesh import TriangleMesh, load_mesh
 from ..core.parallel import surfaces_job
 from ..core.store import DiskStore, default_directory
+from ..core.warm import compile_all
 from ..params import ParameterError, Settings
 
 MESH_SUFFIXES = {".obj", ".stl", ".ply", ".off", ".glb"}
@@ -138,7 +144,8 @@ def run_ray(todo: list[Task], settings: Settings, address: str):
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="precompute", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("sources", nargs="+", metavar="MESH_DIR_OR_FILE")
+    parser.add_argument("sources", nargs="*", metavar="MESH_DIR_OR_FILE")
+    parser.add_argument("--kernels", action="store_true", help="compile every numba kernel into numba's cache")
     parser.add_argument("--end-effector-files", nargs="+", help="default: the installed config/end_effectors/*")
     parser.add_argument("--params-file", help="the nodes' parameter YAML (keys depend on their values)")
     parser.add_argument("--cache-dir", help=f"default: the nodes' default, {default_directory()}")
@@ -146,12 +153,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--processes", type=int, default=os.cpu_count() or 1)
     parser.add_argument("--ray", metavar="ADDRESS", help="run on this Ray cluster instead of local processes")
     args = parser.parse_args(argv)
+    if not args.sources and not args.kernels:
+        parser.error("give mesh files or directories, or --kernels")
     try:
         settings = settings_from(args.params_file, args.end_effector_files)
         paths = mesh_files(args.sources)
     except (ParameterError, FileNotFoundError, OSError, yaml.YAMLError) as exc:
         print(f"precompute: {exc}", file=sys.stderr)
         return 2
+    if args.kernels:
+        report = compile_all(settings.effectors, settings.gra)
+        print(f"precompute: {report.kernels} numba kernels compiled or loaded from numba's cache, "
+              f"{report.seconds:.1f} s")
+        if not paths:
+            return 0
     directory = Path(args.cache_dir).expanduser() if args.cache_dir else (settings.disk_cache_path or
                                                                             default_directory())
     megabytes = settings["disk_cache_mb"] if args.cache_mb is None else args.cache_mb
