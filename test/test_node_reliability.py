@@ -107,7 +107,8 @@ def test_a_long_request_does_not_stall_intake_or_parameters(gra: GraHarness) -> 
         for c in g.contacts:
             c.z -= 0.05
         db.append(g)
-    big = (db * (15000 // len(db) + 1))[:15000]
+    # 8000 valid candidates, each checked at the grasp, on its approach and on its retreat: a request of 5-10 s
+    big = (db * (8000 // len(db) + 1))[:8000]
     done = threading.Event()
     answers = []
     threading.Thread(target=lambda: (answers.append(gra.call(target_id="a", candidate_grasps=big, timeout=120)),
@@ -124,15 +125,16 @@ def test_a_long_request_does_not_stall_intake_or_parameters(gra: GraHarness) -> 
     gra.move({"b": pose(0.3, 0.2, 0.05)})
     gra.wait_for(lambda: abs(vertices_of(gra.surfaces[-1], "b")[:, 1].mean() - 0.2) < 0.01, 30, "b moved")
     pose_latency = time.monotonic() - moved_at
+    moved_during_the_request = not done.is_set()
     assert done.wait(120) and answers[0].success, answers
-    # Not stalled: before the fix each call waited for the whole request (15 s). The 0.1 s target is measured
+    # Not stalled: before the fix each call waited for the whole request. The 0.1 s target is measured
     # by scripts/bench_node (a timed assert here also counts this process's own GIL contention while it
-    # serialises 15k candidates, and failed CI at 0.103 s). Its maximum is still missed: while the request's
-    # 15k messages become Python objects, one or two calls in 40 wait 0.2-1.2 s on a slow machine (issue 11;
+    # serialises the candidates, and failed CI at 0.103 s with 15k). Its maximum is still missed: while the
+    # request's messages become Python objects, one or two calls in 40 wait 0.2-1.2 s on a slow machine (issue 11;
     # CI failed once at 0.78 s against the former bound of 0.5 s), so the bound here is the whole-request stall.
     print("get_parameters during the request:", [round(x, 3) for x in latencies])
     assert statistics.median(latencies) <= 0.1 and max(latencies) < 2.0, latencies
-    assert pose_latency < 2.0, pose_latency  # analysed while the request still runs (it ran 1-3 s here)
+    assert pose_latency < 2.0 and moved_during_the_request, pose_latency  # analysed while the request runs
     too_many = gra.call(target_id="a", candidate_grasps=(db * 2001)[:20001])
     assert not too_many.success and "max_candidate_grasps=20000" in too_many.message, too_many.message
 
