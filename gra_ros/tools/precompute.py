@@ -17,8 +17,9 @@ it (one SQLite file) to every robot, or run precompute on each. Meshes already i
 status 0 when every mesh was stored, 1 when some failed (each named with its reason), 2 for bad arguments.
 
 ``--kernels`` first compiles every numba kernel into numba's cache (``NUMBA_CACHE_DIR``, else ``__pycache__``
-beside the installed modules), ~20-30 s once after each build, so that a node's first start does not compile
-them in each of its processes (``scripts/setup`` does this after its build); alone, it needs no mesh.
+beside the installed modules, or numba's user-wide cache where those are read-only), ~20-30 s once after each
+build, so that a node's first start does not compile them in each of its processes (``scripts/setup`` does this
+after its build); alone, it needs no mesh.
 """
 
 from __future__ import annotations
