@@ -6,8 +6,8 @@ in its answer processes at once (the default scene's first output 45 s after lau
 ``compile_all`` runs each step once, on a small scene of primitives on a table (a box, a cylinder, a thin bar,
 a tape roll), with the argument types the node's own calls use: clustering, pruning, Alg. 2, grasp generation
 and every collision and finger check of a ``select_end_effector`` answer. Later processes load the kernels
-from the cache (a few ms each). ``scripts/setup`` calls it after each build; ``ros2 run gra_ros precompute
---kernels`` does it for a workspace built otherwise.
+from the cache (~0.6 s for all of them, when first called). ``scripts/setup`` calls it after each build;
+``ros2 run gra_ros precompute --kernels`` does it for a workspace built otherwise.
 """
 
 from __future__ import annotations
