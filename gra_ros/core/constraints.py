@@ -200,8 +200,9 @@ def sweep_along(mapping: SweepMap | None, src_region: BaseGeometry, t_min: float
     if mapping is None or src_region.is_empty:
         return EMPTY
     alpha, beta = mapping.alpha, mapping.beta
-    x0, y0, x1, y1 = src_region.bounds
-    travel = _corner_travels(mapping, _box_corners((x0, y0, x1, y1)))
+    bounds = src_region.bounds
+    x0, y0, x1, y1 = bounds
+    travel = _corner_travels(mapping, _box_corners(bounds))
     if t_min <= min(travel) and max(travel) <= t_max:  # the whole region travels a distance in range
         return snap_affine(src_region, mapping.coefficients)
     # the strip alpha + beta.(x, y) in [t_min, t_max], as a polygon covering the source region
@@ -594,13 +595,12 @@ def refine_assignment(mode: GraspMode, cand: Candidate, pruned: Sequence[PrunedS
     maps: dict[int, SweepMap | None] = {}  # per pair, its plane-to-plane map once made (every pass uses it)
     for pass_index in range(params.passes):
         before = [r.area for r in regions]
-        for n, (i, j, edge, slack, key, direction) in enumerate(pairs):
+        for n, pair in enumerate(pairs):
+            i, j, edge, slack, key, _ = pair
             untouched = pass_index == 0 and regions[j] is surf[j].region
             swept = sweeps.get(key) if (sweeps is not None and untouched) else None
             if swept is None:
-                if n not in maps:
-                    maps[n] = sweep_map(surf[j].frame, surf[i].frame, direction)
-                mapping = maps[n]
+                mapping = _pair_map(maps, n, pair, surf)
                 if _misses(mapping, regions[j], regions[i], slack, (edge.min_distance, edge.max_distance)):
                     return None  # the sweep's bounding box misses contact i's region: nothing is left of it
                 swept = sweep_along(mapping, regions[j], edge.min_distance, edge.max_distance)
@@ -669,6 +669,14 @@ def _sweep_pairs(mode: GraspMode, cand: Candidate, surf: list[PrunedSurface], po
     return out
 
 
+def _pair_map(maps: dict[int, SweepMap | None], n: int, pair: _SweepPair,
+              surf: list[PrunedSurface]) -> SweepMap | None:
+    """Pair ``n``'s plane-to-plane map (contact j's plane onto contact i's), made once per refinement in ``maps``."""
+    if n not in maps:
+        maps[n] = sweep_map(surf[pair.j].frame, surf[pair.i].frame, pair.direction)
+    return maps[n]
+
+
 PARALLEL_BETA = 1e-9  # a sweep whose travel changes less than this per metre across its plane: parallel planes
 
 
@@ -680,15 +688,13 @@ def _settled_in_one_pass(surf: list[PrunedSurface], pairs: list[_SweepPair],
     openings, which commute with an isometry), so a second pass would intersect each with itself and open it again
     (idempotent): nothing changes in exact arithmetic, and numerically the openings' simplification would only
     shave its tolerance off again (up to 8.6 % of a region on the boxes of the dense DVD scenes, 1-2 % typically).
-    ``maps`` gets the pairs' maps it lacks."""
+    ``maps`` gets the pairs' maps it lacks (``_pair_map``)."""
     if len(surf) != 2 or len(pairs) != 2 or surf[0].surface.footprint != surf[1].surface.footprint:
         return False
     for n, pair in enumerate(pairs):
         if pair.slack != 0.0:
             return False
-        if n not in maps:
-            maps[n] = sweep_map(surf[pair.j].frame, surf[pair.i].frame, pair.direction)
-        mapping = maps[n]
+        mapping = _pair_map(maps, n, pair, surf)
         if mapping is None or max(abs(b) for b in mapping.beta.tolist()) > PARALLEL_BETA:
             return False
     return True

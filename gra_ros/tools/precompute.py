@@ -164,7 +164,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if args.kernels:
         report = compile_all(settings.effectors, settings.gra)
-        print(f"precompute: {report.kernels} numba kernels compiled or loaded from numba's cache, "
+        print(f"precompute: numba kernels compiled or loaded from numba's cache ({report.kernels} defined), "
               f"{report.seconds:.1f} s")
         if not paths:
             return 0
