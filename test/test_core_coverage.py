@@ -387,7 +387,11 @@ def test_reasons_name_what_stopped_the_end_effector(end_effectors) -> None:
     sel = select_end_effector(snap, r, "target", end_effectors, n_samples=300)
     gripper = next(x for x in sel.reports if x.name == GRIPPER)
     assert not gripper.feasible
-    assert "wall0" in gripper.reason or "partners" in gripper.reason, gripper.reason
+    # the cube's open top has no partner; its other five faces are covered by the four walls and the table
+    assert "none of the 1 unpruned surfaces has partners" in gripper.reason, gripper.reason
+    assert "the other 5 are covered" in gripper.reason, gripper.reason
+    for blocker in ("table", "wall0", "wall1", "wall2", "wall3"):
+        assert blocker in gripper.reason, (blocker, gripper.reason)
 
 
 def _pinch_rotation(closing: np.ndarray, approach: np.ndarray) -> np.ndarray:

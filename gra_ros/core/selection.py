@@ -141,23 +141,34 @@ def effector_report(scene: SceneSnapshot, job: ReportJob, checker: SceneCollisio
 def no_subsurface_reason(scene: SceneSnapshot, result: ObjectResult, effector: EndEffector,
                          normal_tolerance: float) -> str:
     """What stopped an end-effector before any grasp: no surface holds a contact, every surface is covered by
-    nearby geometry (named), or no surfaces pair up within the MCG's distance and normal limits."""
+    nearby geometry (named), or no surfaces pair up within the MCG's distance and normal limits (and then what
+    covered the surfaces pruning took away whole, which may have been the partners: in clutter, a neighbour 1 mm
+    away)."""
     if result.surface_count == 0:
         sizes = " or ".join(f"{2000 * r:.0f} mm" for r in effector.footprints)
         return (f"no graspable subsurface: no surface of '{result.object_id}' holds a contact {sizes} across "
                 f"(too small, too narrow or too curved)")
+    by = _covering(scene, result, effector)
+    width = f"within the contact width ({1000 * effector.contact_width:.0f} mm) by {by}"
     if not result.pruned:
-        target = scene.objects[result.object_id]
-        near = [oid for oid, o in scene.objects.items()
-                if oid != target.id and bool(boxes_overlap(target.bounds, o.bounds[None], effector.contact_width)[0])]
-        by = ", ".join([*near, f"'{target.id}' itself"]) if near else f"'{target.id}' itself (its own shape)"
-        return (f"no graspable subsurface: all {result.surface_count} surfaces are covered within the contact "
-                f"width ({1000 * effector.contact_width:.0f} mm) by {by}")
+        return f"no graspable subsurface: all {result.surface_count} surfaces are covered {width}"
     lo = min(m.aperture_range[0] for m in effector.modes)
     hi = max(m.aperture_range[1] for m in effector.modes)
     delta = np.rad2deg(effector.tolerance(normal_tolerance))
+    covered = result.surface_count - len(result.pruned)
+    rest = f"; the other {covered} are covered {width}" if covered > 0 else ""
     return (f"no graspable subsurface: none of the {len(result.pruned)} unpruned surfaces has partners within the "
-            f"end-effector's distance ({1000 * lo:.0f}-{1000 * hi:.0f} mm) and normal ({delta:.0f} deg) limits")
+            f"end-effector's distance ({1000 * lo:.0f}-{1000 * hi:.0f} mm) and normal ({delta:.0f} deg) limits"
+            f"{rest}")
+
+
+def _covering(scene: SceneSnapshot, result: ObjectResult, effector: EndEffector) -> str:
+    """The objects that may cover the target's surfaces: those whose bounds come within the contact width of its
+    own, and the target itself (its own shape: a handle over a mug's side)."""
+    target = scene.objects[result.object_id]
+    near = [oid for oid, o in scene.objects.items()
+            if oid != target.id and bool(boxes_overlap(target.bounds, o.bounds[None], effector.contact_width)[0])]
+    return ", ".join([*near, f"'{target.id}' itself"]) if near else f"'{target.id}' itself (its own shape)"
 
 
 def no_grasp_reason(run: GraspRun, count: int, target_id: str, limits: MotionLimits | None = None) -> str:
