@@ -12,7 +12,8 @@ reference where MCG finds nothing: RAND with 60x the budget (30 000 configuratio
 grasp) -- where RAND finds one and MCG none, MCG is incomplete there (``rand60_feasible`` is null where MCG is
 feasible: it cannot be incomplete there). ``narrowest_width_m`` (the object's narrowest width across the table,
 its hull's smallest caliper) against ``opening_m`` (the end-effector's widest MCG edge) says where a grasp is
-expected: the summary lists the end-effectors that open wider than the object and still find nothing.
+expected: the summary lists the end-effectors that open wider than the object and still find nothing, and of
+those the ones RAND x60 finds nothing on either (blocked there: in clutter, neighbours 1 mm away).
 """
 
 from __future__ import annotations
@@ -155,12 +156,17 @@ def summary(rows: list[dict]) -> dict:
         # the end-effector opens wider than the object's narrowest width (and, in ``fits``, still finds nothing)
         opening_wider = [r for r in mine if r["narrowest_width_m"] <= r["opening_m"]]
         fits = [f"{r['object']}/{r['pose']}/{r['end_effector']}" for r in opening_wider if not r["feasible"]]
+        # of those, the ones RAND x60 finds nothing on either: blocked (neighbours 1 mm away, the table, the
+        # object's own shape), not missed by MCG (empty without the RAND column: not checked)
+        blocked = [f"{r['object']}/{r['pose']}/{r['end_effector']}" for r in opening_wider
+                   if not r["feasible"] and r["rand60_feasible"] is False]
         fitting = {(r["object"], r["pose"]) for r in opening_wider}
         out[series] = {"object_poses": len(poses), "some_end_effector_feasible": len(feasible),
                        "object_poses_fitting_some_opening": len(fitting),
                        "some_end_effector_feasible_where_it_fits": len(fitting & feasible),
                        "feasible_by_end_effector": by_ee, "mcg_infeasible_where_rand60_feasible": incomplete,
                        "infeasible_where_the_object_fits_the_opening": fits,
+                       "infeasible_where_it_fits_and_rand60_finds_none": blocked,
                        "time_s_total": round(sum(r["time_s"] for r in mine), 2)}
     return out
 
