@@ -82,6 +82,41 @@ def test_box_graspable_across_6cm_not_10cm_and_bottom_pruned(end_effectors) -> N
         assert 0.9 * 0.006 < s.area <= 0.006 + 1e-9  # nearly the whole 6 x 10 cm face (corners opened by r)
 
 
+@pytest.mark.parametrize(("added", "same"), [
+    ([], True),
+    # slivers thinner than the width (5 um): along an edge, and a long diagonal one whose box would hold a disk
+    ([[(0.0, 0.05), (0.05, 0.05), (0.05, 0.05 + 2e-6)], [(0.05, 0.0), (0.1, 0.05), (0.1, 0.05 + 1e-6)]], True),
+    ([[(0.05, 0.0), (0.05 + 4e-6, 0.0), (0.05 + 4e-6, 0.05), (0.05, 0.05)]], True),  # a strip 4 um wide
+    ([[(0.05, 0.0), (0.05 + 8e-6, 0.0), (0.05 + 8e-6, 0.05), (0.05, 0.05)]], False),  # 8 um
+    # a 5 mm strip (a neighbour's cut moved) beside a sliver
+    ([[(0.05, 0.0), (0.055, 0.0), (0.055, 0.05), (0.05, 0.05)], [(0.05, 0.0), (0.1, -0.05), (0.1, -0.05 + 1e-6)]],
+     False),
+])
+def test_a_pruned_region_is_the_same_up_to_slivers_thinner_than_the_width(end_effectors, added, same) -> None:
+    """An incremental run keeps Alg. 2's result for a surface whose pruned region changed by slivers thinner than
+    ``same_region_width`` only (a cut edge snapped to the next grid point). Reference: every part of the regions'
+    symmetric difference has an inscribed circle narrower than the width (GEOS's search, not an erosion)."""
+    from dataclasses import replace
+
+    import shapely
+
+    from gra_ros.core.analysis import GraParameters, _same_region
+
+    width = GraParameters().same_region_width
+    square = shapely.box(0.0, 0.0, 0.05, 0.05)
+    grown = shapely.union_all([square, *(shapely.Polygon(ring) for ring in added)])
+    parts = shapely.get_parts(shapely.symmetric_difference(square, grown))
+    parts = parts[~shapely.is_empty(parts)]
+    diameters = shapely.length(shapely.maximum_inscribed_circle(parts, width / 100)) * 2 if len(parts) else np.zeros(0)
+    assert bool(np.all(diameters < width)) == same  # the test's own cases are what they say
+    r = analyze(scene(box_on_table("box", (0.06, 0.06, 0.1))), end_effectors[:1])
+    face = r.result(GRIPPER, "box").pruned[0]
+    before, now = replace(face, region=square), replace(face, region=grown)
+    assert _same_region(before, now, width) == same
+    assert _same_region(now, before, width) == same
+    assert not _same_region(before, replace(face, region=shapely.box(0.0, 0.0, 0.05, 0.04)), width)
+
+
 def test_box_rotated_so_10cm_is_horizontal(end_effectors) -> None:
     """A 10 x 6 x 6 box lying down: the x faces are 10 cm apart and must not be graspable."""
     r = analyze(scene(box_on_table("box", (0.10, 0.06, 0.06))), end_effectors[:1])

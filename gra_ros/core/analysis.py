@@ -132,14 +132,22 @@ def _same_region(x: PrunedSurface, y: PrunedSurface, width: float) -> bool:
     if x.region is y.region or x.region.equals_exact(y.region, 1e-9):
         return True
     try:
-        return bool(erode(x.region.symmetric_difference(y.region), width / 2, quad_segs=1).is_empty)
+        differences = x.region.symmetric_difference(y.region)
+        # some difference thicker than the width: changed (GEOS's erosion may erase a part, never invents one, so
+        # ``erode``'s check of erased parts, an inscribed-circle search on each sliver, cannot change this answer)
+        if not differences.buffer(-width / 2, quad_segs=1).is_empty:
+            return False
+        return bool(erode(differences, width / 2, quad_segs=1).is_empty)
     except shapely.errors.GEOSException:  # GEOS could not compare them: treat them as different (solve again)
         return False
 
 
-def _same_pruned(a: Sequence[PrunedSurface], b: Sequence[PrunedSurface], width: float) -> bool:
-    """Whether two pruning results of one object are the same surfaces with the same 2-D regions."""
-    return len(a) == len(b) and all(_same_region(x, y, width) for x, y in zip(a, b, strict=True))
+def _all_kept(before: Sequence[PrunedSurface], now: Sequence[PrunedSurface]) -> bool:
+    """Whether ``_keep_unchanged`` kept every one of ``before``'s regions in ``now`` (its result): the same surfaces
+    in the same order, each with its previous region object (what ``_same_region`` of each pair would say again;
+    pruning lists an object's surfaces in their order)."""
+    return len(before) == len(now) and all(x.surface is y.surface and x.region is y.region
+                                           for x, y in zip(before, now, strict=True))
 
 
 def _keep_unchanged(before: Sequence[PrunedSurface], now: Sequence[PrunedSurface], width: float,
@@ -377,8 +385,7 @@ def _analyse_object(obj: SceneObject, surface_set: SurfaceSet, all_objects: list
     if before is not None:
         pruned = _keep_unchanged(before.solved_pruned, pruned, params.same_region_width, same_place)
         memo = before.memo
-    if before is not None and before_pose is not None and \
-            _same_pruned(before.solved_pruned, pruned, params.same_region_width):
+    if before is not None and before_pose is not None and _all_kept(before.solved_pruned, pruned):
         if same_place:
             subs, solved_with = before.subsurfaces, before.solved_pruned
         else:  # moved: the solved regions, in this pose's frames (the memo turns with them when used)
