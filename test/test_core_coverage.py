@@ -35,6 +35,7 @@ from gra_ros.core.planar import (
     union,
 )
 from gra_ros.core.scene import SceneObject
+from gra_ros.core.scene_files import primitive_mesh
 from gra_ros.core.selection import select_end_effector
 from gra_ros.core.transforms import RigidTransform, rpy_to_matrix
 
@@ -586,3 +587,69 @@ def test_configurations_the_sampler_skips_collide_with_the_table_at_every_openin
                                                    m, fcl.CollisionRequest(), fcl.CollisionResult())
                                        for box, rot, c in boxes for m in table_fcl), (mode.name, anchor, opening)
     assert skipped > 100 and kept > 10, (skipped, kept)
+
+
+def _wedge(tilt_deg: float):
+    """A 10 cm tall prism standing on z = 0: its -x face at x = -3 cm facing -x, its +x face through (3 cm, 0)
+    turned ``tilt_deg`` about z (facing (cos, sin, 0) of it), 10 cm deep in y."""
+    reach = 0.05 * np.tan(np.deg2rad(tilt_deg))
+    ring = np.array([(-0.03, -0.05), (0.03 + reach, -0.05), (0.03 - reach, 0.05), (-0.03, 0.05)])  # ccw, convex
+    n = len(ring)
+    vertices = np.vstack([np.c_[ring, np.zeros(n)], np.c_[ring, np.full(n, 0.1)]])
+    faces = [(0, k + 1, k) for k in range(1, n - 1)] + [(n, n + k, n + k + 1) for k in range(1, n - 1)]
+    for k in range(n):  # the sides, outward
+        a, b = k, (k + 1) % n
+        faces += [(a, b, n + b), (a, n + b, n + a)]
+    return mesh_from_arrays(vertices, np.array(faces))
+
+
+@pytest.mark.parametrize(("shape", "expected"), [
+    ((0.06, 0.0), None),  # a 6 cm box across its faces: the pinch closes
+    ((0.10, 0.0), {"too_wide", "nothing_met"}),  # 10 cm across, the gripper opens 8.5 cm
+    # its +x face turned 40 deg: re-aimed onto the bisector, each pad is still 20 deg off (delta 15 deg)
+    ((0.06, 40.0), {"not_opposing"}),
+])
+def test_a_pinch_that_does_not_close_says_what_stopped_it(end_effectors, shape, expected) -> None:
+    """Independent geometry: a box ``width`` across in x (or a prism whose +x face is turned), a pinch anchored at
+    the middle of its -x face closing along x, from above. What the test's own shape says is what is counted."""
+    from gra_ros.core.grasps import Unclosed, _close_parallel
+    from gra_ros.core.touch import world_samples
+
+    names = {"too_wide": Unclosed.TOO_WIDE, "nothing_met": Unclosed.NOTHING_MET,
+             "not_opposing": Unclosed.NOT_OPPOSING}
+    width, tilt = shape
+    gripper = end_effectors[0]
+    mode = gripper.mode("fingertip")
+    if tilt:
+        part = SceneObject("part", _wedge(tilt), RigidTransform.identity())
+    else:
+        part = SceneObject("part", primitive_mesh({"box": [width, 0.1, 0.1]}), RigidTransform(np.eye(3), [0, 0, 0.05]))
+    rot = _pinch_rotation(closing=[1.0, 0.0, 0.0], approach=[0.0, 0.0, -1.0])
+    why: dict[str, int] = {}
+    placed, _ = _close_parallel(gripper, mode, rot[None], 0, np.array([-width / 2, 0.0, 0.05]),
+                                gripper.tolerance(np.deg2rad(20.0)), world_samples(part.mesh, part.pose), why=why)
+    if expected is None:
+        assert placed[0] is not None and why == {}
+    else:
+        assert placed[0] is None and sum(why.values()) == 1, why
+        assert set(why) <= {names[e].value for e in expected}, why
+
+
+def test_every_unclosed_configuration_of_a_real_mug_is_given_a_reason(end_effectors) -> None:
+    """A mug alone on a table, both end-effectors: each configuration whose contacts found no place is counted
+    under exactly one ``Unclosed`` reason, and the report's text carries the counts."""
+    from gra_ros.core.grasps import Unclosed, generate_grasps
+    from gra_ros.core.selection import no_grasp_reason
+
+    mesh = load_mesh(shared_mesh("ycb_025_mug.obj"))
+    mug = SceneObject("mug", mesh, RigidTransform(np.eye(3), [0.0, 0.0, -float(mesh.bounds[0, 2])]))
+    snap = scene(mug)
+    result = analyze(snap, end_effectors, targets=["mug"], cache=ClusteringCache())
+    checker = SceneCollisionChecker(snap)
+    for effector in end_effectors:
+        run = generate_grasps(result.result(effector.name, "mug"), mug, effector, checker, n_samples=300)
+        assert run.unclosed > 0, effector.name
+        assert sum(n for _, n in run.unclosed_by) == run.unclosed, (effector.name, run.unclosed_by)
+        assert {reason for reason, _ in run.unclosed_by} <= {u.value for u in Unclosed}
+        text = no_grasp_reason(run, 1, "mug", effector=effector)
+        assert all(f"{n} {reason}" in text for reason, n in run.unclosed_by), text

@@ -144,6 +144,7 @@ class GraspRun:
     time_s: float
     time_to_first_s: float | None
     unclosed: int = 0  # configurations whose other contacts found no place on the mesh (MCG edges, normals)
+    unclosed_by: tuple[tuple[str, int], ...] = ()  # (Unclosed value, count) of those, most first
     blocked_by: tuple[tuple[str, int], ...] = ()  # (object id, count) hit by the first colliding configurations
     motion_failures: tuple[tuple[str, int], ...] = ()  # (stage, count): free at the grasp, not on the way
     motion_blocked_by: tuple[tuple[str, str, int], ...] = ()  # (stage, object id, count), first failures
@@ -243,11 +244,12 @@ class FingerPlacement(NamedTuple):
 
 def _close_fingers(
     mode: GraspMode, rots: np.ndarray, anchor_index: int, anchor: np.ndarray, delta: float,
-    targets: Sequence[np.ndarray],
+    targets: Sequence[np.ndarray], why: dict[str, int] | None = None,
 ) -> list[FingerPlacement | None]:
     """Other contacts fixed by the MCG, for each of R hand rotations at once: from the anchored contact, along
     each MCG direction, the first point on that contact's target triangles within the edge's distance range and
-    with an opposing normal. Per rotation (contacts, pads, normals), or None when some contact finds no place."""
+    with an opposing normal. Per rotation (contacts, pads, normals), or None when some contact finds no place
+    (counted in ``why`` by ``Unclosed`` reason: its first finger that failed says why)."""
     k, r = len(mode.contacts), len(rots)
     local = [mode.contact_pose(j) for j in range(k)]
     pads = _pads(mode, rots)
@@ -262,15 +264,22 @@ def _close_fingers(
         norm = float(np.linalg.norm(offset))
         tris = targets[j]
         if norm < 1e-9 or tris.shape[0] == 0:
+            _tally(why, ok, Unclosed.NOTHING_MET)
             return [None] * r
         directions = rots @ (offset / norm)  # (R, 3)
         t, best = first_hits(anchor, directions, tris)
-        ok &= np.isfinite(t)
+        hit = np.isfinite(t)
+        _tally(why, ok & ~hit, Unclosed.NOTHING_MET)
+        ok &= hit
         n = _tri_normals(tris[best])
-        ok &= np.arccos(np.clip(-np.einsum("ri,ri->r", pads[:, j], n), -1, 1)) <= delta
-        contacts[:, j] = anchor + np.where(np.isfinite(t), t, 0.0)[:, None] * directions
+        facing = np.arccos(np.clip(-np.einsum("ri,ri->r", pads[:, j], n), -1, 1)) <= delta
+        _tally(why, ok & ~facing, Unclosed.NOT_OPPOSING)
+        ok &= facing
+        contacts[:, j] = anchor + np.where(hit, t, 0.0)[:, None] * directions
         normals[:, j] = n
-    ok &= _edges_hold(mode, contacts)
+    edges = _edges_hold(mode, contacts)
+    _tally(why, ok & ~edges, Unclosed.EDGES)
+    ok &= edges
     return [FingerPlacement(contacts[i], pads[i], normals[i]) if ok[i] else None for i in range(r)]
 
 
@@ -326,13 +335,31 @@ def anchor_in_solids(effector: EndEffector, mode: GraspMode, rotations: np.ndarr
     return hit
 
 
+class Unclosed(StrEnum):
+    """Why a sampled configuration's other contacts found no place on the mesh (``GraspRun.unclosed_by``)."""
+
+    NOTHING_MET = "met no surface across the hand's opening"  # a pad's travel, a finger's edge: nothing there
+    TOO_WIDE = "wider apart than the hand opens"  # the pads touch farther apart than the largest opening
+    TOO_NARROW = "closer together than the hand closes"  # below the smallest opening (a finger's thickness)
+    NOT_OPPOSING = "on surfaces that do not oppose the pads"  # touched normals off by more than delta
+    EDGES = "outside the MCG's distance limits"  # every finger landed, some distance edge does not hold
+    OUTSIDE_LIMIT = "re-aimed outside the approach limit"  # a pinch turned onto its surfaces' bisector
+
+
+def _tally(why: dict[str, int] | None, failed: np.ndarray, reason: Unclosed) -> None:
+    """Count the configurations ``failed`` (R,) bool under ``reason`` in ``why`` (None: not counted)."""
+    n = int(np.count_nonzero(failed))
+    if why is not None and n:
+        why[reason.value] = why.get(reason.value, 0) + n
+
+
 REAIM_STEPS = 2  # times a pinch whose pads land on surfaces that do not oppose them is re-aimed
 
 
 def _close_parallel(
     effector: EndEffector, mode: GraspMode, rots: np.ndarray, anchor_index: int | None, origin: np.ndarray,
     delta: float, samples: tuple[np.ndarray, np.ndarray], start: tuple[np.ndarray, np.ndarray] | None = None,
-    standoff: float = 0.0,
+    standoff: float = 0.0, why: dict[str, int] | None = None,
 ) -> tuple[list[FingerPlacement | None], np.ndarray]:
     """``_close_fingers`` for a parallel mode: both pads close along the line through ``origin`` until they touch
     the target (``touch.close_parallel``); valid where both touch an opposing surface and every edge holds.
@@ -342,7 +369,7 @@ def _close_parallel(
     ``REAIM_STEPS`` times: the closing axis turns onto the bisector of the two touched normals (the direction both
     would oppose) and the pads close again through the same point. Returns the placements and the rotations
     (R, 3, 3) they belong to (re-aimed ones changed). ``standoff``: the hands sit this far back along their
-    approach (``close_parallel``)."""
+    approach (``close_parallel``). ``why``: the invalid ones are counted there by ``Unclosed`` reason."""
     rots = np.array(rots, dtype=np.float64)
     lo, hi = mode.aperture_range
     pad0 = np.array(mode.contacts[0].normal, dtype=np.float64)
@@ -382,6 +409,13 @@ def _close_parallel(
         turnable[:] = False
         turnable[redo[better]] = still[better]
     pads = _pads(mode, rots)
+    if why is not None and not ok.all():  # what stopped the invalid ones, as they finally closed
+        width = openings(mode, rots, touched.contacts)
+        met = touched.ok & ~ok
+        _tally(why, ~touched.ok, Unclosed.NOTHING_MET)
+        _tally(why, met & (width > hi + 1e-9), Unclosed.TOO_WIDE)
+        _tally(why, met & (width < lo - 1e-9), Unclosed.TOO_NARROW)
+        _tally(why, met & (width >= lo - 1e-9) & (width <= hi + 1e-9), Unclosed.NOT_OPPOSING)
     placements = [FingerPlacement(touched.contacts[i], pads[i], touched.normals[i]) if ok[i] else None
                   for i in range(len(rots))]
     return placements, rots
@@ -463,6 +497,7 @@ def generate_grasps(
     backs = {m.name: _standoffs(effector, m) for m in effector.modes}  # where a colliding pinch is tried again
     aligned: dict[int, np.ndarray] = {}  # per flat subsurface drawn, its pad's ``align_contact`` rotation
     misses = unclosed = 0
+    unclosed_by: dict[str, int] = {}  # Unclosed value -> count, over the configurations counted in ``unclosed``
     blocked: dict[str, int] = {}
     examined = 0  # colliding configurations whose blockers were looked up (a sample, for the report)
     while evaluated < n_samples and misses < 50 * n_samples:
@@ -509,13 +544,15 @@ def generate_grasps(
                 continue
             evaluated += len(rots)
             for standoff in (0.0, *standoffs):
+                why = None if standoff else unclosed_by  # what ``unclosed`` counts: the first try of each
                 if mode.parallel:  # re-aimed pinches may have turned: they keep to the approach cone too
                     closed, rots = _close_parallel(effector, mode, rots, sub.contact_index, point, delta, samples,
-                                                   standoff=standoff)
+                                                   standoff=standoff, why=why)
                     inside = cone.allows(rots @ effector.approach_axis)
+                    _tally(why, np.array([c is not None for c in closed]) & ~inside, Unclosed.OUTSIDE_LIMIT)
                     closed = [c if inside[i] else None for i, c in enumerate(closed)]
                 else:
-                    closed = _close_fingers(mode, rots, sub.contact_index, point, delta, targets)
+                    closed = _close_fingers(mode, rots, sub.contact_index, point, delta, targets, why=why)
                 valid = [i for i, c in enumerate(closed) if c is not None]
                 if not standoff:
                     unclosed += len(rots) - len(valid)
@@ -553,6 +590,7 @@ def generate_grasps(
         good[pick] += found > 0
     pending.flush()
     return GraspRun(diverse_order(pending.grasps), evaluated, time.perf_counter() - t0, pending.first, unclosed,
+                    tuple(sorted(unclosed_by.items(), key=lambda kv: (-kv[1], kv[0]))),
                     tuple(sorted(blocked.items(), key=lambda kv: (-kv[1], kv[0]))),
                     tuple(sorted(pending.failures.items())),
                     tuple((stage, oid, n) for (stage, oid), n in sorted(pending.blocked.items(),

@@ -16,7 +16,7 @@ import numpy as np
 
 from .analysis import AnalysisResult, ObjectResult
 from .collision import SceneCollisionChecker
-from .grasps import Grasp, GraspRun, PackedGrasps, generate_grasps, prune_database
+from .grasps import Grasp, GraspRun, PackedGrasps, Unclosed, generate_grasps, prune_database
 from .mcg import EndEffector
 from .motions import MotionLimits
 from .scene import SceneSnapshot, boxes_overlap
@@ -131,7 +131,7 @@ def effector_report(scene: SceneSnapshot, job: ReportJob, checker: SceneCollisio
         rng = np.random.default_rng(job.seed)
         gen = generate_grasps(result, target, effector, checker, job.n_samples, job.theta, rng,
                               job.normal_tolerance, job.limits)
-        grasps, reason_none = gen.grasps, no_grasp_reason(gen, count, job.target_id, job.limits)
+        grasps, reason_none = gen.grasps, no_grasp_reason(gen, count, job.target_id, job.limits, effector)
     feasible = len(grasps) > 0
     kept = tuple(grasps[:job.keep] if job.keep else grasps)
     return EndEffectorReport(effector.name, feasible, "" if feasible else reason_none, area, count, len(grasps),
@@ -171,9 +171,11 @@ def _covering(scene: SceneSnapshot, result: ObjectResult, effector: EndEffector)
     return ", ".join([*near, f"'{target.id}' itself"]) if near else f"'{target.id}' itself (its own shape)"
 
 
-def no_grasp_reason(run: GraspRun, count: int, target_id: str, limits: MotionLimits | None = None) -> str:
+def no_grasp_reason(run: GraspRun, count: int, target_id: str, limits: MotionLimits | None = None,
+                    effector: EndEffector | None = None) -> str:
     """Why generation found nothing: no subsurface fits the approach limit, contacts that found no partner on the
-    mesh, what the hand hit at the grasp, and what it hit on the approach or the retreat."""
+    mesh (and why: ``Unclosed``, with ``effector``'s opening where the object is wider), what the hand hit at the
+    grasp, and what it hit on the approach or the retreat."""
     if run.outside_limit:
         return (f"graspable subsurfaces exist ({count}), but none admits {(limits or MotionLimits()).describe()} "
                 "(the request's approach limit)")
@@ -183,7 +185,11 @@ def no_grasp_reason(run: GraspRun, count: int, target_id: str, limits: MotionLim
 
     parts = []
     if run.unclosed:
-        parts.append(f"{run.unclosed} found no partner contact on the mesh")
+        opens = "" if effector is None else \
+            f" ({1000 * max(m.aperture_range[1] for m in effector.modes):.0f} mm)"
+        sized = (Unclosed.TOO_WIDE, Unclosed.NOTHING_MET)  # the opening says how wide is too wide
+        why = ", ".join(f"{n} {reason}{opens if reason in sized else ''}" for reason, n in run.unclosed_by)
+        parts.append(f"{run.unclosed} found no partner contact on the mesh" + (f": {why}" if why else ""))
     moving = sum(n for _, n in run.motion_failures)
     if run.blocked_by:
         hits = ", ".join(f"{named(oid)} ({n})" for oid, n in run.blocked_by)
