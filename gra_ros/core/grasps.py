@@ -264,21 +264,23 @@ def _close_fingers(
         norm = float(np.linalg.norm(offset))
         tris = targets[j]
         if norm < 1e-9 or tris.shape[0] == 0:
-            _tally(why, ok, Unclosed.NOTHING_MET)
+            if why is not None:
+                _tally(why, ok, Unclosed.NOTHING_MET)
             return [None] * r
         directions = rots @ (offset / norm)  # (R, 3)
         t, best = first_hits(anchor, directions, tris)
         hit = np.isfinite(t)
-        _tally(why, ok & ~hit, Unclosed.NOTHING_MET)
-        ok &= hit
         n = _tri_normals(tris[best])
         facing = np.arccos(np.clip(-np.einsum("ri,ri->r", pads[:, j], n), -1, 1)) <= delta
-        _tally(why, ok & ~facing, Unclosed.NOT_OPPOSING)
-        ok &= facing
+        if why is not None:  # each configuration under its first failing finger's first failing test
+            _tally(why, ok & ~hit, Unclosed.NOTHING_MET)
+            _tally(why, ok & hit & ~facing, Unclosed.NOT_OPPOSING)
+        ok &= hit & facing
         contacts[:, j] = anchor + np.where(hit, t, 0.0)[:, None] * directions
         normals[:, j] = n
     edges = _edges_hold(mode, contacts)
-    _tally(why, ok & ~edges, Unclosed.EDGES)
+    if why is not None:
+        _tally(why, ok & ~edges, Unclosed.EDGES)
     ok &= edges
     return [FingerPlacement(contacts[i], pads[i], normals[i]) if ok[i] else None for i in range(r)]
 
@@ -346,10 +348,10 @@ class Unclosed(StrEnum):
     OUTSIDE_LIMIT = "re-aimed outside the approach limit"  # a pinch turned onto its surfaces' bisector
 
 
-def _tally(why: dict[str, int] | None, failed: np.ndarray, reason: Unclosed) -> None:
-    """Count the configurations ``failed`` (R,) bool under ``reason`` in ``why`` (None: not counted)."""
+def _tally(why: dict[str, int], failed: np.ndarray, reason: Unclosed) -> None:
+    """Count the configurations ``failed`` (R,) bool under ``reason`` in ``why``."""
     n = int(np.count_nonzero(failed))
-    if why is not None and n:
+    if n:
         why[reason.value] = why.get(reason.value, 0) + n
 
 
@@ -410,12 +412,12 @@ def _close_parallel(
         turnable[redo[better]] = still[better]
     pads = _pads(mode, rots)
     if why is not None and not ok.all():  # what stopped the invalid ones, as they finally closed
-        width = openings(mode, rots, touched.contacts)
-        met = touched.ok & ~ok
         _tally(why, ~touched.ok, Unclosed.NOTHING_MET)
-        _tally(why, met & (width > hi + 1e-9), Unclosed.TOO_WIDE)
-        _tally(why, met & (width < lo - 1e-9), Unclosed.TOO_NARROW)
-        _tally(why, met & (width >= lo - 1e-9) & (width <= hi + 1e-9), Unclosed.NOT_OPPOSING)
+        met = np.flatnonzero(touched.ok & ~ok)  # both pads touched: the opening or the normals failed
+        width = openings(mode, rots[met], touched.contacts[met])
+        _tally(why, width > hi + 1e-9, Unclosed.TOO_WIDE)
+        _tally(why, width < lo - 1e-9, Unclosed.TOO_NARROW)
+        _tally(why, (width >= lo - 1e-9) & (width <= hi + 1e-9), Unclosed.NOT_OPPOSING)
     placements = [FingerPlacement(touched.contacts[i], pads[i], touched.normals[i]) if ok[i] else None
                   for i in range(len(rots))]
     return placements, rots
@@ -549,7 +551,8 @@ def generate_grasps(
                     closed, rots = _close_parallel(effector, mode, rots, sub.contact_index, point, delta, samples,
                                                    standoff=standoff, why=why)
                     inside = cone.allows(rots @ effector.approach_axis)
-                    _tally(why, np.array([c is not None for c in closed]) & ~inside, Unclosed.OUTSIDE_LIMIT)
+                    if why is not None and not inside.all():
+                        _tally(why, np.array([c is not None for c in closed]) & ~inside, Unclosed.OUTSIDE_LIMIT)
                     closed = [c if inside[i] else None for i, c in enumerate(closed)]
                 else:
                     closed = _close_fingers(mode, rots, sub.contact_index, point, delta, targets, why=why)
