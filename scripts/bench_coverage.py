@@ -205,6 +205,11 @@ def main() -> int:
         scene = clutter(meshes, first_pose)
         for name in meshes:
             show(evaluate(scene, name, effectors, not args.no_rand, "clutter"))
+    infeasible = [r for r in rows if not r["feasible"]]
+    if infeasible:
+        print("\nwhy the infeasible rows are infeasible:")
+        for r in infeasible:
+            print(f"  {r['object']}/{r['pose']}/{r['end_effector']}: {r['reason']}")
     result = {"rows": rows, "summary": summary(rows), "samples": SAMPLES, "rand_factor": RAND_FACTOR}
     print("\nsummary:", json.dumps(result["summary"], indent=2))
     if args.json:
