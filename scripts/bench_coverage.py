@@ -140,6 +140,11 @@ def evaluate(scene: SceneSnapshot, target: str, effectors: tuple[EndEffector, ..
     return rows
 
 
+def _label(row: dict) -> str:
+    """A row's object/pose/end-effector, as the summary lists rows."""
+    return f"{row['object']}/{row['pose']}/{row['end_effector']}"
+
+
 def summary(rows: list[dict]) -> dict:
     """Counts over object poses (alone) and over the cluttered arrangement."""
     out = {}
@@ -151,15 +156,14 @@ def summary(rows: list[dict]) -> dict:
         feasible = {(r["object"], r["pose"]) for r in mine if r["feasible"]}
         by_ee = {ee: sum(1 for r in mine if r["end_effector"] == ee and r["feasible"])
                  for ee in sorted({r["end_effector"] for r in mine})}
-        incomplete = [f"{r['object']}/{r['pose']}/{r['end_effector']}" for r in mine
-                      if r["rand60_feasible"] and not r["feasible"]]
+        incomplete = [_label(r) for r in mine if r["rand60_feasible"] and not r["feasible"]]
         # the end-effector opens wider than the object's narrowest width (and, in ``fits``, still finds nothing)
         opening_wider = [r for r in mine if r["narrowest_width_m"] <= r["opening_m"]]
-        fits = [f"{r['object']}/{r['pose']}/{r['end_effector']}" for r in opening_wider if not r["feasible"]]
+        unfit = [r for r in opening_wider if not r["feasible"]]
         # of those, the ones RAND x60 finds nothing on either: blocked (neighbours 1 mm away, the table, the
         # object's own shape), not missed by MCG (empty without the RAND column: not checked)
-        blocked = [f"{r['object']}/{r['pose']}/{r['end_effector']}" for r in opening_wider
-                   if not r["feasible"] and r["rand60_feasible"] is False]
+        fits = [_label(r) for r in unfit]
+        blocked = [_label(r) for r in unfit if r["rand60_feasible"] is False]
         fitting = {(r["object"], r["pose"]) for r in opening_wider}
         out[series] = {"object_poses": len(poses), "some_end_effector_feasible": len(feasible),
                        "object_poses_fitting_some_opening": len(fitting),
@@ -209,7 +213,7 @@ def main() -> int:
     if infeasible:
         print("\nwhy the infeasible rows are infeasible:")
         for r in infeasible:
-            print(f"  {r['object']}/{r['pose']}/{r['end_effector']}: {r['reason']}")
+            print(f"  {_label(r)}: {r['reason']}")
     result = {"rows": rows, "summary": summary(rows), "samples": SAMPLES, "rand_factor": RAND_FACTOR}
     print("\nsummary:", json.dumps(result["summary"], indent=2))
     if args.json:

@@ -27,7 +27,7 @@ from .constraints import ConstraintParameters, SolveMemo, export_memo, import_me
 from .errors import UnknownObjectError
 from .mcg import EndEffector
 from .parallel import AnalysisPool, Background, ChainedStore, prefetch
-from .planar import erode
+from .planar import erodes_away
 from .pruning import PrunedSurface, prune_object
 from .scene import SceneObject, SceneSnapshot, boxes_overlap
 from .store import DiskStore, RecordStore
@@ -132,12 +132,7 @@ def _same_region(x: PrunedSurface, y: PrunedSurface, width: float) -> bool:
     if x.region is y.region or x.region.equals_exact(y.region, 1e-9):
         return True
     try:
-        differences = x.region.symmetric_difference(y.region)
-        # some difference thicker than the width: changed (GEOS's erosion may erase a part, never invents one, so
-        # ``erode``'s check of erased parts, an inscribed-circle search on each sliver, cannot change this answer)
-        if not differences.buffer(-width / 2, quad_segs=1).is_empty:
-            return False
-        return bool(erode(differences, width / 2, quad_segs=1).is_empty)
+        return erodes_away(x.region.symmetric_difference(y.region), width / 2, quad_segs=1)
     except shapely.errors.GEOSException:  # GEOS could not compare them: treat them as different (solve again)
         return False
 

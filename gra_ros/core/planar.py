@@ -389,7 +389,21 @@ def erode(region: BaseGeometry, radius: float, quad_segs: int = 4) -> BaseGeomet
     empty while a copy rebuilt from its WKB eroded fine. A part that could hold the disk (area and box) and keeps
     nothing is checked with the inscribed-circle search; when a disk fits it, the region is eroded again from a
     rebuilt copy with densified rings, which both failures leave alone. Every other erosion is GEOS's as it is."""
+    return _checked_erosion(region, radius, quad_segs, region.buffer(-radius, quad_segs=quad_segs))
+
+
+def erodes_away(region: BaseGeometry, radius: float, quad_segs: int = 4) -> bool:
+    """Whether ``erode(region, radius, quad_segs)`` is empty: at once where GEOS's buffer keeps something (its
+    failures only ever erase a part, never invent one), else through ``erode``'s check of the erased parts
+    (an inscribed-circle search on each that could hold the disk), on the same buffer."""
     eroded = region.buffer(-radius, quad_segs=quad_segs)
+    if not eroded.is_empty:
+        return False
+    return bool(_checked_erosion(region, radius, quad_segs, eroded).is_empty)
+
+
+def _checked_erosion(region: BaseGeometry, radius: float, quad_segs: int, eroded: BaseGeometry) -> BaseGeometry:
+    """``erode``'s result given GEOS's own erosion of ``region``, ``eroded``."""
     if radius <= 0.0 or region.is_empty:
         return eroded
     if region.geom_type == "Polygon":  # the common case: ``_could_hold`` in plain floats, or something was kept

@@ -152,14 +152,18 @@ def no_subsurface_reason(scene: SceneSnapshot, result: ObjectResult, effector: E
     width = f"within the contact width ({1000 * effector.contact_width:.0f} mm) by {by}"
     if not result.pruned:
         return f"no graspable subsurface: all {result.surface_count} surfaces are covered {width}"
-    lo = min(m.aperture_range[0] for m in effector.modes)
-    hi = max(m.aperture_range[1] for m in effector.modes)
+    lo, hi = _opening(effector)
     delta = np.rad2deg(effector.tolerance(normal_tolerance))
     covered = result.surface_count - len(result.pruned)
     rest = f"; the other {covered} are covered {width}" if covered > 0 else ""
     return (f"no graspable subsurface: none of the {len(result.pruned)} unpruned surfaces has partners within the "
             f"end-effector's distance ({1000 * lo:.0f}-{1000 * hi:.0f} mm) and normal ({delta:.0f} deg) limits"
             f"{rest}")
+
+
+def _opening(effector: EndEffector) -> tuple[float, float]:
+    """The closest and the widest any two contacts of ``effector`` get (m), over its modes."""
+    return (min(m.aperture_range[0] for m in effector.modes), max(m.aperture_range[1] for m in effector.modes))
 
 
 def _covering(scene: SceneSnapshot, result: ObjectResult, effector: EndEffector) -> str:
@@ -185,8 +189,7 @@ def no_grasp_reason(run: GraspRun, count: int, target_id: str, limits: MotionLim
 
     parts = []
     if run.unclosed:
-        opens = "" if effector is None else \
-            f" ({1000 * max(m.aperture_range[1] for m in effector.modes):.0f} mm)"
+        opens = "" if effector is None else f" ({1000 * _opening(effector)[1]:.0f} mm)"
         sized = (Unclosed.TOO_WIDE, Unclosed.NOTHING_MET)  # the opening says how wide is too wide
         why = ", ".join(f"{n} {reason}{opens if reason in sized else ''}" for reason, n in run.unclosed_by)
         parts.append(f"{run.unclosed} found no partner contact on the mesh" + (f": {why}" if why else ""))
