@@ -834,3 +834,45 @@ def _with_footprint(pruned, footprint: float):
     from dataclasses import replace
 
     return replace(pruned, surface=replace(pruned.surface, footprint=footprint))
+
+
+RACE = """
+import sys, threading
+import numpy as np, shapely
+from gra_ros.core import planar
+
+# a grid of small triangles just above a plane, and per round a fresh prepared star-shaped region among them
+x, y = np.meshgrid(np.linspace(-0.05, 0.05, 16), np.linspace(-0.05, 0.05, 16))
+corners = np.stack([x.ravel(), y.ravel(), np.full(x.size, 0.001)], axis=1)
+tris = np.stack([corners, corners + [0.004, 0.0, 0.0], corners + [0.0, 0.004, 0.0]], axis=1)
+angles = np.linspace(0.0, 2.0 * np.pi, 400, endpoint=False)
+for k in range(int(sys.argv[1])):
+    radius = 0.04 + 0.005 * np.sin(7 * angles + k)
+    within = shapely.Polygon(np.c_[radius * np.cos(angles), radius * np.sin(angles)])
+    shapely.prepare(within)
+    start = threading.Barrier(2)
+
+    def prune():
+        start.wait()
+        planar.slab_shadow(tris, 0.0, 0.02, within=within, interior=True)
+
+    threads = [threading.Thread(target=prune) for _ in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+print("ok")
+"""
+
+
+def test_two_threads_pruning_against_one_prepared_region_at_once_do_not_crash() -> None:
+    """The node's analysis thread and its service thread prune the same cached surfaces: two threads at once query
+    one prepared region. GEOS builds a prepared geometry's indexes on first use without a lock and shapely drops
+    the GIL meanwhile, which crashed the node (SIGSEGV, found by the suite). Two threads race on 300 fresh
+    prepared regions here, in a process of their own; without ``planar.PREPARED_LOCK`` it crashed in each of three
+    runs within its first second."""
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-c", RACE, "300"], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0 and done.stdout.strip() == "ok", (done.returncode, done.stderr[-2000:])

@@ -9,6 +9,7 @@ lies on the mesh, curved or flat.
 from __future__ import annotations
 
 import hashlib
+import threading
 from dataclasses import dataclass
 from typing import NamedTuple, Sequence
 
@@ -23,6 +24,12 @@ EMPTY = shapely.Polygon()
 MIN_PIECE_AREA = 1e-12  # m^2, 2-D pieces smaller than this are numerical dust
 SIMPLIFY_TOLERANCE = 2e-4  # m: opened regions are simplified to this; keeps scan boundaries cheap to process
 GRID = 1e-6  # m: 2-D results computed from scene-frame data are snapped to this grid (see ``snap``)
+
+# GEOS builds a prepared geometry's indexes on its first predicates, unguarded, and shapely runs predicates without
+# the GIL: two threads querying one prepared geometry at once (the node's analysis and its service thread pruning
+# the same surface) crashed the node with SIGSEGV. Preparing and querying a geometry that may be shared (a cached
+# surface's region, a memo's region) happens under this lock.
+PREPARED_LOCK = threading.Lock()
 
 
 def content_key(geom: BaseGeometry) -> bytes:
@@ -333,11 +340,12 @@ def slab_shadow(local_triangles: np.ndarray, low: float, high: float,
     ok = count >= 3
     pieces = polygons_from_coords(poly[ok][:, :, :2])
     if within is not None and len(pieces):
-        if not shapely.is_prepared(within):
-            shapely.prepare(within)
-        pieces = pieces[shapely.intersects(within, pieces)]
-        if interior and len(pieces):
-            pieces = pieces[~shapely.touches(within, pieces)]
+        with PREPARED_LOCK:
+            if not shapely.is_prepared(within):
+                shapely.prepare(within)
+            pieces = pieces[shapely.intersects(within, pieces)]
+            if interior and len(pieces):
+                pieces = pieces[~shapely.touches(within, pieces)]
     return snap(union(pieces))
 
 
@@ -505,10 +513,11 @@ def clip_triangles_to_region(
         return np.empty((0, 3, 3))
     if polys is None:
         polys = shapely.polygons(np.ascontiguousarray(tri2d))
-    shapely.prepare(region)
-    hit = shapely.intersects(region, polys)
-    inside = np.zeros_like(hit)
-    inside[hit] = shapely.contains_properly(region, polys[hit])
+    with PREPARED_LOCK:
+        shapely.prepare(region)
+        hit = shapely.intersects(region, polys)
+        inside = np.zeros_like(hit)
+        inside[hit] = shapely.contains_properly(region, polys[hit])
     out = [tri3d[inside]]
     border = np.flatnonzero(hit & ~inside)
     if border.size:
