@@ -88,6 +88,7 @@ class GraNode(Node):
         self._first_version: int | None = None  # the first scene's version (set at start or by the worker)
         self._output_key: str | None = None  # where its outputs go in the persistent cache (worker)
         self._replayed = None  # the stored outputs published for it, until its analysis is done
+        self._behind_since: float | None = None  # when the first run that left objects to the background started
         self._run_log = RunLog(self.get_logger().info, self.get_logger().debug)
         self._worker = AnalysisWorker(self._analyse_once, lambda: self._settings["debounce_s"],
                                       lambda exc: self.get_logger().error(
@@ -213,6 +214,7 @@ class GraNode(Node):
 
     # ---------------------------------------------------------------- analysis (worker thread)
     def _analyse_once(self) -> None:
+        started = time.monotonic()
         structural, self._structural = self._structural, False
         snapshot, settings = self._scene.snapshot(), self._settings
         if self._first_version is None:  # this process's first scene: its outputs may be stored from a run before
@@ -230,6 +232,7 @@ class GraNode(Node):
         replayed = self._replayed if snapshot.version == self._first_version else None
         self._outputs.publish(result, settings["marker_simplify_m"], replayed)
         self._replayed = None
+        self._note_background(snapshot.version, result.pending, started)
         if self._output_key is not None and snapshot.version == self._first_version and not result.pending \
                 and self._outputs.last is not published and snapshot.objects:
             # the first scene, complete and published in full: for the next start on it (``replay``)
@@ -247,6 +250,20 @@ class GraNode(Node):
                              f"{result.timings['total'] * 1000:.0f} ms"
                              + (f"; persistent cache: {read} read, {written} written" if read or written else ""),
                              structural)
+
+    def _note_background(self, version: int, pending: frozenset[str], started: float) -> None:
+        """Say (INFO) when the objects left to the background are all analysed and published, and how long that
+        took from the start of the run that left the first of them (a cold start's objects come out one after
+        the other: this is the whole scene's time)."""
+        if pending:
+            if self._behind_since is None:
+                self._behind_since = started
+            return
+        if self._behind_since is not None:
+            self.get_logger().info(f"scene_version {version}: every object analysed and published, "
+                                   f"{time.monotonic() - self._behind_since:.2f} s after the run that left the "
+                                   "first of them to the background")
+            self._behind_since = None
 
     def _replay_stored(self, snapshot, settings: Settings) -> None:
         """Publish the outputs stored for exactly this scene and settings by an earlier run, if any (``replay``);

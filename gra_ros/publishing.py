@@ -303,7 +303,10 @@ class OutputPublisher:
         (``replay``); the analysed pair is then only made (the builder's caches), not sent, unless its bytes are
         not as long as the stored ones': a different content (sent, with a warning). A run that changed nothing
         (a background job came back, its object still pending) sends nothing: the outputs sent last stand; sent
-        again, every viewer would rebuild its thousands of markers for nothing."""
+        again, every viewer would rebuild its thousands of markers for nothing. Nor does a first analysis whose
+        every object is still in the background: nothing to show yet (its objects come out one after the other)."""
+        if self._sent_markers is None and replayed is None and result.pending and not result.objects:
+            return
         header = Header(frame_id=result.frame_id)
         header.stamp = self._node.get_clock().now().to_msg()
         markers = self._builder.markers(result, header, simplify)

@@ -283,6 +283,71 @@ def test_a_new_object_is_analysed_in_the_background_and_comes_out_as_in_process(
             assert _same(expected.subsurfaces(ee, oid), run.subsurfaces(ee, oid)), (ee, oid)
 
 
+class _RecordingPool(AnalysisPool):
+    """A real pool of worker processes that notes each job it is given: (job name, faces or object id)."""
+
+    sent: list[tuple[str, object]]
+
+    def executor(self):
+        real, sent = super().executor(), self.sent
+
+        class Recording:
+            def submit(self, fn, *args):
+                sent.append((fn.__name__, len(args[1]) if fn.__name__ == "surfaces_job" else args[4]))
+                return real.submit(fn, *args)
+
+        return Recording()
+
+
+def test_a_first_run_in_the_background_gives_its_objects_one_after_the_other_and_the_in_process_result(
+        end_effectors, mug_scene, mug_reference) -> None:
+    """A first run (no previous result) with a ``Background`` sends the whole cold work to the worker processes
+    and returns with every object pending; the runs after the jobs come back give the objects as they are done
+    (a small box before the mug), and the last one is the in-process result, byte for byte. The pool is given
+    the meshes' clustering small meshes first, then the others largest first (the largest job must not start
+    last on two workers): the 12-triangle box, the 16k-triangle mug, then a box of 3072 triangles."""
+    import threading
+
+    import trimesh
+
+    from gra_ros.core.mesh import mesh_from_arrays
+
+    fine = trimesh.creation.box(extents=(0.04, 0.05, 0.06)).subdivide_to_size(0.006)
+    block = SceneObject("block", mesh_from_arrays(fine.vertices, fine.faces),
+                        RigidTransform(np.eye(3), [-0.2, 0.0, 0.03]))
+    assert 2_000 < block.mesh.face_count < 16_000
+    grown = SceneSnapshot({**mug_scene.objects, "block": block})
+    expected = analyze(grown, end_effectors, previous=mug_reference[0], cache=ClusteringCache())
+    woken = threading.Event()
+    pool = _RecordingPool(2)
+    pool.sent = []
+    background = Background(pool, woken.set)
+    cache = ClusteringCache()
+    seen: list[tuple[frozenset, frozenset]] = []  # per run: (objects with results, objects pending)
+    try:
+        run = analyze(grown, end_effectors, cache=cache, pool=pool, background=background)
+        assert run.pending == set(grown.targets) and not run.objects
+        rounds = 0
+        while run.pending and rounds < 32:  # bounded: per object and end-effector a surfaces and a solve job
+            assert woken.wait(120), "no job came back"
+            woken.clear()
+            run = analyze(grown, end_effectors, previous=run, cache=cache, pool=pool, background=background)
+            seen.append((frozenset(oid for _, oid in run.objects), run.pending))
+            rounds += 1
+    finally:
+        pool.shutdown()
+    assert not run.pending
+    assert any(done and pending for done, pending in seen), seen  # one after the other, not all at the end
+    assert next(done for done, _ in seen if done) == {"box"}, seen
+    for ee in (e.name for e in end_effectors):
+        for oid in grown.targets:
+            assert _same(expected.subsurfaces(ee, oid), run.subsurfaces(ee, oid)), (ee, oid)
+    faces = [n for name, n in pool.sent if name == "surfaces_job"]
+    sizes = [o.mesh.face_count for o in (grown.objects["box"], grown.objects["mug"], block)]
+    assert faces == [n for n in sizes for _ in end_effectors], pool.sent
+    assert {oid for name, oid in pool.sent if name == "solve_job"} == set(grown.targets)
+
+
 def test_an_in_process_run_stores_the_openings_it_computed_and_a_later_scene_adds_its_own(tmp_path, end_effectors,
                                                                                           mug_scene) -> None:
     """Without worker processes, only the openings pruning needed are computed: with the box pushed against the

@@ -26,7 +26,7 @@ from .clustering import ClusteringCache, ClusteringParameters
 from .constraints import ConstraintParameters, SolveMemo, export_memo, import_memo, satisfy_constraints
 from .errors import UnknownObjectError
 from .mcg import EndEffector
-from .parallel import AnalysisPool, Background, ChainedStore, prefetch
+from .parallel import AnalysisPool, Background, ChainedStore, prefetch, worth_sending
 from .planar import erodes_away
 from .pruning import PrunedSurface, prune_object
 from .scene import SceneObject, SceneSnapshot, boxes_overlap
@@ -181,8 +181,10 @@ def analyze(
     cache; what it holds (clustering, self-pruned regions, Alg. 2 solutions of exactly these pruned surfaces) is
     read instead of computed, what it lacks is computed and stored. ``pool``: worker processes that compute what
     this run would compute from scratch (new meshes, objects with nothing to start from) on every core first.
-    ``background`` (with ``pool``, in an incremental run): that work goes to the pool without waiting for it; the
-    objects it is for are left out of this result (``pending``) and analysed by a run after it came back."""
+    ``background`` (with ``pool``): that work goes to the pool without waiting for it; the objects it is for are
+    left out of this result (``pending``) and analysed by a run after it came back. So in an incremental run and in
+    a first one (no ``previous``: a scene's objects come out one after the other); not where ``previous`` was
+    computed with other parameters or end-effectors (its outputs stand until the whole scene is analysed again)."""
     t_start = time.perf_counter()
     if targets is None:
         target_ids = scene.targets
@@ -192,6 +194,7 @@ def analyze(
             if oid not in scene.objects:
                 raise UnknownObjectError(f"unknown object id '{oid}'; known: {sorted(scene.objects)}")
     margin = max((e.contact_width for e in end_effectors), default=0.0)
+    first_run = previous is None
     if not _reusable(previous, end_effectors, params):
         previous = None
     dirty = _dirty_objects(scene, previous, margin)
@@ -203,7 +206,10 @@ def analyze(
     if pool is not None and pool.enabled:
         t0 = time.perf_counter()
         fresh = _fresh(scene, target_ids, dirty, previous)
-        if background is not None and previous is not None:
+        # in the background: an incremental run's cold work, and a first run's unless it is small (in process)
+        behind = background is not None and (previous is not None
+                                             or (first_run and worth_sending(scene, end_effectors, fresh)))
+        if behind:
             later = background.defer(scene, end_effectors, params, fresh, cache, disk)  # (also: drops stale jobs)
             deferred, disk, pruned_ahead = later.waiting, ChainedStore(later.store, disk), later.pruned
         else:

@@ -12,8 +12,9 @@ no other instance of their mesh); the first instance of a mesh is solved, the ot
 
 In an incremental run (a scene that was analysed before) the cold work need not hold the run up: ``Background``
 sends it to the pool and the run goes on without those objects (``AnalysisResult.pending``), so the moves of
-every other object are published at once; when a job comes back the caller is woken and its next run restores the
-records (the same bytes as computing them in process). An object whose Alg. 2 comes back for pruned surfaces that
+every other object are published at once; a first run does the same with the whole scene, whose objects then
+come out one after the other. When a job comes back the caller is woken and its next run restores the records
+(the same bytes as computing them in process). An object whose Alg. 2 comes back for pruned surfaces that
 changed meanwhile is solved in process by the run after, so a neighbour that keeps moving cannot starve it.
 
 Workers are forked by the helpers' fork server (``children.helper_context``, a fresh interpreter with the core
@@ -25,6 +26,8 @@ that breaks is rebuilt on the next run and that run computes in process.
 from __future__ import annotations
 
 import concurrent.futures as futures
+import heapq
+import itertools
 import multiprocessing
 import os
 import signal
@@ -278,11 +281,10 @@ def warm_up_pool(pool: AnalysisPool) -> None:
         pool.discard()
 
 
-def prefetch(pool: AnalysisPool, scene: SceneSnapshot, effectors: Sequence[EndEffector], params: GraParameters,
-             fresh: Sequence[str], cache: ClusteringCache, disk: DiskStore | None) -> MemoryStore | None:
-    """Compute in ``pool`` the records a run would compute for the objects ``fresh`` (solved from scratch), into a
-    MemoryStore (and ``disk``); None when the work is too small to send (the run then computes in process)."""
-    work: list[tuple[EndEffector, SceneObject]] = []  # the first object of each mesh, per end-effector
+def _work(scene: SceneSnapshot, effectors: Sequence[EndEffector],
+          fresh: Sequence[str]) -> list[tuple[EndEffector, SceneObject]]:
+    """The first object of each mesh among ``fresh``, per end-effector: what a pool would compute."""
+    work: list[tuple[EndEffector, SceneObject]] = []
     seen: set[tuple[str, str]] = set()
     for effector in effectors:
         for oid in fresh:
@@ -290,7 +292,26 @@ def prefetch(pool: AnalysisPool, scene: SceneSnapshot, effectors: Sequence[EndEf
             if not obj.is_obstacle and (effector.name, obj.mesh.content_hash) not in seen:
                 seen.add((effector.name, obj.mesh.content_hash))
                 work.append((effector, obj))
-    if not pool.enabled or len(work) < 2 or sum(o.mesh.face_count + OBJECT_COST for _, o in work) < MIN_WORK:
+    return work
+
+
+def _worth_sending(work: list[tuple[EndEffector, SceneObject]]) -> bool:
+    """Whether ``work`` is enough to be worth the pool's round trips (``MIN_WORK``)."""
+    return len(work) >= 2 and sum(o.mesh.face_count + OBJECT_COST for _, o in work) >= MIN_WORK
+
+
+def worth_sending(scene: SceneSnapshot, effectors: Sequence[EndEffector], fresh: Sequence[str]) -> bool:
+    """Whether computing the objects ``fresh`` from scratch is enough work to send to a pool at all (a small scene
+    is computed in process at once, without waiting for workers to start)."""
+    return _worth_sending(_work(scene, effectors, fresh))
+
+
+def prefetch(pool: AnalysisPool, scene: SceneSnapshot, effectors: Sequence[EndEffector], params: GraParameters,
+             fresh: Sequence[str], cache: ClusteringCache, disk: DiskStore | None) -> MemoryStore | None:
+    """Compute in ``pool`` the records a run would compute for the objects ``fresh`` (solved from scratch), into a
+    MemoryStore (and ``disk``); None when the work is too small to send (the run then computes in process)."""
+    work = _work(scene, effectors, fresh)
+    if not pool.enabled or not _worth_sending(work):
         return None
     store = MemoryStore()
     try:
@@ -370,20 +391,49 @@ class Deferred(NamedTuple):
     pruned: dict[tuple[str, str], tuple]  # (end-effector, object id) -> pruned here on the way (reused by the run)
 
 
+class _Queued(NamedTuple):
+    """A job ``Background`` holds until a worker is free: ``rank`` orders the queue (smallest first)."""
+
+    rank: tuple
+    key: str
+    self_key: str | None
+    disk: DiskStore | None
+    fn: Callable
+    args: tuple
+
+
+SOLVE_FIRST, SURFACES_NEXT = 0, 1  # the queue's first rank: an object's Alg. 2 before another mesh's clustering
+SMALL_MESH_FACES = 2_000  # meshes below this are done in a fraction of a second: they go first, smallest first
+
+
+def _size_rank(kind: int, faces: int) -> tuple[int, int, int]:
+    """A job's rank in ``Background``'s queue: its kind, then small meshes smallest first (the first objects out
+    early), then the others largest first (on two workers the largest job must not start last)."""
+    return (kind, 0, faces) if faces < SMALL_MESH_FACES else (kind, 1, -faces)
+
+
 class Background:
-    """The cold work of incremental runs, computed in ``pool`` while runs go on (see the module docstring).
+    """The cold work of incremental and first runs, computed in ``pool`` while runs go on (module docstring).
 
     ``defer`` is called by a run for its fresh objects (no earlier result, no analysed instance of their mesh):
     per (end-effector, mesh) the first such object carries the jobs (clustering and self-pruning, then Alg. 2 on
     the surfaces it prunes here), later instances wait for it and then start from it as usual. ``on_done`` is
     called (from the pool's thread) whenever a job came back, so the caller runs again. A job that fails, or a
-    pool that breaks, leaves that work to the run (in process, where a failure is reported as usual)."""
+    pool that breaks, leaves that work to the run (in process, where a failure is reported as usual).
+
+    Jobs wait here, not in the pool's first-come queue, until a worker is free: an object's Alg. 2 goes before the
+    clustering of meshes not started yet, and within a kind small meshes go first, then the others largest first
+    (``_size_rank``): objects come out one after the other, the first ones early, and the largest job does not
+    start last."""
 
     def __init__(self, pool: AnalysisPool, on_done: Callable[[], None], capacity: int = 256) -> None:
         self.pool, self.on_done = pool, on_done
         self.store = MemoryStore(capacity)
         self._lock = threading.Lock()
-        self._flight: dict[str, futures.Future] = {}  # record key -> its job
+        self._flight: dict[str, futures.Future | _Queued] = {}  # record key -> its job (or its place in the queue)
+        self._queue: list[_Queued] = []  # a heap by rank; entries no longer in ``_flight`` are skipped
+        self._running = 0  # jobs submitted to the pool and not back
+        self._order = itertools.count()  # the queue's last rank: first come first within a kind and size
         self._failed: OrderedDict[str, None] = OrderedDict()  # record keys whose job failed: computed in process
         self._solved: OrderedDict[tuple[str, str, str], None] = OrderedDict()  # (ee, object, mesh) sent to Alg. 2
         self._waiting: OrderedDict[tuple, str] = OrderedDict()  # (ee, object, its state) -> the solve job it awaits
@@ -409,6 +459,7 @@ class Background:
                 elif self._lacks(effector, obj, params, cache, chain, disk, objects, pruned, wanted):
                     waiting.add(oid)
         self._cancel_unwanted(wanted)
+        self._pump()  # (also after a pool was dropped: what waits here goes to the new one)
         return Deferred(frozenset(waiting), self.store, pruned)
 
     def _cancel_unwanted(self, wanted: set[str]) -> None:
@@ -416,8 +467,12 @@ class Background:
         adding and removing objects) the workers would otherwise compute what nobody waits for."""
         with self._lock:
             stale = [(key, job) for key, job in self._flight.items() if key not in wanted]
+            for key, job in stale:
+                if isinstance(job, _Queued):  # still here: forgotten (the heap skips it)
+                    del self._flight[key]
         for _, job in stale:
-            job.cancel()  # only if it has not started; its callback then forgets it
+            if not isinstance(job, _Queued):
+                job.cancel()  # only if it has not started; its callback then forgets it
 
     def _lacks(self, effector: EndEffector, obj: SceneObject, params: GraParameters, cache: ClusteringCache,
                chain: ChainedStore, disk: DiskStore | None, objects: list[SceneObject],
@@ -435,7 +490,8 @@ class Background:
                 and not self._holds(skey, disk):
             self_key = records.self_pruned_key(skey, effector.contact_width, p.pruning_tolerance)
             wanted.add(skey)
-            return self._send(skey, self_key, disk, surfaces_job, *_surfaces_args(obj, effector, p))
+            return self._send(_size_rank(SURFACES_NEXT, mesh.face_count), skey, self_key, disk, surfaces_job,
+                              *_surfaces_args(obj, effector, p))
 
         # the surfaces are here: prune against the neighbours (cheap) and look for this cut's Alg. 2
         surface_set, pruned, solve_key = _prune_here(obj, effector, p, cache, chain, skey, objects)
@@ -451,38 +507,70 @@ class Background:
         wanted.add(solve_key)
         with self._lock:
             _remember(self._waiting, (effector.name, obj.id, obj.state_key), solve_key)
-        return self._send(solve_key, None, disk, solve_job,
+        return self._send(_size_rank(SOLVE_FIRST, mesh.face_count), solve_key, None, disk, solve_job,
                           *_solve_args(obj, skey, records.encode_surfaces(surface_set), pruned, effector, p))
 
     def _holds(self, key: str, disk: DiskStore | None) -> bool:
         """Whether a record is here already (came back) or in the persistent cache."""
         return self.store.get(key) is not None or (disk is not None and disk.contains(key))
 
-    def _send(self, key: str, self_key: str | None, disk: DiskStore | None, fn: Callable, *args) -> bool:
-        """Submit ``fn(*args)`` for record ``key`` (a surfaces job: and the self-pruned regions' ``self_key``;
+    def _send(self, rank: tuple, key: str, self_key: str | None, disk: DiskStore | None, fn: Callable,
+              *args) -> bool:
+        """Queue ``fn(*args)`` for record ``key`` (a surfaces job: and the self-pruned regions' ``self_key``;
         None: a solve job) unless it is out already; False when the run must compute it itself (its job failed
-        before, or the pool is off or broken)."""
+        before, or the pool is off)."""
         with self._lock:
             if key in self._flight:
                 return True
             if key in self._failed or not self.pool.enabled:
                 return False
-        try:
-            job = self.pool.executor().submit(fn, *args)
-        except (BrokenProcessPool, RuntimeError):  # broken or shut down: this run computes it
-            self.pool.discard()
-            return False
-        with self._lock:
-            self._flight[key] = job
-        job.add_done_callback(lambda done: self._back(key, self_key, disk, done))
+            entry = _Queued((*rank, next(self._order)), key, self_key, disk, fn, args)
+            self._flight[key] = entry
+            heapq.heappush(self._queue, entry)
         return True
+
+    def _pump(self) -> None:
+        """Submit queued jobs while a worker is free (``_running`` below the pool's size)."""
+        while True:
+            with self._lock:
+                while self._queue and self._flight.get(self._queue[0].key) is not self._queue[0]:
+                    heapq.heappop(self._queue)  # forgotten meanwhile
+                if not self._queue or self._running >= max(1, self.pool.processes):
+                    return
+                entry = heapq.heappop(self._queue)
+                self._running += 1
+            try:
+                job = self.pool.executor().submit(entry.fn, *entry.args)
+            except (BrokenProcessPool, RuntimeError):  # broken, shut down or switched off: the runs compute it
+                self._drop_queue()
+                self.pool.discard()
+                self.on_done()
+                return
+            with self._lock:
+                if self._flight.get(entry.key) is entry:
+                    self._flight[entry.key] = job
+            job.add_done_callback(lambda done, e=entry: self._back(e.key, e.self_key, e.disk, done))
+
+    def _drop_queue(self) -> None:
+        """Forget every queued job (the pool is gone): the next run sends what it still lacks again, or computes
+        it in process."""
+        with self._lock:
+            self._running = 0
+            for entry in self._queue:
+                if self._flight.get(entry.key) is entry:
+                    del self._flight[entry.key]
+            self._queue.clear()
 
     def _back(self, key: str, self_key: str | None, disk: DiskStore | None, job: futures.Future) -> None:
         """(the pool's thread) A job came back: keep its records (here and in ``disk``) and wake the caller."""
+        with self._lock:
+            self._running = max(0, self._running - 1)
         if job.cancelled():  # not wanted any more, or the pool was dropped: a run that needs it sends it again
             with self._lock:
-                self._flight.pop(key, None)
+                if self._flight.get(key) is job:
+                    del self._flight[key]
             return
+        broken = isinstance(job.exception(), BrokenProcessPool)  # the queue waits for the next run's pool
         try:
             result = job.result() if job.exception() is None else None
             if result is None:  # failed: the next run computes it in process (and reports what went wrong)
@@ -497,5 +585,8 @@ class Background:
                 _keep_record(self.store, disk, key, "solve", result)
         finally:
             with self._lock:
-                self._flight.pop(key, None)
+                if self._flight.get(key) is job:
+                    del self._flight[key]
+            if not broken:
+                self._pump()
             self.on_done()
