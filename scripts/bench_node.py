@@ -280,13 +280,39 @@ def main() -> int:
     out: dict = {}
     watcher: Watcher | None = None
     try:
-        if not wait(lambda: surfaces and set(scene.objects) <= set(surfaces[-1][1].object_ids), 600):
+        if not wait(lambda: bool(surfaces), 600):
             raise SystemExit("the node did not analyse the default scene")
-        out["start_to_first_output_cold_s"] = surfaces[-1][0] - t_launch
-        reference = surfaces[-1][1]
+        # the first output may be partial (its objects come out one after the other: pending_ids); then the whole
+        out["start_to_first_output_cold_s"] = surfaces[0][0] - t_launch
+        first_output = surfaces[0][1]
+        if not set(scene.objects) <= set(first_output.object_ids):
+            raise SystemExit(f"the first output lists {sorted(first_output.object_ids)}, not the default scene")
+        out["first_output_pending_objects"] = len(first_output.pending_ids)
+        out["first_output_objects_with_surfaces"] = len({s.object_id for s in first_output.surfaces})
+        node_log = ROOT / "out" / "bench_node_gra.log"
+        whole_line = r"every object analysed and published, ([0-9.]+) s"
+        if first_output.pending_ids:
+            # the node says when the objects it left to the background are all out; only then are its outputs
+            # deserialised here (~0.25 s of this client's CPU each, taken from the node's workers meanwhile)
+            end = time.monotonic() + 600
+            while not re.search(whole_line, node_log.read_text()):
+                if time.monotonic() > end or proc.poll() is not None:
+                    raise SystemExit("the node did not finish the default scene")
+                time.sleep(0.05)
+            time.sleep(0.5)  # its last output's delivery
+        with lock:
+            complete = next(((t, m) for t, m in reversed(surfaces) if not m.pending_ids), None)
+        if complete is None:
+            raise SystemExit("no output of the default scene without pending objects")
+        out["start_to_complete_output_cold_s"] = complete[0] - t_launch
+        reference = complete[1]
         cold = reference.computation_time
-        print(f"cold analysis of the default scene: {cold:.2f} s (first output {time.monotonic() - t_launch:.1f} s "
-              "after the node's launch)")
+        whole = re.search(whole_line, node_log.read_text())
+        if whole:  # the runs from the first one that left objects to the background to the last of them
+            cold = float(whole.group(1))
+        first_s, complete_s = out["start_to_first_output_cold_s"], out["start_to_complete_output_cold_s"]
+        print(f"cold analysis of the default scene: {cold:.2f} s (first output {first_s:.1f} s after the node's "
+              f"launch, {out['first_output_pending_objects']} objects pending; all {complete_s:.1f} s)")
         rss_start = rss_mib(proc.pid)
         obj = scene.objects[args.object]
         base, q = obj.pose.translation.copy(), obj.pose.quaternion
@@ -494,7 +520,10 @@ def main() -> int:
     print(f"{'baseline: cold analysis s':28} {out['baseline_cold_analysis_s']:>10.2f}  "
           f"(pose->markers p50 = {out['pose_to_markers_p50_vs_cold']:.3f} of it)")
     print(f"{'start -> first output cold s':28} {out['start_to_first_output_cold_s']:>10.2f}  <= 3 "
-          "(launch to the first ~/surfaces, empty persistent cache)")
+          f"(launch to the first ~/surfaces, empty persistent cache: surfaces of "
+          f"{out['first_output_objects_with_surfaces']} objects, {out['first_output_pending_objects']} pending)")
+    print(f"{'start -> complete output s':28} {out['start_to_complete_output_cold_s']:>10.2f}  "
+          "(launch to the first ~/surfaces with nothing pending)")
     first = (f"the stored outputs, published by the node at {out['warm_published_s']:.2f} s"
              if out["warm_first_output_replayed"] else "its analysis' outputs")
     print(f"{'start -> first output warm s':28} {out['start_to_first_output_warm_s']:>10.2f}  <= 1 "

@@ -146,7 +146,7 @@ def main() -> int:
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.executors import SingleThreadedExecutor
-    from rclpy.serialization import serialize_message
+    from rclpy.serialization import deserialize_message, serialize_message
     from visualization_msgs.msg import MarkerArray
 
     from gra_ros import qos
@@ -171,8 +171,14 @@ def main() -> int:
 
     node.create_subscription(MarkerArray, "/gra/graspable_surfaces",
                              lambda raw: arrivals.append((time.monotonic(), raw)), qos.OUTPUT_LATCHED, raw=True)
-    node.create_subscription(GraspableSurfaceArray, "/gra/surfaces", lambda raw: surfaces_seen.set(),
-                             qos.OUTPUT_LATCHED, raw=True)
+
+    def on_surfaces(raw: bytes) -> None:
+        """The whole scene is out once an output has nothing pending (a cold start's objects come out one after
+        the other); only those first outputs are deserialised."""
+        if not surfaces_seen.is_set() and not deserialize_message(raw, GraspableSurfaceArray).pending_ids:
+            surfaces_seen.set()
+
+    node.create_subscription(GraspableSurfaceArray, "/gra/surfaces", on_surfaces, qos.OUTPUT_LATCHED, raw=True)
 
     def on_diag(msg: DiagnosticArray) -> None:
         for s in msg.status:

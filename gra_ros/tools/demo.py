@@ -61,13 +61,20 @@ def main(argv: list[str] | None = None) -> int:
         t0 = time.monotonic()
         wanted = set(load_scene(args.scene).objects)
         print(f"[demo] waiting for the node's analysis of all {len(wanted)} objects ...", flush=True)
-        while time.monotonic() - t0 < args.timeout and not (latest and wanted <= set(latest[-1].object_ids)):
-            rclpy.spin_once(node, timeout_sec=0.5)
+        first: float | None = None  # when the first output arrived (its objects come out one after the other)
+
+        def whole() -> bool:
+            return bool(latest) and wanted <= set(latest[-1].object_ids) and not latest[-1].pending_ids
+
+        while time.monotonic() - t0 < args.timeout and not whole():
+            rclpy.spin_once(node, timeout_sec=0.1)
+            if latest and first is None:
+                first = time.monotonic() - launched
             dead = [p for p in procs if p.poll() is not None]
             if dead:
                 print(f"[demo] {dead[0].args[0]} exited with status {dead[0].returncode}", file=sys.stderr)
                 return 1
-        if not (latest and wanted <= set(latest[-1].object_ids)):
+        if not whole():
             print("[demo] the analysis of the whole scene did not arrive in time", file=sys.stderr)
             return 1
         surf, arrived = latest[-1], time.monotonic() - launched
@@ -75,7 +82,8 @@ def main(argv: list[str] | None = None) -> int:
         for s in surf.surfaces:
             by_ee[s.end_effector] = by_ee.get(s.end_effector, 0) + 1
         print(f"[demo] scene_version {surf.scene_version}: {len(surf.surfaces)} graspable subsurfaces "
-              f"{by_ee}, computed in {surf.computation_time:.2f} s, here {arrived:.1f} s after the node's launch")
+              f"{by_ee}; the first objects here {first or arrived:.1f} s after the node's launch, all of them "
+              f"{arrived:.1f} s")
         client.wait_for_service(timeout_sec=30.0)
         request = SelectEndEffector.Request(target_id=args.target, max_grasps=5, approach_cone_deg=args.top_down)
         request.approach_axis.z = -1.0 if args.top_down else 0.0
