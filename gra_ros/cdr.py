@@ -361,6 +361,17 @@ def surface_array_offsets(frame_id: str) -> tuple[int, int]:
     return 4, 4 + after_frame + (-after_frame) % 8 + 8
 
 
+def surface_array_complete(data: bytes) -> bool:
+    """Whether a serialized GraspableSurfaceArray (CDR, as a raw subscription gets it) has no ``pending_ids``,
+    read from its last bytes instead of deserialising ~7 MB (~0.3 s in Python). ``pending_ids`` is its last field:
+    empty, the array ends with that sequence's uint32 count, zero; otherwise with its last id, a non-empty string
+    (the node accepts no empty id) and its terminating NUL, so a byte other than zero is among the last four.
+    Trailing padding, which the encapsulation's options count in their last two bits, is left out first."""
+    padding = data[3] & 0x3 if len(data) >= 4 else 0
+    body = data[:len(data) - padding]
+    return len(body) >= 8 and body[-4:] == b"\0\0\0\0"
+
+
 def restamped(data: bytes, stamps: list[int] | tuple[int, ...], sec: int, nanosec: int) -> bytearray:
     """A copy of CDR bytes (little-endian) with the stamp at each of ``stamps`` (byte offsets) set to (sec,
     nanosec): a stored output published again as of now."""

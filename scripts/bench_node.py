@@ -202,6 +202,7 @@ def main() -> int:
     from shape_msgs.msg import Mesh, MeshTriangle
     from visualization_msgs.msg import MarkerArray
 
+    from gra_ros.cdr import surface_array_complete
     from gra_ros.core.scene_files import load_scene
     from gra_ros_interfaces.msg import GraspableSurfaceArray, ObjectMesh, ObjectPoses
     from gra_ros_interfaces.srv import SelectEndEffector
@@ -291,23 +292,18 @@ def main() -> int:
         out["first_output_objects_with_surfaces"] = len({s.object_id for s in first_output.surfaces})
         node_log = ROOT / "out" / "bench_node_gra.log"
         whole_line = r"every object analysed and published, ([0-9.]+) s"
-        if first_output.pending_ids:
-            # the node says when the objects it left to the background are all out; only then are its outputs
-            # deserialised here (~0.25 s of this client's CPU each, taken from the node's workers meanwhile)
-            end = time.monotonic() + 600
-            while not re.search(whole_line, node_log.read_text()):
-                if time.monotonic() > end or proc.poll() is not None:
-                    raise SystemExit("the node did not finish the default scene")
-                time.sleep(0.05)
-            time.sleep(0.5)  # its last output's delivery
+        # the whole scene: the first output with nothing pending (read from its last bytes: deserialising each
+        # output would cost this client ~0.3 CPU-s, taken from the node's workers meanwhile)
+        if not wait(lambda: surface_array_complete(surfaces[-1][1].raw), 600):
+            raise SystemExit("the node did not finish the default scene")
         with lock:
-            complete = next(((t, m) for t, m in reversed(surfaces) if not m.pending_ids), None)
-        if complete is None:
-            raise SystemExit("no output of the default scene without pending objects")
+            complete = next((t, m) for t, m in reversed(surfaces) if surface_array_complete(m.raw))
         out["start_to_complete_output_cold_s"] = complete[0] - t_launch
         reference = complete[1]
         cold = reference.computation_time
-        whole = re.search(whole_line, node_log.read_text())
+        end = time.monotonic() + (5.0 if first_output.pending_ids else 0.0)  # the node logs it just after
+        while not (whole := re.search(whole_line, node_log.read_text())) and time.monotonic() < end:
+            time.sleep(0.05)
         if whole:  # the runs from the first one that left objects to the background to the last of them
             cold = float(whole.group(1))
         first_s, complete_s = out["start_to_first_output_cold_s"], out["start_to_complete_output_cold_s"]

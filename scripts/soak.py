@@ -146,10 +146,11 @@ def main() -> int:
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.executors import SingleThreadedExecutor
-    from rclpy.serialization import deserialize_message, serialize_message
+    from rclpy.serialization import serialize_message
     from visualization_msgs.msg import MarkerArray
 
     from gra_ros import qos
+    from gra_ros.cdr import surface_array_complete
     from gra_ros.conversions import mesh_to_msg
     from gra_ros.core.scene_files import load_scene, primitive_mesh
     from gra_ros_interfaces.msg import GraspableSurfaceArray, ObjectMesh, ObjectPoses
@@ -174,8 +175,8 @@ def main() -> int:
 
     def on_surfaces(raw: bytes) -> None:
         """The whole scene is out once an output has nothing pending (a cold start's objects come out one after
-        the other); only those first outputs are deserialised."""
-        if not surfaces_seen.is_set() and not deserialize_message(raw, GraspableSurfaceArray).pending_ids:
+        the other), read from its last bytes."""
+        if not surfaces_seen.is_set() and surface_array_complete(raw):
             surfaces_seen.set()
 
     node.create_subscription(GraspableSurfaceArray, "/gra/surfaces", on_surfaces, qos.OUTPUT_LATCHED, raw=True)

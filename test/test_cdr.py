@@ -259,3 +259,21 @@ def test_a_marker_tail_encoder_that_encodes_differently_is_not_used() -> None:
     other = Marker(type=Marker.TRIANGLE_LIST, text="x", points=[Point(x=1.0)])  # not what the points say
     assert encoder.tail(bare, np.zeros((1, 3)), lambda: other) is None and encoder.trusted is False
     assert encoder.tail(bare, np.zeros((1, 3)), lambda: other) is None
+
+
+@pytest.mark.parametrize("pending", [[], ["a"], ["ab"], ["abc"], ["abcd"], ["mug", "tape_roll"], ["x" * 63]])
+@pytest.mark.parametrize("last_object", ["", "b", "bottle", "abcd"])
+def test_an_array_is_complete_exactly_when_it_has_no_pending_ids(pending: list[str], last_object: str) -> None:
+    """``surface_array_complete`` on rclpy's serialisation (every length of the last id modulo 4, object ids
+    ending in anything), with a surface in the array, and with the trailing padding an encapsulation may declare
+    (its options' last two bits) appended: it says what deserialising says."""
+    from gra_ros.cdr import surface_array_complete
+
+    ids = ["table", last_object] if last_object else []
+    msg = GraspableSurfaceArray(object_ids=ids, pending_ids=pending, surfaces=[GraspableSurface(object_id="b")])
+    data = serialize_message(msg)
+    assert list(deserialize_message(data, GraspableSurfaceArray).pending_ids) == pending
+    pad = (-len(data)) % 4
+    padded = data[:3] + bytes([data[3] | pad]) + data[4:] + bytes(pad)
+    for raw in (data, padded):
+        assert surface_array_complete(raw) == (not pending), (raw[-8:], pad)

@@ -18,11 +18,13 @@ from pathlib import Path
 
 import rclpy
 from rclpy.executors import ExternalShutdownException
+from rclpy.serialization import deserialize_message
 
 from gra_ros_interfaces.msg import GraspableSurfaceArray
 from gra_ros_interfaces.srv import SelectEndEffector
 
 from .. import qos
+from ..cdr import surface_array_complete
 from ..core.scene_files import load_scene
 
 
@@ -53,23 +55,29 @@ def main(argv: list[str] | None = None) -> int:
     ]
     rclpy.init()
     node = rclpy.create_node("gra_demo")
-    latest: list[GraspableSurfaceArray] = []
-    node.create_subscription(GraspableSurfaceArray, "/gra/surfaces", latest.append, qos.OUTPUT_LATCHED)
+    # serialized: each array is ~7 MB, ~0.3 s to deserialise in Python, and the first scene comes out object by
+    # object; only the whole one (nothing pending: read from its last bytes) is deserialised
+    arrived: list[tuple[float, bytes]] = []
+    node.create_subscription(GraspableSurfaceArray, "/gra/surfaces",
+                             lambda raw: arrived.append((time.monotonic(), raw)), qos.OUTPUT_LATCHED, raw=True)
+
     client = node.create_client(SelectEndEffector, "/gra/select_end_effector")
     rc = 0
     try:
         t0 = time.monotonic()
         wanted = set(load_scene(args.scene).objects)
         print(f"[demo] waiting for the node's analysis of all {len(wanted)} objects ...", flush=True)
-        first: float | None = None  # when the first output arrived (its objects come out one after the other)
+        surf: GraspableSurfaceArray | None = None
 
         def whole() -> bool:
-            return bool(latest) and wanted <= set(latest[-1].object_ids) and not latest[-1].pending_ids
+            nonlocal surf
+            if surf is None and arrived and surface_array_complete(arrived[-1][1]):
+                candidate = deserialize_message(arrived[-1][1], GraspableSurfaceArray)
+                surf = candidate if wanted <= set(candidate.object_ids) else None
+            return surf is not None
 
         while time.monotonic() - t0 < args.timeout and not whole():
             rclpy.spin_once(node, timeout_sec=0.1)
-            if latest and first is None:
-                first = time.monotonic() - launched
             dead = [p for p in procs if p.poll() is not None]
             if dead:
                 print(f"[demo] {dead[0].args[0]} exited with status {dead[0].returncode}", file=sys.stderr)
@@ -77,13 +85,14 @@ def main(argv: list[str] | None = None) -> int:
         if not whole():
             print("[demo] the analysis of the whole scene did not arrive in time", file=sys.stderr)
             return 1
-        surf, arrived = latest[-1], time.monotonic() - launched
+        first, last = arrived[0][0] - launched, arrived[-1][0] - launched
         by_ee: dict[str, int] = {}
         for s in surf.surfaces:
             by_ee[s.end_effector] = by_ee.get(s.end_effector, 0) + 1
-        print(f"[demo] scene_version {surf.scene_version}: {len(surf.surfaces)} graspable subsurfaces "
-              f"{by_ee}; the first objects here {first or arrived:.1f} s after the node's launch, all of them "
-              f"{arrived:.1f} s")
+        when = (f"the first objects here {first:.1f} s after the node's launch, all of them {last:.1f} s"
+                if last - first > 0.05 else f"here {last:.1f} s after the node's launch")
+        print(f"[demo] scene_version {surf.scene_version}: {len(surf.surfaces)} graspable subsurfaces {by_ee}; "
+              f"{when}")
         client.wait_for_service(timeout_sec=30.0)
         request = SelectEndEffector.Request(target_id=args.target, max_grasps=5, approach_cone_deg=args.top_down)
         request.approach_axis.z = -1.0 if args.top_down else 0.0
