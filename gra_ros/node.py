@@ -89,6 +89,7 @@ class GraNode(Node):
         self._output_key: str | None = None  # where its outputs go in the persistent cache (worker)
         self._replayed = None  # the stored outputs published for it, until its analysis is done
         self._behind_since: float | None = None  # when the first run that left objects to the background started
+        self._whole_once = False  # whether an analysis had every object (a start's first scene comes out in parts)
         self._run_log = RunLog(self.get_logger().info, self.get_logger().debug)
         self._worker = AnalysisWorker(self._analyse_once, lambda: self._settings["debounce_s"],
                                       lambda exc: self.get_logger().error(
@@ -232,17 +233,19 @@ class GraNode(Node):
         replayed = self._replayed if snapshot.version == self._first_version else None
         self._outputs.publish(result, settings["marker_simplify_m"], replayed)
         self._replayed = None
-        self._note_background(snapshot.version, result.pending, started)
+        self._note_background(snapshot.version, result.pending, started, self._outputs.last is not published)
         if self._output_key is not None and snapshot.version == self._first_version and not result.pending \
                 and self._outputs.last is not published and snapshot.objects:
             # the first scene, complete and published in full: for the next start on it (``replay``)
             replay.save(self._planner.disk, self._output_key, self._outputs.last)
             self._output_key = None
-        self._planner.prepare_answers(snapshot)  # new meshes go to the answer processes now, not in a call
-        if not settings["answer_processes"]:
-            self._planner.checker(snapshot)  # BVHs and the broad phase of this scene, built here, not in a call
-        proximity.compile_kernels()  # pruning's and the fingers' kernels: here, not in the first service call
-        touch.compile_kernels()
+        self._whole_once = self._whole_once or not result.pending
+        if self._whole_once:  # (not while a start's first scene comes out: its workers need the cores)
+            self._planner.prepare_answers(snapshot)  # new meshes go to the answer processes now, not in a call
+            if not settings["answer_processes"]:
+                self._planner.checker(snapshot)  # BVHs and the broad phase of this scene, built here, not in a call
+            proximity.compile_kernels()  # pruning's and the fingers' kernels: here, not in the first service call
+            touch.compile_kernels()
         counts = {e: len(result.subsurfaces(e)) for e in result.end_effectors}
         waiting = f", still analysed in the background {sorted(result.pending)}" if result.pending else ""
         self._run_log.record(f"scene_version {snapshot.version}: {len(snapshot.objects)} objects, surfaces {counts}, "
@@ -251,15 +254,16 @@ class GraNode(Node):
                              + (f"; persistent cache: {read} read, {written} written" if read or written else ""),
                              structural)
 
-    def _note_background(self, version: int, pending: frozenset[str], started: float) -> None:
-        """Say (INFO) when the objects left to the background are all analysed and published, and how long that
+    def _note_background(self, version: int, pending: frozenset[str], started: float, sent: bool) -> None:
+        """Say (INFO) when the objects left to the background are all analysed and published (``sent``: this run
+        published its ``~/surfaces``; a newer analysis waiting skips that, and publishes it), and how long that
         took from the start of the run that left the first of them (a cold start's objects come out one after
         the other: this is the whole scene's time)."""
         if pending:
             if self._behind_since is None:
                 self._behind_since = started
             return
-        if self._behind_since is not None:
+        if self._behind_since is not None and sent:
             self.get_logger().info(f"scene_version {version}: every object analysed and published, "
                                    f"{time.monotonic() - self._behind_since:.2f} s after the run that left the "
                                    "first of them to the background")
