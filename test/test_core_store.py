@@ -299,25 +299,32 @@ class _RecordingPool(AnalysisPool):
         return Recording()
 
 
-def test_a_first_run_in_the_background_gives_its_objects_one_after_the_other_and_the_in_process_result(
-        end_effectors, mug_scene, mug_reference) -> None:
-    """A first run (no previous result) with a ``Background`` sends the whole cold work to the worker processes
-    and returns with every object pending; the runs after the jobs come back give the objects as they are done
-    (a small box before the mug), and the last one is the in-process result, byte for byte. The pool is given
-    the meshes' clustering small meshes first, then the others largest first (the largest job must not start
-    last on two workers): the 12-triangle box, the 16k-triangle mug, then a box of 3072 triangles."""
-    import threading
-
+def _fine_box(oid: str, extents, size: float, x: float) -> SceneObject:
+    """A box on the table whose faces are split into triangles of at most ``size`` (a mesh of many triangles
+    whose surfaces are still six planes)."""
     import trimesh
 
     from gra_ros.core.mesh import mesh_from_arrays
 
-    fine = trimesh.creation.box(extents=(0.04, 0.05, 0.06)).subdivide_to_size(0.006)
-    block = SceneObject("block", mesh_from_arrays(fine.vertices, fine.faces),
-                        RigidTransform(np.eye(3), [-0.2, 0.0, 0.03]))
-    assert 2_000 < block.mesh.face_count < 16_000
-    grown = SceneSnapshot({**mug_scene.objects, "block": block})
-    expected = analyze(grown, end_effectors, previous=mug_reference[0], cache=ClusteringCache())
+    fine = trimesh.creation.box(extents=extents).subdivide_to_size(size)
+    return SceneObject(oid, mesh_from_arrays(fine.vertices, fine.faces),
+                       RigidTransform(np.eye(3), [x, 0.0, extents[2] / 2]))
+
+
+def test_a_first_run_in_the_background_gives_its_objects_one_after_the_other_and_the_in_process_result(
+        end_effectors) -> None:
+    """A first run (no previous result) with a ``Background`` sends the whole cold work to the worker processes
+    and returns with every object pending; the runs after the jobs come back give the objects as they are done
+    (the 12-triangle box first), and the last one is the in-process result, byte for byte. The pool is given the
+    meshes' clustering small meshes first, then the others largest first (the largest job must not start last on
+    two workers): the box, then a box of 16384 triangles, then one of 2560."""
+    import threading
+
+    grown = scene(box_on_table("box", (0.05, 0.07, 0.12), x=0.11), _fine_box("large", (0.05, 0.06, 0.08), 0.003, 0.0),
+                  _fine_box("block", (0.04, 0.05, 0.06), 0.006, -0.2))
+    sizes = [grown.objects[oid].mesh.face_count for oid in ("box", "large", "block")]
+    assert sizes[0] < 2_000 < sizes[2] < sizes[1]
+    expected = analyze(grown, end_effectors, cache=ClusteringCache())
     woken = threading.Event()
     pool = _RecordingPool(2)
     pool.sent = []
@@ -343,7 +350,6 @@ def test_a_first_run_in_the_background_gives_its_objects_one_after_the_other_and
         for oid in grown.targets:
             assert _same(expected.subsurfaces(ee, oid), run.subsurfaces(ee, oid)), (ee, oid)
     faces = [n for name, n in pool.sent if name == "surfaces_job"]
-    sizes = [o.mesh.face_count for o in (grown.objects["box"], grown.objects["mug"], block)]
     assert faces == [n for n in sizes for _ in end_effectors], pool.sent
     assert {oid for name, oid in pool.sent if name == "solve_job"} == set(grown.targets)
 
