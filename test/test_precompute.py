@@ -125,8 +125,15 @@ def signatures():
             if k.dispatcher is not None}
 
 
+def compiled_here():
+    return sorted(f"{k.func.__module__}.{k.__name__}" for k in jit.kernels()
+                  if k.dispatcher is not None and k.dispatcher.stats.cache_misses)
+
+
 if __name__ == "__main__":
     assert precompute.main(["--kernels"]) == 0
+    for name in compiled_here():  # the installed precompute before this filled numba's cache for this copy
+        print("compiled, not loaded from numba's cache:", name)
     warmed = signatures()
     settings = Settings.create()
     planner = GraspPlanner()
@@ -140,13 +147,21 @@ if __name__ == "__main__":
 
 
 def test_the_kernel_warm_up_compiles_every_signature_a_real_request_calls(tmp_path) -> None:
-    # in a fresh interpreter: after `precompute --kernels` (what scripts/setup runs), a request on the default
-    # scene's real mug (clustering, pruning, Alg. 2, grasps, fingers, collisions; both end-effectors) calls no
-    # kernel with argument types the warm-up did not compile (each would compile at a node's first request)
+    # scripts/setup's kernel step (`scripts/setup --kernels`), run from the checkout, into an empty numba cache;
+    # then in a fresh interpreter importing the installed package (as a node does): the warm-up loads every
+    # kernel from that cache (numba keys it by the source file's path: setup once compiled the source tree's copy,
+    # and a node's first start compiled its own in each process, ~20 s), and a request on the default scene's
+    # real mug (clustering, pruning, Alg. 2, grasps, fingers, collisions; both end-effectors) calls no kernel with
+    # argument types the warm-up did not compile (each would compile at a node's first request)
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba")}
+    setup_step = subprocess.run(["bash", str(REPO / "scripts" / "setup"), "--kernels"], capture_output=True,
+                                text=True, timeout=300, cwd=REPO, env=env)
+    assert setup_step.returncode == 0, setup_step.stderr[-3000:]
     script = tmp_path / "kernel_check.py"
     script.write_text(KERNEL_CHECK)
     done = subprocess.run([sys.executable, str(script), str(REPO / "config" / "scenes" / "default_tabletop.yaml")],
-                          capture_output=True, text=True, timeout=300, cwd=tmp_path)
+                          capture_output=True, text=True, timeout=300, cwd=tmp_path, env=env)
     assert done.returncode == 0, done.stderr[-3000:]
     assert "numba kernels compiled or loaded" in done.stdout, done.stdout
+    assert "compiled, not loaded" not in done.stdout, done.stdout
     assert "compiled after the warm-up" not in done.stdout, done.stdout
