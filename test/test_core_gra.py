@@ -876,3 +876,28 @@ def test_two_threads_pruning_against_one_prepared_region_at_once_do_not_crash() 
 
     done = subprocess.run([sys.executable, "-c", RACE, "300"], capture_output=True, text=True, timeout=300)
     assert done.returncode == 0 and done.stdout.strip() == "ok", (done.returncode, done.stderr[-2000:])
+
+
+@pytest.mark.parametrize("count", [12, 300])  # 300: past the size from which the box test takes its kernel
+def test_neighbours_are_the_objects_whose_vertices_come_within_the_contact_width(count) -> None:
+    """Pruning's neighbours of each object in a crowd of random boxes (some touching, some apart, one exactly the
+    width away) against the test's own check on the world vertices: boxes within ``width`` on every axis."""
+    from gra_ros.core.pruning import neighbours
+
+    rng = np.random.default_rng(3)
+    objects = [SceneObject(f"o{k}", primitive_mesh({"box": rng.uniform(0.01, 0.05, 3).tolist()}),
+                           RigidTransform(np.eye(3), rng.uniform(-0.15, 0.15, 3) * (count / 12) ** (1 / 3)))
+               for k in range(count)]
+    width = 0.02
+    first = objects[0].mesh.vertices[:, 0].max() + objects[0].pose.translation[0]  # one box at exactly the width
+    half = objects[1].mesh.vertices[:, 0].max()
+    objects[1] = SceneObject("o1", objects[1].mesh, RigidTransform(
+        np.eye(3), [first + width + half, *objects[0].pose.translation[1:]]))
+    low = np.array([o.mesh.vertices.min(axis=0) + o.pose.translation for o in objects])
+    high = np.array([o.mesh.vertices.max(axis=0) + o.pose.translation for o in objects])
+    for k, target in enumerate(objects):
+        near = np.all((low <= high[k] + width) & (high >= low[k] - width), axis=1)
+        expected = [o.id for o, hit in zip(objects, near, strict=True) if hit and o.id != target.id]
+        assert [o.id for o in neighbours(target, objects, width)] == expected, target.id
+    assert "o1" in [o.id for o in neighbours(objects[0], objects, width)]
+    assert neighbours(objects[0], [objects[0]], width) == [] and neighbours(objects[0], [], width) == []

@@ -153,8 +153,12 @@ def _self_pruned(s: Surface, mesh: TriangleMesh, contact_width: float, tolerance
 def neighbours(target: SceneObject, scene_objects: Sequence[SceneObject], contact_width: float) -> list[SceneObject]:
     """The objects that can prune ``target`` (their bounds within ``contact_width`` of its own), in scene order:
     with the target's pose and mesh, everything ``prune_object`` depends on."""
-    return [o for o in scene_objects
-            if o.id != target.id and bool(boxes_overlap(target.bounds, o.bounds[None], contact_width)[0])]
+    if not scene_objects:
+        return []
+    # one test of the target's box against every object's (a call per object made pruning a scene of n objects
+    # n^2 numpy calls: 170 boxes, 1.1 s of a 7.6 s cold run); the same comparisons of the same numbers
+    near = boxes_overlap(target.bounds, np.stack([o.bounds for o in scene_objects]), contact_width)
+    return [o for o, hit in zip(scene_objects, near.tolist(), strict=True) if hit and o.id != target.id]
 
 
 def prune_object(
