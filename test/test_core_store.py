@@ -283,6 +283,28 @@ def test_a_new_object_is_analysed_in_the_background_and_comes_out_as_in_process(
             assert _same(expected.subsurfaces(ee, oid), run.subsurfaces(ee, oid)), (ee, oid)
 
 
+def test_a_pooled_run_keeps_its_scenes_meshes_in_a_small_cache_and_gives_the_in_process_result(end_effectors):
+    """Twelve boxes of different sizes (24 surface sets, enough work for the workers) in a cache of 2 entries: the
+    run keeps the scene's meshes (the live scene's), so it reads each set once and uses the pruning done while the
+    workers solved; evicting them made it decode and prune every object again (170 boxes: 10.9 s instead of 7.6
+    s). The result is the in-process one, byte for byte."""
+    boxes = scene(*(box_on_table(f"b{k}", (0.02 + 0.003 * k, 0.03, 0.04 + 0.002 * k), x=0.09 * k - 0.5)
+                    for k in range(12)))
+    expected = analyze(boxes, end_effectors, cache=ClusteringCache())
+    cache, pool = ClusteringCache(capacity=2), AnalysisPool(2)
+    try:
+        pooled = analyze(boxes, end_effectors, cache=cache, pool=pool)
+    finally:
+        pool.shutdown()
+    sets = len(end_effectors) * len(boxes.targets)
+    assert pooled.timings["workers"] > 0, "the run did not send its work to the workers"
+    assert cache.misses == sets, f"{cache.misses} surface sets read for {sets}: the run lost some it had made"
+    assert {boxes.objects[oid].mesh.content_hash for oid in boxes.targets} <= cache.store.contents()
+    for ee in (e.name for e in end_effectors):
+        for oid in boxes.targets:
+            assert _same(expected.subsurfaces(ee, oid), pooled.subsurfaces(ee, oid)), (ee, oid)
+
+
 class _RecordingPool(AnalysisPool):
     """A real pool of worker processes that notes each job it is given: (job name, faces or object id)."""
 

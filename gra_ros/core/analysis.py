@@ -195,6 +195,9 @@ def analyze(
                 raise UnknownObjectError(f"unknown object id '{oid}'; known: {sorted(scene.objects)}")
     margin = max((e.contact_width for e in end_effectors), default=0.0)
     first_run = previous is None
+    # the scene's meshes stay in the cache, during this run and after it (the live scene's): a scene with more of
+    # them than the cache's entries evicted the records its workers had made, and the run made them again
+    cache.store.keep(frozenset(o.mesh.content_hash for o in scene.objects.values()))
     if not _reusable(previous, end_effectors, params):
         previous = None
     dirty = _dirty_objects(scene, previous, margin)

@@ -101,9 +101,7 @@ class GraspPlanner:
                 previous: AnalysisResult | None = None) -> AnalysisResult:
         """GRA of every target of the snapshot, incremental on ``previous``; the caches keep this scene's meshes
         and may release every other."""
-        live = frozenset(o.mesh.content_hash for o in snapshot.objects.values())
-        self.cache.store.keep(live)
-        BVH_CACHE.keep(live)
+        BVH_CACHE.keep(frozenset(o.mesh.content_hash for o in snapshot.objects.values()))  # (analyze keeps its own)
         return analyze(snapshot, effectors, params, previous=previous, cache=self.cache, disk=self.disk,
                        pool=self.pool, background=self.background)
 
