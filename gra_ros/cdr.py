@@ -367,9 +367,8 @@ def surface_array_complete(data: bytes) -> bool:
     empty, the array ends with that sequence's uint32 count, zero; otherwise with its last id, a non-empty string
     (the node accepts no empty id) and its terminating NUL, so a byte other than zero is among the last four.
     Trailing padding, which the encapsulation's options count in their last two bits, is left out first."""
-    padding = data[3] & 0x3 if len(data) >= 4 else 0
-    body = data[:len(data) - padding]
-    return len(body) >= 8 and body[-4:] == b"\0\0\0\0"
+    end = len(data) - (data[3] & 0x3 if len(data) >= 4 else 0)  # (no slice of the whole: a 7 MB copy per call)
+    return end >= 8 and data[end - 4:end] == b"\0\0\0\0"
 
 
 def restamped(data: bytes, stamps: list[int] | tuple[int, ...], sec: int, nanosec: int) -> bytearray:
