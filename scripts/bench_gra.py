@@ -32,7 +32,7 @@ from gra_ros.core.clustering import ClusteringCache  # noqa: E402
 from gra_ros.core.mcg import load_end_effectors  # noqa: E402
 from gra_ros.core.scene import SceneObject  # noqa: E402
 from gra_ros.core.scene_files import load_scene, primitive_mesh  # noqa: E402
-from gra_ros.core.transforms import RigidTransform  # noqa: E402
+from gra_ros.core.transforms import RigidTransform, rpy_to_matrix  # noqa: E402
 
 SHARED = ROOT.parent / "shared" / "meshes"
 EE_FILES = {n: ROOT / "config" / "end_effectors" / f"{n}.yaml" for n in ("parallel_gripper", "reflex_hand")}
@@ -202,11 +202,21 @@ COLD_GOALS = {  # key in the JSON "cold" object -> goal (s or MiB) on this 2-cor
     "default_scene_s": 3.0, "default_scene_warm_s": 1.0, "ycb_dense_s": 1.0, "coverage_400k_s": 4.0,
     "dense_boxes_50_s": None, "dense_boxes_100_s": None, "dense_boxes_170_s": 2.8,
     "new_object_unseen_s": 0.2, "new_object_known_s": 0.05, "recut_s": 0.2, "peak_rss_400k_mib": 800.0,
+    "default_scene_new_arrangement_s": 3.0,  # a start on other places of the same meshes, after default_scene
 }
 
 
 def _default_scene():
     return load_scene(ROOT / "config" / "scenes" / "default_tabletop.yaml")
+
+
+def new_arrangement(scene):
+    """The scene's movable objects each turned 40 deg about the vertical in place and moved (2, -1) cm: other
+    neighbours' cuts on every mesh (the cracker box and the spacer block still touch)."""
+    turn = rpy_to_matrix(0.0, 0.0, np.deg2rad(40.0))
+    objects = {oid: o if o.is_obstacle else SceneObject(oid, o.mesh, RigidTransform(
+        turn @ o.pose.rotation, o.pose.translation + np.array([0.02, -0.01, 0.0]))) for oid, o in scene.objects.items()}
+    return type(scene)(objects, scene.frame_id, 0)
 
 
 def coverage_scene():
@@ -278,6 +288,7 @@ def cold_point(name: str, disk_dir: str | None, processes: int) -> dict:
     scenes = {"default_scene": _default_scene, "ycb_dense": lambda: _scene_or_skip("ycb_dense"),
               "coverage_400k": coverage_scene}
     scenes |= {f"dense_boxes_{n}": (lambda n=n: dense_boxes_scene(n)) for n in (50, 100, 170)}
+    scenes["default_scene_new_arrangement"] = lambda: new_arrangement(_default_scene())
     if name in scenes:
         scene = scenes[name]()
         if scene is None:
@@ -333,6 +344,9 @@ def cold_series(processes: int) -> tuple[dict, dict]:
             row = _run_point("default_scene", processes, disk_dir)
             if row is not None:
                 rows["default_scene_warm"] = row
+            row = _run_point("default_scene_new_arrangement", processes, disk_dir)  # the same meshes, other cuts
+            if row is not None:
+                rows["default_scene_new_arrangement"] = row
     cold = {f"{k}_s": r["time_s"] for k, r in rows.items()}
     if "coverage_400k" in rows:
         cold["peak_rss_400k_mib"] = rows["coverage_400k"]["peak_rss_mib"]

@@ -23,3 +23,18 @@ def box_on_table(oid: str, extents, x: float = 0.0, y: float = 0.0) -> SceneObje
 
 def scene(*objects: SceneObject) -> SceneSnapshot:
     return SceneSnapshot.of([table(), *objects])
+
+
+def refinement_counter(monkeypatch) -> list[int]:
+    """A one-item list counting the Alg. 2 refinements run in this process from now on (``refine_assignment``
+    calls; worker processes are not counted)."""
+    from gra_ros.core import constraints
+
+    count, original = [0], constraints.refine_assignment
+
+    def counted(*args, **kwargs):
+        count[0] += 1
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(constraints, "refine_assignment", counted)
+    return count

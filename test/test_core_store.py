@@ -8,6 +8,7 @@ move, the grasps of a selection) must be the same as what follows from the fresh
 from __future__ import annotations
 
 import multiprocessing
+import shutil
 import sqlite3
 import time
 from pathlib import Path
@@ -16,7 +17,7 @@ import numpy as np
 import pytest
 import shapely
 from conftest import shared_mesh
-from scenes import box_on_table, scene
+from scenes import box_on_table, refinement_counter, scene
 
 from gra_ros.core import records
 from gra_ros.core.analysis import GraParameters, analyze
@@ -503,7 +504,7 @@ def test_a_pool_shut_down_under_a_run_starts_no_new_workers() -> None:
 _STOPPED_FIRST = """
 import sys
 assert "concurrent.futures.process" not in sys.modules  # a fresh interpreter, as a node before its first pool
-from scenes import box_on_table, scene
+from scenes import box_on_table, refinement_counter, scene
 from gra_ros.core import parallel
 from gra_ros.core.analysis import analyze
 from gra_ros.core.clustering import ClusteringCache
@@ -660,3 +661,61 @@ def test_scene_meshes_read_through_the_store_are_the_same_bits_without_trimesh(t
     for _ in range(2):
         load_mesh(tmp_path / "part.dae", store=store)
     assert len(calls) == 2 and store.writes == writes
+
+
+def test_a_new_placement_of_known_meshes_solves_only_what_its_neighbours_cut(tmp_path, end_effectors, mug_scene,
+                                                                             monkeypatch) -> None:
+    """A cold run whose objects worker processes solved leaves each mesh's own Alg. 2 (MATCH, the assignments on
+    surfaces no neighbour reaches) in the persistent cache. A later process given another arrangement of those
+    meshes (the mug turned, the box pushed against it) solves in process only the assignments the new cuts touch,
+    and gives the bytes of a fresh analysis of that arrangement with no cache. A record that decodes but is not
+    this one's is reported, dropped, and solved again."""
+    mug, box = mug_scene.objects["mug"], mug_scene.objects["box"]
+    moved = SceneSnapshot({**mug_scene.objects,
+                           "mug": SceneObject("mug", mug.mesh, RigidTransform(rpy_to_matrix(0, 0, 2.0),
+                                                                              mug.pose.translation)),
+                           "box": SceneObject("box", box.mesh, RigidTransform(rpy_to_matrix(0, 0, 0.3),
+                                                                              [0.075, 0.01, 0.06]))})
+    count = refinement_counter(monkeypatch)
+    fresh = analyze(moved, end_effectors, cache=ClusteringCache())
+    cold_refinements, count[0] = count[0], 0
+
+    warnings: list[str] = []
+    disk = DiskStore(tmp_path / "cache", max_bytes=1 << 30, warn=warnings.append)
+    pool = AnalysisPool(2)
+    try:
+        first = analyze(mug_scene, end_effectors, cache=ClusteringCache(), disk=disk, pool=pool)
+        assert first.timings["workers"] > 0 and count[0] == 0  # every object was solved by the workers
+        keys = [records.mesh_solve_key(records.surfaces_key(o.mesh.content_hash, ee.contact_radius,
+                                                            GraParameters().clustering, ee.line_contact_radius),
+                                       ee, GraParameters().constraints, GraParameters().pruning_tolerance)
+                for ee in end_effectors for o in (mug, box)]
+        assert all(disk.contains(k) for k in keys)
+        disk.close()  # copies as the cold run left it: one without the meshes' records, one for the last part
+        shutil.copytree(tmp_path / "cache", tmp_path / "bare")
+        shutil.copytree(tmp_path / "cache", tmp_path / "copy")
+        disk = DiskStore(tmp_path / "cache", max_bytes=1 << 30, warn=warnings.append)
+        later = analyze(moved, end_effectors, cache=ClusteringCache(), disk=disk, pool=pool)  # a new process
+    finally:
+        pool.shutdown()
+    with_meshes, count[0] = count[0], 0
+    bare = DiskStore(tmp_path / "bare", max_bytes=1 << 30)
+    for key in keys:
+        bare.drop(key, "the test")
+    without = analyze(moved, end_effectors, cache=ClusteringCache(), disk=bare)  # in process as well
+    assert 0 < with_meshes < count[0] < cold_refinements, (with_meshes, count[0], cold_refinements)
+    for ee in (e.name for e in end_effectors):
+        for oid in moved.targets:
+            assert _same(fresh.subsurfaces(ee, oid), later.subsurfaces(ee, oid)), (ee, oid)
+            assert _same(fresh.subsurfaces(ee, oid), without.subsurfaces(ee, oid)), (ee, oid)
+
+    # each record under another one's key: refused, and the analysis is the fresh one
+    copy = DiskStore(tmp_path / "copy", max_bytes=1 << 30, warn=warnings.append)
+    values = [copy.get(k) for k in keys]
+    for k, value in zip(keys, values[1:] + values[:1], strict=True):
+        copy.put(k, "mesh_solve", value)
+    again = analyze(moved, end_effectors, cache=ClusteringCache(), disk=copy)
+    assert any("another mesh or end-effector" in w for w in warnings), warnings
+    for ee in (e.name for e in end_effectors):
+        for oid in moved.targets:
+            assert _same(fresh.subsurfaces(ee, oid), again.subsurfaces(ee, oid)), (ee, oid)

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 import shapely
 from conftest import END_EFFECTORS, INSTALL, REPO
+from scenes import refinement_counter
 
 from gra_ros.core.analysis import analyze
 from gra_ros.core.clustering import ClusteringCache
@@ -48,16 +49,24 @@ def _scene_of(path) -> SceneSnapshot:
                                                 RigidTransform(np.eye(3), [0, 0, -float(mesh.bounds[0, 2])]))])
 
 
-def _check_cache_is_used_and_changes_nothing(cache_dir, catalogue, end_effectors, names=tuple(MESHES)) -> None:
+def _check_cache_is_used_and_changes_nothing(cache_dir, catalogue, end_effectors, monkeypatch,
+                                            names=tuple(MESHES)) -> None:
+    """A scene of each mesh on a table, analysed with the cache precompute filled, is the fresh analysis with no
+    cache, and refines less: only the assignments on the surfaces the table cuts."""
     from gra_ros.core.mcg import load_end_effectors
 
     ees = load_end_effectors(END_EFFECTORS)
+    count = refinement_counter(monkeypatch)
     for name in names:
         scene = _scene_of(catalogue / name)
         disk = DiskStore(cache_dir, 1 << 30)
+        count[0] = 0
         warm = analyze(scene, ees, cache=ClusteringCache(), disk=disk)
-        assert disk.hits >= 2 * len(ees), name  # surfaces and self-pruned regions per end-effector: read
+        # surfaces, self-pruned regions and the mesh's own Alg. 2 per end-effector: read
+        assert disk.hits >= 3 * len(ees), name
+        warm_refinements, count[0] = count[0], 0
         cold = analyze(scene, ees, cache=ClusteringCache())
+        assert warm_refinements < count[0], (name, warm_refinements, count[0])
         for e in ees:
             a, b = warm.subsurfaces(e.name, "item"), cold.subsurfaces(e.name, "item")
             assert a and len(a) == len(b), (name, e.name)
@@ -65,13 +74,14 @@ def _check_cache_is_used_and_changes_nothing(cache_dir, catalogue, end_effectors
                        shapely.to_wkb(x.region) == shapely.to_wkb(y.region) for x, y in zip(a, b, strict=True))
 
 
-def test_precompute_fills_the_cache_reports_a_broken_mesh_and_skips_what_is_there(tmp_path, end_effectors) -> None:
+def test_precompute_fills_the_cache_reports_a_broken_mesh_and_skips_what_is_there(tmp_path, end_effectors,
+                                                                                  monkeypatch) -> None:
     catalogue, cache_dir = _catalogue(tmp_path), tmp_path / "cache"
     first = _run(str(catalogue), "--cache-dir", str(cache_dir), "--processes", "2")
     assert first.returncode == 1, first.stdout + first.stderr  # the broken mesh fails, named with its reason
     assert "broken.obj" in first.stdout and "4 to compute" in first.stdout, first.stdout
     assert first.stdout.count("  stored  ") == 4
-    _check_cache_is_used_and_changes_nothing(cache_dir, catalogue, end_effectors)
+    _check_cache_is_used_and_changes_nothing(cache_dir, catalogue, end_effectors, monkeypatch)
     (catalogue / "broken.obj").unlink()
     again = _run(str(catalogue), "--cache-dir", str(cache_dir))
     assert again.returncode == 0 and "4 already cached, 0 to compute" in again.stdout, again.stdout
@@ -79,7 +89,7 @@ def test_precompute_fills_the_cache_reports_a_broken_mesh_and_skips_what_is_ther
     assert bad.returncode == 2 and "no such mesh file or directory" in bad.stderr
 
 
-def test_precompute_on_a_local_ray_cluster(tmp_path, end_effectors) -> None:
+def test_precompute_on_a_local_ray_cluster(tmp_path, end_effectors, monkeypatch) -> None:
     """A Ray head started here, precompute sending its work there, the head stopped. Ray 2.61 binds its GCS and
     raylet to every interface even with --node-ip-address=127.0.0.1, so all of it runs in a network namespace of
     its own that has nothing but loopback (``unshare --net``): nothing is reachable from outside this machine."""
@@ -108,7 +118,7 @@ def test_precompute_on_a_local_ray_cluster(tmp_path, end_effectors) -> None:
         shutil.rmtree(temp, ignore_errors=True)
     assert out.returncode == 0, out.stdout + out.stderr
     assert "on Ray at" in out.stdout and out.stdout.count("  stored  ") == 4, out.stdout
-    _check_cache_is_used_and_changes_nothing(cache_dir, catalogue, end_effectors, MESHES[:1])
+    _check_cache_is_used_and_changes_nothing(cache_dir, catalogue, end_effectors, monkeypatch, MESHES[:1])
 
 
 KERNEL_CHECK = """

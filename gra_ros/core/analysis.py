@@ -23,9 +23,18 @@ import shapely
 
 from . import records
 from .clustering import ClusteringCache, ClusteringParameters
-from .constraints import ConstraintParameters, SolveMemo, export_memo, import_memo, satisfy_constraints
+from .constraints import (
+    ConstraintParameters,
+    SolveMemo,
+    absorb_memo,
+    export_memo,
+    import_memo,
+    mesh_solve,
+    satisfy_constraints,
+)
 from .errors import UnknownObjectError
 from .mcg import EndEffector
+from .mesh import TriangleMesh
 from .parallel import AnalysisPool, Background, ChainedStore, prefetch, worth_sending
 from .planar import erodes_away
 from .pruning import PrunedSurface, prune_object
@@ -347,6 +356,40 @@ class _Stored:
             self.disk.drop(key, f"{type(exc).__name__}: {exc}")
             return None
 
+    def load_mesh_solve(self, surface_set: SurfaceSet, mesh: TriangleMesh, effector: EndEffector,
+                        params: GraParameters) -> None:
+        """Put the stored ``mesh_solve`` record into the set's MeshSolve, once per set in memory."""
+        solve = mesh_solve(surface_set, effector, params.constraints)
+        key = self._mesh_solve_key(effector, params)
+        if key not in solve.persisted:
+            records.load_mesh_solve(self.disk, key, solve, surface_set, mesh, effector, params.pruning_tolerance)
+            solve.persisted[key] = len(solve.mappings)
+
+    def save_mesh_solve(self, surface_set: SurfaceSet, mesh: TriangleMesh, effector: EndEffector,
+                        params: GraParameters) -> None:
+        """Store the set's MeshSolve for ``effector`` again when a run added assignments to it."""
+        solve = mesh_solve(surface_set, effector, params.constraints)
+        key = self._mesh_solve_key(effector, params)
+        if self.disk.persistent and len(solve.mappings) > solve.persisted.get(key, 0):
+            records.save_mesh_solve(self.disk, key, solve, surface_set, mesh, effector, params.pruning_tolerance)
+            solve.persisted[key] = len(solve.mappings)
+
+    def absorb_solve(self, surface_set: SurfaceSet, mesh: TriangleMesh, effector: EndEffector,
+                     params: GraParameters, memo: SolveMemo, pruned: Sequence[PrunedSurface]) -> None:
+        """Store the mesh's own Alg. 2 from a restored solution the first time (none stored yet): a cold start
+        whose objects were solved by worker processes leaves what any later placement of the mesh reuses."""
+        key = self._mesh_solve_key(effector, params)
+        solve = mesh_solve(surface_set, effector, params.constraints)
+        if key in solve.persisted or not self.disk.persistent or self.disk.contains(key):
+            return
+        solve.persisted[key] = len(solve.mappings)  # (once per set in memory, whatever follows)
+        if absorb_memo(solve, memo, pruned):
+            records.save_mesh_solve(self.disk, key, solve, surface_set, mesh, effector, params.pruning_tolerance)
+            solve.persisted[key] = len(solve.mappings)
+
+    def _mesh_solve_key(self, effector: EndEffector, params: GraParameters) -> str:
+        return records.mesh_solve_key(self.surfaces_key, effector, params.constraints, params.pruning_tolerance)
+
     def save_solve(self, key: str, memo: SolveMemo, pruned: Sequence[PrunedSurface], effector: EndEffector) -> None:
         portable = export_memo(memo, pruned, effector)
         if portable is not None:
@@ -403,10 +446,16 @@ def _analyse_object(obj: SceneObject, surface_set: SurfaceSet, all_objects: list
         if stored is not None and memo is None:  # nothing in memory: the persistent cache may hold this solution
             solve_key = records.solve_key(stored.surfaces_key, pruned, effector, params.constraints)
             memo = restored = stored.load_solve(solve_key, obj, pruned, effector, params.constraints)
+            if restored is not None:  # (a worker's solution: the mesh's own Alg. 2 keeps its uncut assignments)
+                stored.absorb_solve(surface_set, obj.mesh, effector, params, restored, pruned)
+        if stored is not None and restored is None:  # the mesh's own Alg. 2 (MATCH, uncut assignments)
+            stored.load_mesh_solve(surface_set, obj.mesh, effector, params)
         subs, memo = satisfy_constraints(oid, obj.pose, pruned, effector, params.constraints, memo,
                                          surfaces=surface_set)
         if solve_key is not None and restored is None:
             stored.save_solve(solve_key, memo, pruned, effector)
+        if stored is not None and restored is None:
+            stored.save_mesh_solve(surface_set, obj.mesh, effector, params)
         resolved.add(oid)
     timing["pruning"] += t1 - t0
     timing["constraints"] += time.perf_counter() - t1

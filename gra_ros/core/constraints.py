@@ -840,6 +840,7 @@ class MeshSolve:
     clipped: dict = field(default_factory=dict)  # (id(surface), id(region)) -> _Clipped, object frame only
     keep: list = field(default_factory=list)  # every region whose id is in a key
     held: set = field(default_factory=set)  # ids of the refined regions in ``mappings``
+    persisted: dict = field(default_factory=dict)  # persistent-cache key -> len(mappings) when last read or written
 
     def remember(self, key: tuple, regions: list[BaseGeometry] | None, uncut: Sequence[BaseGeometry]) -> None:
         if len(self.mappings) >= MESH_SOLVE_LIMIT:
@@ -1048,6 +1049,101 @@ class PortableSolve:
     mappings: tuple[tuple[int, tuple[int, ...], tuple[BaseGeometry, ...] | None], ...]  # (signature, mapping, regions)
     clipped: tuple[tuple[int, int, np.ndarray, float, BaseGeometry], ...]
     # (index into ``mappings``, contact, triangles (K, 3, 3) object frame, area, contact region)
+
+
+@dataclass(frozen=True, kw_only=True)
+class PortableMeshSolve:
+    """A ``MeshSolve``'s entries on one end-effector's uncut regions, without object identities: what a later run
+    or another process needs to skip MATCH and every assignment no neighbour reaches on any placement of the mesh
+    (``core.records`` stores it on disk; ``precompute`` fills it for a catalogue). Signatures are indexed in the
+    order of ``signatures(effector)``; surfaces by their index in the set; regions are 2-D in the surfaces'
+    frames, triangles in the object frame."""
+
+    hits: tuple[tuple[int, MatchHits], ...]  # (signature index, its MATCH hits)
+    mappings: tuple[tuple[int, tuple[int, ...], np.ndarray, tuple[BaseGeometry, ...] | None], ...]
+    # (signature index, surface indices, samples (C, 4) int: the candidates' order with set indices, regions)
+    clipped: tuple[tuple[int, int, np.ndarray, float, BaseGeometry], ...]
+    # (index into ``mappings``, contact, triangles (K, 3, 3) object frame, area, contact region)
+
+
+def export_mesh_solve(solve: MeshSolve, surfaces: Sequence[Surface], uncut: Sequence[BaseGeometry | None],
+                      effector: EndEffector) -> PortableMeshSolve:
+    """The entries of ``solve`` (the set ``surfaces``' for ``effector``) on exactly the regions ``uncut`` (per
+    surface index: its uncut region for this end-effector's contact width, None where it has none), as a
+    PortableMeshSolve."""
+    sigs = signatures(effector)
+    hits = tuple((sigs.index(sig), h) for sig, h in solve.hits.items() if sig in sigs)
+    ids = [None if r is None else id(r) for r in uncut]
+    mappings, clipped = [], []
+    for (sig, indices, region_ids, samples), regions in list(solve.mappings.items()):
+        if sig not in sigs or region_ids != tuple(ids[i] for i in indices):
+            continue  # another end-effector's (its own contact width's regions), or of regions no longer kept
+        mappings.append((sigs.index(sig), indices, np.array(samples, dtype=np.int64).reshape(-1, 4),
+                         None if regions is None else tuple(regions)))
+        for ci, region in enumerate(regions or ()):
+            found = solve.clipped.get((id(surfaces[indices[ci]]), id(region)))
+            if found is not None:
+                clipped.append((len(mappings) - 1, ci, found.local, found.area, found.contact_region))
+    return PortableMeshSolve(hits=hits, mappings=tuple(mappings), clipped=tuple(clipped))
+
+
+def import_mesh_solve(portable: PortableMeshSolve, solve: MeshSolve, surfaces: Sequence[Surface],
+                      uncut: Sequence[BaseGeometry | None], effector: EndEffector) -> int:
+    """Put ``portable``'s entries into ``solve`` (the set ``surfaces``' for ``effector``; ``uncut`` as for
+    ``export_mesh_solve``), keyed as a run on those very region objects would have keyed them; entries already
+    there stay. Returns how many assignments it added."""
+    sigs = signatures(effector)
+    for index, hits in portable.hits:
+        solve.hits.setdefault(sigs[index], hits)
+    added, keys = 0, []
+    for index, indices, samples, regions in portable.mappings:
+        if any(uncut[i] is None for i in indices):
+            keys.append(None)
+            continue
+        key = (sigs[index], indices, tuple(id(uncut[i]) for i in indices), tuple(map(tuple, samples.tolist())))
+        keys.append(key)
+        if key not in solve.mappings:
+            solve.remember(key, None if regions is None else list(regions), [uncut[i] for i in indices])
+            added += key in solve.mappings
+    for at, ci, local, area, contact_region in portable.clipped:
+        key, regions = keys[at], portable.mappings[at][3]
+        if key is not None and solve.mappings.get(key) is not None:
+            region = solve.mappings[key][ci]
+            solve.clipped.setdefault((id(surfaces[portable.mappings[at][1][ci]]), id(region)),
+                                     _Clipped(read_only(local), area, contact_region))
+    return added
+
+
+def absorb_memo(solve: MeshSolve, memo: SolveMemo, pruned: Sequence[PrunedSurface]) -> int:
+    """Give ``solve`` (the MeshSolve of ``pruned``'s surface set) the assignments of ``memo`` (a run on exactly
+    ``pruned``, e.g. restored from a worker's record) whose surfaces are all uncut, keyed as a run on them with
+    the mesh's solve would have kept them (MATCH on the pruned surfaces lists the same candidates as the mesh's
+    hits do), with their clipped triangles; how many it added."""
+    by_sig: dict[tuple, dict[tuple[int, ...], list[Candidate]]] = {}
+    for sig, cands in memo.match.items():
+        groups = by_sig.setdefault(sig, {})
+        for cand in cands:
+            groups.setdefault(cand.mapping, []).append(cand)
+    added = 0
+    for (sig, mapping, ids), regions in list(memo.mappings.items()):
+        cands = by_sig.get(sig, {}).get(mapping)
+        if not cands or not all(pruned[i].uncut for i in mapping) or ids != tuple(id(pruned[i].region)
+                                                                                  for i in mapping):
+            continue
+        key = (sig, tuple(pruned[i].surface.index for i in mapping), ids,
+               tuple((c.order[0], pruned[c.order[1]].surface.index, *c.order[2:]) for c in cands))
+        if key in solve.mappings:
+            continue
+        solve.remember(key, regions, [pruned[i].region for i in mapping])
+        if key not in solve.mappings:
+            break  # full (MESH_SOLVE_LIMIT)
+        added += 1
+        for ci, region in enumerate(regions or ()):
+            clip_key = (id(pruned[mapping[ci]].surface), id(region))
+            found = memo.clipped.get(clip_key)
+            if found is not None:
+                solve.clipped.setdefault(clip_key, replace(found, posed_for=None, triangles=None, parent=None))
+    return added
 
 
 def signatures(effector: EndEffector) -> list[tuple]:

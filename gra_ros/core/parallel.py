@@ -42,10 +42,10 @@ import numpy as np
 from . import records
 from .children import helper_context, worker_init
 from .clustering import ClusteringCache, ClusteringParameters, cluster_mesh
-from .constraints import ConstraintParameters, export_memo, satisfy_constraints
+from .constraints import ConstraintParameters, export_memo, mesh_solve, satisfy_constraints
 from .mcg import EndEffector
 from .mesh import TriangleMesh
-from .pruning import self_opened_region
+from .pruning import prune_object, self_opened_region
 from .scene import SceneObject, SceneSnapshot
 from .store import DiskStore
 from .surfaces import SurfaceSet
@@ -87,6 +87,12 @@ class MemoryStore:
         with self._lock:
             self._items.pop(key, None)
 
+    def contains(self, key: str) -> bool:
+        with self._lock:
+            return key in self._items
+
+    persistent = False
+
 
 class ChainedStore:
     """A ``store.RecordStore``: ``first`` (this run's prefetched records), then ``second`` (the persistent cache,
@@ -109,6 +115,13 @@ class ChainedStore:
         self.first.drop(key, why)
         if self.second is not None:
             self.second.drop(key, why)
+
+    def contains(self, key: str) -> bool:
+        return self.first.contains(key) or (self.second is not None and self.second.contains(key))
+
+    @property
+    def persistent(self) -> bool:
+        return self.second is not None
 
 
 # -- worker side -----------------------------------------------------------------------------------------------
@@ -135,6 +148,26 @@ def surfaces_job(vertices: np.ndarray, faces: np.ndarray, contact_radius: float,
     for s in surface_set.surfaces:
         self_opened_region(s, mesh, contact_width, tolerance)
     return records.encode_surfaces(surface_set), records.encode_self_pruned(surface_set, contact_width, tolerance)
+
+
+def catalogue_job(vertices: np.ndarray, faces: np.ndarray, effector: EndEffector, params: GraParameters,
+                  mesh_solve_key: str) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray] | None,
+                                                dict[str, np.ndarray]]:
+    """``surfaces_job``, then the mesh's own Alg. 2 (``records.mesh_solve``: MATCH, and every assignment on its
+    surfaces alone, none cut) as the record ``mesh_solve_key`` names: a catalogue mesh that any scene reuses.
+    The mesh is placed in its own frame (a mesh whose frame is a resting pose: any turn about the vertical)."""
+    surfaces, self_pruned = surfaces_job(vertices, faces, effector.contact_radius, params.clustering,
+                                         effector.line_contact_radius, effector.contact_width, params.pruning_tolerance)
+    mesh = _mesh(vertices, faces)
+    surface_set = records.decode_surfaces(surfaces, mesh)
+    if self_pruned is not None:
+        records.decode_self_pruned(self_pruned, surface_set, effector.contact_width, params.pruning_tolerance)
+    alone = SceneObject("catalogue", mesh, RigidTransform(np.eye(3), np.zeros(3)))
+    pruned = prune_object(alone, surface_set, [alone], effector.contact_width, params.pruning_tolerance)
+    satisfy_constraints(alone.id, alone.pose, pruned, effector, params.constraints, None, surfaces=surface_set)
+    solve = mesh_solve(surface_set, effector, params.constraints)
+    return surfaces, self_pruned, records.mesh_solve_record(mesh_solve_key, solve, surface_set, mesh, effector,
+                                                              params.pruning_tolerance)
 
 
 def solve_job(vertices: np.ndarray, faces: np.ndarray, surfaces_key: str, surfaces: dict[str, np.ndarray],
@@ -374,8 +407,9 @@ class _Prefetch:
         surface_set, pruned, solve_key = _prune_here(obj, effector, self.params, self.cache, self.chain, skey,
                                                      self.objects)
         self.store.pruned[(effector.name, obj.id)] = pruned  # the run uses these instead of pruning again
-        if not pruned or (self.disk is not None and self.disk.contains(solve_key)):
-            return
+        if not pruned or (self.disk is not None and (self.disk.contains(solve_key) or self.disk.contains(
+                records.mesh_solve_key(skey, effector, self.params.constraints, self.params.pruning_tolerance)))):
+            return  # (with the mesh's own Alg. 2 stored, the run solves only what the neighbours cut: in process)
         encoded = self.encoded.get(skey)
         if encoded is None:
             encoded = self.encoded[skey] = records.encode_surfaces(surface_set)
@@ -498,6 +532,9 @@ class Background:
         pruned_out[(effector.name, obj.id)] = pruned
         if not pruned or self._holds(solve_key, disk):
             return False
+        if disk is not None and disk.contains(records.mesh_solve_key(skey, effector, p.constraints,
+                                                                     p.pruning_tolerance)):
+            return False  # the mesh's own Alg. 2 is stored: the run solves only what the neighbours cut, in process
         sent = (effector.name, obj.id, mesh.content_hash)
         with self._lock:
             again = sent in self._solved and solve_key not in self._flight

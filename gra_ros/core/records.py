@@ -10,6 +10,9 @@ Each record is keyed by everything it depends on (``store.digest``); all but ``p
 - ``solve``: an object's Alg. 2 solution (``constraints.PortableSolve``) for one end-effector, keyed by the
   pruned regions it was computed from (their WKB), so it applies to any scene where the object's surfaces are
   cut exactly the same way, such as the same scene after a restart.
+- ``mesh_solve``: a mesh's MATCH hits and the Alg. 2 solutions of its assignments on uncut surfaces
+  (``constraints.PortableMeshSolve``) for one end-effector: any placement of the mesh, in any scene, solves only
+  the assignments its neighbours cut.
 Geometries are stored as WKB (exact doubles), so a restored region is the region that was computed.
 """
 
@@ -21,7 +24,16 @@ import numpy as np
 import shapely
 from shapely.geometry.base import BaseGeometry
 
-from .constraints import ConstraintParameters, PortableSolve, signatures
+from .constraints import (
+    ConstraintParameters,
+    MatchHits,
+    MeshSolve,
+    PortableMeshSolve,
+    PortableSolve,
+    export_mesh_solve,
+    import_mesh_solve,
+    signatures,
+)
 from .mcg import EndEffector
 from .mesh import TriangleMesh
 from .planar import PlaneFrame
@@ -309,3 +321,119 @@ def decode_solve(arrays: dict[str, np.ndarray]) -> PortableSolve:
          arrays["clip_triangles"][tri_offsets[i]:tri_offsets[i + 1]], float(arrays["clip_area"][i]), contact)
         for i, contact in enumerate(contact_regions))
     return PortableSolve(candidates=candidates, mappings=tuple(mappings), clipped=clipped)
+
+
+# -- a mesh's own Alg. 2 (MATCH, assignments on uncut surfaces) ---------------------------------------------------
+
+def mesh_solve_key(surfaces_key_: str, effector: EndEffector, params: ConstraintParameters,
+                   tolerance: float) -> str:
+    """Key of a mesh's ``mesh_solve`` record: its surfaces, the MCGs and contact widths, the parameters, and the
+    pruning tolerance (with the contact width, it makes the uncut regions the entries are keyed by)."""
+    return digest("mesh_solve", surfaces_key_, effector_signature(effector), params, round(tolerance, 9))
+
+
+def uncut_regions(surface_set: SurfaceSet, mesh: TriangleMesh, contact_width: float,
+                  tolerance: float) -> list[BaseGeometry | None]:
+    """Per surface of the set, the region pruning gives it where no neighbour reaches (its self-pruned region
+    opened), the very object it holds; None where nothing of it is left (no assignment uses it)."""
+    out = []
+    for s in surface_set.surfaces:
+        region = self_opened_region(s, mesh, contact_width, tolerance)
+        out.append(None if region.is_empty or region.area <= 0 else region)
+    return out
+
+
+def _as_rows_of(local: np.ndarray, triangles: np.ndarray, index: dict[bytes, int]) -> np.ndarray:
+    """(K,) per clipped triangle the row of ``triangles`` (its surface's, object frame) with exactly its bytes,
+    -1 for a piece of one (``index``: those rows by their bytes, filled on first use): a region's clipped
+    triangles are mostly its surface's whole ones, which the record then holds as indices, not 72 bytes each."""
+    if not index:
+        index.update((row.tobytes(), n) for n, row in enumerate(np.ascontiguousarray(triangles, dtype=np.float64)))
+    rows = np.ascontiguousarray(local, dtype=np.float64)
+    return np.array([index.get(row.tobytes(), -1) for row in rows], dtype=np.int64)
+
+
+def encode_mesh_solve(portable: PortableMeshSolve, surfaces: Sequence[Surface]) -> dict[str, np.ndarray]:
+    out: dict[str, np.ndarray] = {"signatures": np.array([h[0] for h in portable.hits], dtype=np.int64)}
+    for n, (_, hits) in enumerate(portable.hits):
+        out |= {f"h{n}_{name}": np.asarray(value) for name, value in hits._asdict().items()}
+    maps = portable.mappings
+    out["map_signature"] = np.array([m[0] for m in maps], dtype=np.int64)
+    out["map_offsets"] = np.concatenate([[0], np.cumsum([len(m[1]) for m in maps])]).astype(np.int64)
+    out["map_surfaces"] = np.array([s for m in maps for s in m[1]], dtype=np.int64)
+    out["map_sample_offsets"] = np.concatenate([[0], np.cumsum([len(m[2]) for m in maps])]).astype(np.int64)
+    out["map_samples"] = np.concatenate([m[2] for m in maps]) if maps else np.empty((0, 4), dtype=np.int64)
+    out["map_solved"] = np.array([m[3] is not None for m in maps], dtype=bool)
+    out |= _prefixed("regions_", _geometries([g for m in maps for g in (m[3] or ())]))
+    clipped = portable.clipped
+    out["clip_at"] = np.array([c[0] for c in clipped], dtype=np.int64).reshape(-1)
+    out["clip_contact"] = np.array([c[1] for c in clipped], dtype=np.int64).reshape(-1)
+    out["clip_area"] = np.array([c[3] for c in clipped], dtype=np.float64).reshape(-1)
+    out["clip_offsets"] = np.concatenate([[0], np.cumsum([len(c[2]) for c in clipped])]).astype(np.int64)
+    indices: dict[int, dict[bytes, int]] = {}  # per surface, its triangles by their bytes
+    rows = [_as_rows_of(local, surfaces[maps[at][1][ci]].triangles, indices.setdefault(maps[at][1][ci], {}))
+            for at, ci, local, _, _ in clipped]
+    out["clip_rows"] = np.concatenate(rows) if rows else np.empty(0, dtype=np.int64)
+    pieces = [local[r < 0] for (_, _, local, _, _), r in zip(clipped, rows, strict=True)]
+    out["clip_pieces"] = np.concatenate(pieces) if pieces else np.empty((0, 3, 3))
+    out |= _prefixed("contact_", _geometries([c[4] for c in clipped]))
+    return out
+
+
+def decode_mesh_solve(arrays: dict[str, np.ndarray], surfaces: Sequence[Surface]) -> PortableMeshSolve:
+    hits = tuple((int(index), MatchHits(**{name: arrays[f"h{n}_{name}"] for name in MatchHits._fields}))
+                 for n, index in enumerate(arrays["signatures"]))
+    regions = iter(_restore_geometries(arrays, "regions_"))
+    offsets, sample_offsets = arrays["map_offsets"], arrays["map_sample_offsets"]
+    mappings = []
+    for i, sig in enumerate(arrays["map_signature"]):
+        indices = tuple(int(s) for s in arrays["map_surfaces"][offsets[i]:offsets[i + 1]])
+        samples = arrays["map_samples"][sample_offsets[i]:sample_offsets[i + 1]]
+        solved = tuple(next(regions) for _ in indices) if arrays["map_solved"][i] else None
+        mappings.append((int(sig), indices, samples, solved))
+    contact_regions = _restore_geometries(arrays, "contact_")
+    tri_offsets, all_rows, pieces = arrays["clip_offsets"], arrays["clip_rows"], arrays["clip_pieces"]
+    clipped, next_piece = [], 0
+    for i, contact in enumerate(contact_regions):
+        at, ci = int(arrays["clip_at"][i]), int(arrays["clip_contact"][i])
+        rows = all_rows[tri_offsets[i]:tri_offsets[i + 1]]
+        whole = rows >= 0
+        local = np.empty((len(rows), 3, 3))
+        local[whole] = surfaces[mappings[at][1][ci]].triangles[rows[whole]]
+        local[~whole] = pieces[next_piece:next_piece + int((~whole).sum())]
+        next_piece += int((~whole).sum())
+        clipped.append((at, ci, local, float(arrays["clip_area"][i]), contact))
+    return PortableMeshSolve(hits=hits, mappings=tuple(mappings), clipped=tuple(clipped))
+
+
+def load_mesh_solve(store: RecordStore, key: str, solve: MeshSolve, surface_set: SurfaceSet, mesh: TriangleMesh,
+                    effector: EndEffector, tolerance: float) -> int:
+    """Put the stored ``mesh_solve`` record into ``solve`` (the set's, for ``effector``); how many assignments it
+    added (0: none stored). A damaged or foreign record is dropped, reported, and counts as none."""
+    arrays = store.get(key)
+    if arrays is None:
+        return 0
+    try:
+        if arrays["key"].tobytes() != key.encode():  # a value that decodes but belongs to another record
+            raise ValueError("the record of another mesh or end-effector")
+        uncut = uncut_regions(surface_set, mesh, effector.contact_width, tolerance)
+        return import_mesh_solve(decode_mesh_solve(arrays, surface_set.surfaces), solve, surface_set.surfaces,
+                                 uncut, effector)
+    except Exception as exc:  # damaged or foreign: solved again
+        store.drop(key, f"{type(exc).__name__}: {exc}")
+        return 0
+
+
+def mesh_solve_record(key: str, solve: MeshSolve, surface_set: SurfaceSet, mesh: TriangleMesh,
+                      effector: EndEffector, tolerance: float) -> dict[str, np.ndarray]:
+    """``solve``'s entries for ``effector`` as the record ``key`` (which it names: ``load_mesh_solve`` refuses a
+    value that decodes but belongs to another key)."""
+    uncut = uncut_regions(surface_set, mesh, effector.contact_width, tolerance)
+    portable = export_mesh_solve(solve, surface_set.surfaces, uncut, effector)
+    return {"key": np.frombuffer(key.encode(), dtype=np.uint8), **encode_mesh_solve(portable, surface_set.surfaces)}
+
+
+def save_mesh_solve(store: RecordStore, key: str, solve: MeshSolve, surface_set: SurfaceSet, mesh: TriangleMesh,
+                    effector: EndEffector, tolerance: float) -> None:
+    """Store ``solve``'s entries for ``effector`` under ``key``."""
+    store.put(key, "mesh_solve", mesh_solve_record(key, solve, surface_set, mesh, effector, tolerance))

@@ -151,6 +151,13 @@ class RecordStore(Protocol):
 
     def drop(self, key: str, why: str) -> None: ...
 
+    def contains(self, key: str) -> bool: ...
+
+    @property
+    def persistent(self) -> bool:
+        """Whether what is put here outlives the run (records only a later run reads are not made otherwise)."""
+        ...
+
 
 class DiskStore:
     """Bounded, shared, crash-safe key -> arrays store (see the module docstring)."""
@@ -245,6 +252,8 @@ class DiskStore:
                 return self._db.execute("SELECT 1 FROM entries WHERE key = ?", (key,)).fetchone() is not None
             except sqlite3.Error:
                 return False
+
+    persistent = True
 
     def drop(self, key: str, why: str) -> None:
         """Delete an entry that decoded but does not fit what it was looked up for (reported: it is recomputed)."""

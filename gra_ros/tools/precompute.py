@@ -5,10 +5,13 @@
     ros2 run gra_ros precompute --kernels
 
 For every mesh (``.obj``, ``.stl``, ``.ply``, ``.off``, ``.glb``; directories are searched recursively) and every
-end-effector it stores what a node computes per mesh whatever the scene: the clustering (Sec. IV-A) and the
-regions the mesh's own geometry prunes (Alg. 1 on the object alone). A node (or any number of nodes) using that
-cache directory then analyses a new object of the catalogue without clustering it. Keys include every parameter
-they depend on, so ``--params-file`` should be the nodes' own parameter file (default: the defaults).
+end-effector it stores what a node computes per mesh whatever the scene: the clustering (Sec. IV-A), the
+regions the mesh's own geometry prunes (Alg. 1 on the object alone), and the mesh's own Alg. 2 (MATCH and every
+assignment on its surfaces alone, in the mesh's frame). A node (or any number of nodes) using that cache
+directory then analyses a new object of the catalogue without clustering it, and solves only the assignments
+its neighbours cut (a new arrangement of the default scene's meshes: 2.2 s in one process instead of
+14.5 s). Keys include every parameter they depend on, so ``--params-file`` should be the nodes' own parameter
+file (default: the defaults).
 
 Work runs on local processes (``--processes``, default: every core) or on an existing Ray cluster
 (``--ray ADDRESS``, e.g. ``ray://head:10001`` or ``auto``; every Ray worker needs gra_ros importable, e.g. the
@@ -38,7 +41,7 @@ import yaml
 from ..core import records
 from ..core.mcg import EndEffector
 from ..core.mesh import TriangleMesh, load_mesh
-from ..core.parallel import surfaces_job
+from ..core.parallel import catalogue_job
 from ..core.store import DiskStore, default_directory
 from ..core.warm import compile_all
 from ..params import ParameterError, Settings
@@ -55,6 +58,7 @@ class Task:
     effector: EndEffector
     surfaces_key: str
     self_pruned_key: str
+    mesh_solve_key: str
 
 
 def mesh_files(sources: list[str]) -> list[Path]:
@@ -97,23 +101,23 @@ def tasks_for(paths: list[Path], settings: Settings, disk: DiskStore,
             skey = records.surfaces_key(mesh.content_hash, effector.contact_radius, gra.clustering,
                                         effector.line_contact_radius)
             self_key = records.self_pruned_key(skey, effector.contact_width, gra.pruning_tolerance)
-            if disk.contains(skey) and disk.contains(self_key):
+            solve_key = records.mesh_solve_key(skey, effector, gra.constraints, gra.pruning_tolerance)
+            if disk.contains(skey) and disk.contains(self_key) and disk.contains(solve_key):
                 cached += 1
                 continue
-            todo.append(Task(path=path, mesh=mesh, effector=effector, surfaces_key=skey, self_pruned_key=self_key))
+            todo.append(Task(path=path, mesh=mesh, effector=effector, surfaces_key=skey, self_pruned_key=self_key,
+                             mesh_solve_key=solve_key))
     return todo, cached
 
 
 def _arguments(task: Task, settings: Settings) -> tuple:
-    gra, e = settings.gra, task.effector
-    return (task.mesh.vertices, task.mesh.faces, e.contact_radius, gra.clustering, e.line_contact_radius,
-            e.contact_width, gra.pruning_tolerance)
+    return task.mesh.vertices, task.mesh.faces, task.effector, settings.gra, task.mesh_solve_key
 
 
 def run_local(todo: list[Task], settings: Settings, processes: int):
     """Yield (task, result or exception) as local worker processes finish them."""
     with futures.ProcessPoolExecutor(processes, mp_context=multiprocessing.get_context("spawn")) as pool:
-        jobs = {pool.submit(surfaces_job, *_arguments(t, settings)): t for t in todo}
+        jobs = {pool.submit(catalogue_job, *_arguments(t, settings)): t for t in todo}
         for job in futures.as_completed(jobs):
             try:
                 yield jobs[job], job.result()
@@ -129,7 +133,7 @@ def run_ray(todo: list[Task], settings: Settings, address: str):
         raise SystemExit("precompute: --ray needs the ray package (pip install ray)") from None
     ray.init(address=address, log_to_driver=False)
     try:
-        remote = ray.remote(surfaces_job)
+        remote = ray.remote(catalogue_job)
         refs = {remote.remote(*_arguments(t, settings)): t for t in todo}
         pending = list(refs)
         while pending:
@@ -192,10 +196,11 @@ def main(argv: list[str] | None = None) -> int:
             failures[name] = f"{type(result).__name__}: {result}"
             print(f"  failed  {name}: {failures[name]}")
             continue
-        surfaces, self_pruned = result
+        surfaces, self_pruned, solved = result
         disk.put(task.surfaces_key, "surfaces", surfaces)
         if self_pruned is not None:
             disk.put(task.self_pruned_key, "self_pruned", self_pruned)
+        disk.put(task.mesh_solve_key, "mesh_solve", solved)
         stored += 1
         print(f"  stored  {name} ({task.mesh.face_count} faces, {len(surfaces['area'])} surfaces)")
     print(f"precompute: {stored} stored, {cached} already there, {len(failures)} failed, "
