@@ -203,6 +203,7 @@ COLD_GOALS = {  # key in the JSON "cold" object -> goal (s or MiB) on this 2-cor
     "dense_boxes_50_s": None, "dense_boxes_100_s": None, "dense_boxes_170_s": 2.8,
     "new_object_unseen_s": 0.2, "new_object_known_s": 0.05, "recut_s": 0.2, "peak_rss_400k_mib": 800.0,
     "default_scene_new_arrangement_s": 3.0,  # a start on other places of the same meshes, after default_scene
+    "new_object_catalogued_s": 0.2,  # a new object whose mesh precompute stored (the unseen mesh's goal)
 }
 
 
@@ -302,9 +303,35 @@ def cold_point(name: str, disk_dir: str | None, processes: int) -> dict:
                 "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}
     # structural changes of the analysed default scene: a new object (unseen / known mesh), a neighbour's re-cut
     scene, cache = _default_scene(), ClusteringCache()
-    first = analyze(scene, ees, cache=cache, disk=disk, pool=pool)
     mug = scene.objects["mug"].mesh
-    if name == "new_object_unseen":  # the mug's mesh 0.1 % larger: new content, same complexity
+    background = None
+    if name == "new_object_catalogued":  # an unseen mesh that precompute stored (the records its job returns)
+        import atexit
+        import shutil
+        import tempfile
+
+        from gra_ros.core import records
+        from gra_ros.core.analysis import GraParameters
+        from gra_ros.core.parallel import Background, catalogue_job
+        new = mesh_from_arrays(mug.vertices * 1.001, mug.faces)
+        if disk is None:
+            folder = tempfile.mkdtemp(prefix="gra_bench_catalogue_")
+            atexit.register(shutil.rmtree, folder, True)
+            disk = DiskStore(folder, 4 << 30)
+        gra = GraParameters()
+        for e in ees:
+            skey = records.surfaces_key(new.content_hash, e.contact_radius, gra.clustering, e.line_contact_radius)
+            mkey = records.mesh_solve_key(skey, e, gra.constraints, gra.pruning_tolerance)
+            surfaces, self_pruned, solved = catalogue_job(new.vertices, new.faces, e, gra, mkey)
+            disk.put(skey, "surfaces", surfaces)
+            disk.put(records.self_pruned_key(skey, e.contact_width, gra.pruning_tolerance), "self_pruned",
+                     self_pruned)
+            disk.put(mkey, "mesh_solve", solved)
+        background = Background(pool, lambda: None)  # as the node: what is not in the cache waits for the pool
+    first = analyze(scene, ees, cache=cache, disk=disk, pool=pool)
+    if name == "new_object_catalogued":
+        changed = _added(scene, "mug_2", new, (0.5, 0.3))
+    elif name == "new_object_unseen":  # the mug's mesh 0.1 % larger: new content, same complexity
         changed = _added(scene, "mug_2", mesh_from_arrays(mug.vertices * 1.001, mug.faces), (0.5, 0.3))
     elif name == "new_object_known":  # a second instance of the mug
         changed = _added(scene, "mug_2", mug, (0.5, 0.3))
@@ -313,7 +340,9 @@ def cold_point(name: str, disk_dir: str | None, processes: int) -> dict:
     else:
         raise SystemExit(f"unknown cold point {name}")
     t0 = time.perf_counter()
-    result = analyze(changed, ees, previous=first, cache=cache, disk=disk, pool=pool)
+    result = analyze(changed, ees, previous=first, cache=cache, disk=disk, pool=pool, background=background)
+    if result.pending:
+        raise SystemExit(f"{name}: left to the background: {sorted(result.pending)}")
     return {"time_s": time.perf_counter() - t0, "stages_s": dict(result.timings),
             "recomputed": sorted(result.recomputed), "resolved": sorted(result.resolved)}
 
@@ -335,7 +364,7 @@ def cold_series(processes: int) -> tuple[dict, dict]:
 
     rows: dict[str, dict] = {}
     for name in ("default_scene", "ycb_dense", "coverage_400k", "dense_boxes_50", "dense_boxes_100",
-                 "dense_boxes_170", "new_object_unseen", "new_object_known", "recut"):
+                 "dense_boxes_170", "new_object_unseen", "new_object_known", "new_object_catalogued", "recut"):
         row = _run_point(name, processes)
         if row is not None:
             rows[name] = row
