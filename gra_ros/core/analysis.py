@@ -363,16 +363,16 @@ class _Stored:
         key = self._mesh_solve_key(effector, params)
         if key not in solve.persisted:
             records.load_mesh_solve(self.disk, key, solve, surface_set, mesh, effector, params.pruning_tolerance)
-            solve.persisted[key] = len(solve.mappings)
+            solve.persisted[key] = solve.size
 
     def save_mesh_solve(self, surface_set: SurfaceSet, mesh: TriangleMesh, effector: EndEffector,
                         params: GraParameters) -> None:
         """Store the set's MeshSolve for ``effector`` again when a run added assignments to it."""
         solve = mesh_solve(surface_set, effector, params.constraints)
         key = self._mesh_solve_key(effector, params)
-        if self.disk.persistent and len(solve.mappings) > solve.persisted.get(key, 0):
+        if self.disk.persistent and solve.grew_since(solve.persisted.get(key)):
             records.save_mesh_solve(self.disk, key, solve, surface_set, mesh, effector, params.pruning_tolerance)
-            solve.persisted[key] = len(solve.mappings)
+            solve.persisted[key] = solve.size
 
     def absorb_solve(self, surface_set: SurfaceSet, mesh: TriangleMesh, effector: EndEffector,
                      params: GraParameters, memo: SolveMemo, pruned: Sequence[PrunedSurface]) -> None:
@@ -382,10 +382,10 @@ class _Stored:
         solve = mesh_solve(surface_set, effector, params.constraints)
         if key in solve.persisted or not self.disk.persistent or self.disk.contains(key):
             return
-        solve.persisted[key] = len(solve.mappings)  # (once per set in memory, whatever follows)
+        solve.persisted[key] = solve.size  # (once per set in memory, whatever follows)
         if absorb_memo(solve, memo, pruned):
             records.save_mesh_solve(self.disk, key, solve, surface_set, mesh, effector, params.pruning_tolerance)
-            solve.persisted[key] = len(solve.mappings)
+            solve.persisted[key] = solve.size
 
     def _mesh_solve_key(self, effector: EndEffector, params: GraParameters) -> str:
         return records.mesh_solve_key(self.surfaces_key, effector, params.constraints, params.pruning_tolerance)

@@ -840,7 +840,16 @@ class MeshSolve:
     clipped: dict = field(default_factory=dict)  # (id(surface), id(region)) -> _Clipped, object frame only
     keep: list = field(default_factory=list)  # every region whose id is in a key
     held: set = field(default_factory=set)  # ids of the refined regions in ``mappings``
-    persisted: dict = field(default_factory=dict)  # persistent-cache key -> len(mappings) when last read or written
+    persisted: dict = field(default_factory=dict)  # persistent-cache key -> ``size`` when last read or written
+
+    @property
+    def size(self) -> tuple[int, int]:
+        """(MATCH signatures, assignments) held: what a stored copy is compared by."""
+        return len(self.hits), len(self.mappings)
+
+    def grew_since(self, size: tuple[int, int] | None) -> bool:
+        """Whether this holds more than when it had ``size`` (None: never read or written)."""
+        return size is None or any(now > then for now, then in zip(self.size, size, strict=True))
 
     def remember(self, key: tuple, regions: list[BaseGeometry] | None, uncut: Sequence[BaseGeometry]) -> None:
         if len(self.mappings) >= MESH_SOLVE_LIMIT:

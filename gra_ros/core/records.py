@@ -288,19 +288,32 @@ def encode_solve(portable: PortableSolve) -> dict[str, np.ndarray]:
         out |= {f"c{n}_mapping": mapping, f"c{n}_rotation": rotation, f"c{n}_angles": angles,
                 f"c{n}_error": error, f"c{n}_order": order}
     maps = portable.mappings
-    out["map_signature"] = np.array([m[0] for m in maps], dtype=np.int64)
-    out["map_offsets"] = np.concatenate([[0], np.cumsum([len(m[1]) for m in maps])]).astype(np.int64)
-    out["map_surfaces"] = np.array([s for m in maps for s in m[1]], dtype=np.int64)
-    out["map_solved"] = np.array([m[2] is not None for m in maps], dtype=bool)
-    out |= _prefixed("regions_", _geometries([g for m in maps for g in (m[2] or ())]))
+    out |= _mapping_columns([m[0] for m in maps], [m[1] for m in maps], [m[2] for m in maps])
     clipped = portable.clipped
-    out["clip_at"] = np.array([c[0] for c in clipped], dtype=np.int64).reshape(-1)
-    out["clip_contact"] = np.array([c[1] for c in clipped], dtype=np.int64).reshape(-1)
-    out["clip_area"] = np.array([c[3] for c in clipped], dtype=np.float64).reshape(-1)
-    out["clip_offsets"] = np.concatenate([[0], np.cumsum([len(c[2]) for c in clipped])]).astype(np.int64)
+    out |= _clip_columns(clipped)
     out["clip_triangles"] = np.concatenate([c[2] for c in clipped]) if clipped else np.empty((0, 3, 3))
-    out |= _prefixed("contact_", _geometries([c[4] for c in clipped]))
     return out
+
+
+def _mapping_columns(signature: Sequence[int], surfaces: Sequence[tuple[int, ...]],
+                     regions: Sequence[tuple[BaseGeometry, ...] | None]) -> dict[str, np.ndarray]:
+    """A solution's assignments as columns: each one's signature index, its surfaces (flat, with offsets),
+    whether it was solved and its regions (flat, in order)."""
+    return {"map_signature": np.array(signature, dtype=np.int64),
+            "map_offsets": np.concatenate([[0], np.cumsum([len(m) for m in surfaces])]).astype(np.int64),
+            "map_surfaces": np.array([s for m in surfaces for s in m], dtype=np.int64),
+            "map_solved": np.array([r is not None for r in regions], dtype=bool),
+            **_prefixed("regions_", _geometries([g for r in regions for g in (r or ())]))}
+
+
+def _clip_columns(clipped: Sequence[tuple[int, int, np.ndarray, float, BaseGeometry]]) -> dict[str, np.ndarray]:
+    """Clipped subsurfaces as columns, all but their triangles: the assignment and contact each belongs to, its
+    area, its triangle count (as offsets) and its contact region."""
+    return {"clip_at": np.array([c[0] for c in clipped], dtype=np.int64).reshape(-1),
+            "clip_contact": np.array([c[1] for c in clipped], dtype=np.int64).reshape(-1),
+            "clip_area": np.array([c[3] for c in clipped], dtype=np.float64).reshape(-1),
+            "clip_offsets": np.concatenate([[0], np.cumsum([len(c[2]) for c in clipped])]).astype(np.int64),
+            **_prefixed("contact_", _geometries([c[4] for c in clipped]))}
 
 
 def decode_solve(arrays: dict[str, np.ndarray]) -> PortableSolve:
@@ -358,25 +371,17 @@ def encode_mesh_solve(portable: PortableMeshSolve, surfaces: Sequence[Surface]) 
     for n, (_, hits) in enumerate(portable.hits):
         out |= {f"h{n}_{name}": np.asarray(value) for name, value in hits._asdict().items()}
     maps = portable.mappings
-    out["map_signature"] = np.array([m[0] for m in maps], dtype=np.int64)
-    out["map_offsets"] = np.concatenate([[0], np.cumsum([len(m[1]) for m in maps])]).astype(np.int64)
-    out["map_surfaces"] = np.array([s for m in maps for s in m[1]], dtype=np.int64)
+    out |= _mapping_columns([m[0] for m in maps], [m[1] for m in maps], [m[3] for m in maps])
     out["map_sample_offsets"] = np.concatenate([[0], np.cumsum([len(m[2]) for m in maps])]).astype(np.int64)
     out["map_samples"] = np.concatenate([m[2] for m in maps]) if maps else np.empty((0, 4), dtype=np.int64)
-    out["map_solved"] = np.array([m[3] is not None for m in maps], dtype=bool)
-    out |= _prefixed("regions_", _geometries([g for m in maps for g in (m[3] or ())]))
     clipped = portable.clipped
-    out["clip_at"] = np.array([c[0] for c in clipped], dtype=np.int64).reshape(-1)
-    out["clip_contact"] = np.array([c[1] for c in clipped], dtype=np.int64).reshape(-1)
-    out["clip_area"] = np.array([c[3] for c in clipped], dtype=np.float64).reshape(-1)
-    out["clip_offsets"] = np.concatenate([[0], np.cumsum([len(c[2]) for c in clipped])]).astype(np.int64)
+    out |= _clip_columns(clipped)
     indices: dict[int, dict[bytes, int]] = {}  # per surface, its triangles by their bytes
     rows = [_as_rows_of(local, surfaces[maps[at][1][ci]].triangles, indices.setdefault(maps[at][1][ci], {}))
             for at, ci, local, _, _ in clipped]
     out["clip_rows"] = np.concatenate(rows) if rows else np.empty(0, dtype=np.int64)
     pieces = [local[r < 0] for (_, _, local, _, _), r in zip(clipped, rows, strict=True)]
     out["clip_pieces"] = np.concatenate(pieces) if pieces else np.empty((0, 3, 3))
-    out |= _prefixed("contact_", _geometries([c[4] for c in clipped]))
     return out
 
 
