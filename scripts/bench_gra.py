@@ -322,7 +322,7 @@ def cold_point(name: str, disk_dir: str | None, processes: int) -> dict:
         for e in ees:
             skey = records.surfaces_key(new.content_hash, e.contact_radius, gra.clustering, e.line_contact_radius)
             mkey = records.mesh_solve_key(skey, e, gra.constraints, gra.pruning_tolerance)
-            surfaces, self_pruned, solved = catalogue_job(new.vertices, new.faces, e, gra, mkey)
+            surfaces, self_pruned, solved = catalogue_job(new.vertices, new.faces, e, gra)
             disk.put(skey, "surfaces", surfaces)
             disk.put(records.self_pruned_key(skey, e.contact_width, gra.pruning_tolerance), "self_pruned",
                      self_pruned)

@@ -668,8 +668,8 @@ def test_a_new_placement_of_known_meshes_solves_only_what_its_neighbours_cut(tmp
     """A cold run whose objects worker processes solved leaves each mesh's own Alg. 2 (MATCH, the assignments on
     surfaces no neighbour reaches) in the persistent cache. A later process given another arrangement of those
     meshes (the mug turned, the box pushed against it) solves in process only the assignments the new cuts touch,
-    and gives the bytes of a fresh analysis of that arrangement with no cache. A record that decodes but is not
-    this one's is reported, dropped, and solved again."""
+    and gives the bytes of a fresh analysis of that arrangement with no cache. A record found under another
+    one's key is reported, dropped, and solved again."""
     mug, box = mug_scene.objects["mug"], mug_scene.objects["box"]
     moved = SceneSnapshot({**mug_scene.objects,
                            "mug": SceneObject("mug", mug.mesh, RigidTransform(rpy_to_matrix(0, 0, 2.0),
@@ -709,13 +709,15 @@ def test_a_new_placement_of_known_meshes_solves_only_what_its_neighbours_cut(tmp
             assert _same(fresh.subsurfaces(ee, oid), later.subsurfaces(ee, oid)), (ee, oid)
             assert _same(fresh.subsurfaces(ee, oid), without.subsurfaces(ee, oid)), (ee, oid)
 
-    # each record under another one's key: refused, and the analysis is the fresh one
+    # each record under another one's key (valid values, checksums and all): refused, and the analysis is the
+    # fresh one
+    with sqlite3.connect(tmp_path / "copy" / FILE_NAME) as db:
+        rows = [db.execute("SELECT checksum, value FROM entries WHERE key = ?", (k,)).fetchone() for k in keys]
+        for key, (checksum, value) in zip(keys, rows[1:] + rows[:1], strict=True):
+            db.execute("UPDATE entries SET checksum = ?, value = ? WHERE key = ?", (checksum, value, key))
     copy = DiskStore(tmp_path / "copy", max_bytes=1 << 30, warn=warnings.append)
-    values = [copy.get(k) for k in keys]
-    for k, value in zip(keys, values[1:] + values[:1], strict=True):
-        copy.put(k, "mesh_solve", value)
     again = analyze(moved, end_effectors, cache=ClusteringCache(), disk=copy)
-    assert any("another mesh or end-effector" in w for w in warnings), warnings
+    assert copy.corrupt >= 1 and any("stored under another key" in w for w in warnings), warnings
     for ee in (e.name for e in end_effectors):
         for oid in moved.targets:
             assert _same(fresh.subsurfaces(ee, oid), again.subsurfaces(ee, oid)), (ee, oid)

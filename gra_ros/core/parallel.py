@@ -63,6 +63,8 @@ class MemoryStore:
     """A ``store.RecordStore`` in memory (at most ``capacity`` records, the oldest go first; None: unbounded),
     safe to fill from a pool's callback thread; plus the objects it pruned on the way (reused by the run)."""
 
+    persistent = False  # (a run's records only)
+
     def __init__(self, capacity: int | None = None) -> None:
         self._items: OrderedDict[str, dict[str, np.ndarray]] = OrderedDict()
         self._capacity = capacity
@@ -90,8 +92,6 @@ class MemoryStore:
     def contains(self, key: str) -> bool:
         with self._lock:
             return key in self._items
-
-    persistent = False
 
 
 class ChainedStore:
@@ -143,31 +143,35 @@ def surfaces_job(vertices: np.ndarray, faces: np.ndarray, contact_radius: float,
                   ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray] | None]:
     """Clustering and the self-pruned regions of one mesh for one end-effector, with their openings (the pruned
     regions wherever no neighbour reaches: most surfaces in any scene), as records."""
-    mesh = _mesh(vertices, faces)
-    surface_set = cluster_mesh(mesh, contact_radius, params, line_radius)
-    for s in surface_set.surfaces:
-        self_opened_region(s, mesh, contact_width, tolerance)
+    surface_set = _opened_surfaces(_mesh(vertices, faces), contact_radius, params, line_radius, contact_width,
+                                   tolerance)
     return records.encode_surfaces(surface_set), records.encode_self_pruned(surface_set, contact_width, tolerance)
 
 
-def catalogue_job(vertices: np.ndarray, faces: np.ndarray, effector: EndEffector, params: GraParameters,
-                  mesh_solve_key: str) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray] | None,
-                                                dict[str, np.ndarray]]:
-    """``surfaces_job``, then the mesh's own Alg. 2 (``records.mesh_solve``: MATCH, and every assignment on its
-    surfaces alone, none cut) as the record ``mesh_solve_key`` names: a catalogue mesh that any scene reuses.
-    The mesh is placed in its own frame (a mesh whose frame is a resting pose: any turn about the vertical)."""
-    surfaces, self_pruned = surfaces_job(vertices, faces, effector.contact_radius, params.clustering,
-                                         effector.line_contact_radius, effector.contact_width, params.pruning_tolerance)
+def _opened_surfaces(mesh: TriangleMesh, contact_radius: float, params: ClusteringParameters,
+                     line_radius: float | None, contact_width: float, tolerance: float) -> SurfaceSet:
+    """The mesh's surfaces, each with its self-pruned region opened (in its memo)."""
+    surface_set = cluster_mesh(mesh, contact_radius, params, line_radius)
+    for s in surface_set.surfaces:
+        self_opened_region(s, mesh, contact_width, tolerance)
+    return surface_set
+
+
+def catalogue_job(vertices: np.ndarray, faces: np.ndarray, effector: EndEffector, params: GraParameters
+                  ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray] | None, dict[str, np.ndarray]]:
+    """``surfaces_job``'s records, then the mesh's own Alg. 2 on those surfaces (``records.mesh_solve``: MATCH,
+    and every assignment on its surfaces alone, none cut): a catalogue mesh that any scene reuses. The mesh is
+    placed in its own frame (a mesh whose frame is a resting pose: any turn about the vertical)."""
     mesh = _mesh(vertices, faces)
-    surface_set = records.decode_surfaces(surfaces, mesh)
-    if self_pruned is not None:
-        records.decode_self_pruned(self_pruned, surface_set, effector.contact_width, params.pruning_tolerance)
+    width, tolerance = effector.contact_width, params.pruning_tolerance
+    surface_set = _opened_surfaces(mesh, effector.contact_radius, params.clustering, effector.line_contact_radius,
+                                   width, tolerance)
     alone = SceneObject("catalogue", mesh, RigidTransform(np.eye(3), np.zeros(3)))
-    pruned = prune_object(alone, surface_set, [alone], effector.contact_width, params.pruning_tolerance)
+    pruned = prune_object(alone, surface_set, [alone], width, tolerance)
     satisfy_constraints(alone.id, alone.pose, pruned, effector, params.constraints, None, surfaces=surface_set)
     solve = mesh_solve(surface_set, effector, params.constraints)
-    return surfaces, self_pruned, records.mesh_solve_record(mesh_solve_key, solve, surface_set, mesh, effector,
-                                                              params.pruning_tolerance)
+    return (records.encode_surfaces(surface_set), records.encode_self_pruned(surface_set, width, tolerance),
+            records.mesh_solve_record(solve, surface_set, mesh, effector, tolerance))
 
 
 def solve_job(vertices: np.ndarray, faces: np.ndarray, surfaces_key: str, surfaces: dict[str, np.ndarray],

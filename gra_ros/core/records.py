@@ -419,8 +419,6 @@ def load_mesh_solve(store: RecordStore, key: str, solve: MeshSolve, surface_set:
     if arrays is None:
         return 0
     try:
-        if arrays["key"].tobytes() != key.encode():  # a value that decodes but belongs to another record
-            raise ValueError("the record of another mesh or end-effector")
         uncut = uncut_regions(surface_set, mesh, effector.contact_width, tolerance)
         return import_mesh_solve(decode_mesh_solve(arrays, surface_set.surfaces), solve, surface_set.surfaces,
                                  uncut, effector)
@@ -429,16 +427,14 @@ def load_mesh_solve(store: RecordStore, key: str, solve: MeshSolve, surface_set:
         return 0
 
 
-def mesh_solve_record(key: str, solve: MeshSolve, surface_set: SurfaceSet, mesh: TriangleMesh,
-                      effector: EndEffector, tolerance: float) -> dict[str, np.ndarray]:
-    """``solve``'s entries for ``effector`` as the record ``key`` (which it names: ``load_mesh_solve`` refuses a
-    value that decodes but belongs to another key)."""
+def mesh_solve_record(solve: MeshSolve, surface_set: SurfaceSet, mesh: TriangleMesh, effector: EndEffector,
+                      tolerance: float) -> dict[str, np.ndarray]:
+    """``solve``'s entries for ``effector`` as a ``mesh_solve`` record."""
     uncut = uncut_regions(surface_set, mesh, effector.contact_width, tolerance)
-    portable = export_mesh_solve(solve, surface_set.surfaces, uncut, effector)
-    return {"key": np.frombuffer(key.encode(), dtype=np.uint8), **encode_mesh_solve(portable, surface_set.surfaces)}
+    return encode_mesh_solve(export_mesh_solve(solve, surface_set.surfaces, uncut, effector), surface_set.surfaces)
 
 
 def save_mesh_solve(store: RecordStore, key: str, solve: MeshSolve, surface_set: SurfaceSet, mesh: TriangleMesh,
                     effector: EndEffector, tolerance: float) -> None:
     """Store ``solve``'s entries for ``effector`` under ``key``."""
-    store.put(key, "mesh_solve", mesh_solve_record(key, solve, surface_set, mesh, effector, tolerance))
+    store.put(key, "mesh_solve", mesh_solve_record(solve, surface_set, mesh, effector, tolerance))

@@ -162,6 +162,8 @@ class RecordStore(Protocol):
 class DiskStore:
     """Bounded, shared, crash-safe key -> arrays store (see the module docstring)."""
 
+    persistent = True
+
     def __init__(self, directory: str | os.PathLike, max_bytes: int,
                  warn: Callable[[str], None] = lambda message: None) -> None:
         self.directory = Path(directory)
@@ -252,8 +254,6 @@ class DiskStore:
                 return self._db.execute("SELECT 1 FROM entries WHERE key = ?", (key,)).fetchone() is not None
             except sqlite3.Error:
                 return False
-
-    persistent = True
 
     def drop(self, key: str, why: str) -> None:
         """Delete an entry that decoded but does not fit what it was looked up for (reported: it is recomputed)."""

@@ -111,7 +111,7 @@ def tasks_for(paths: list[Path], settings: Settings, disk: DiskStore,
 
 
 def _arguments(task: Task, settings: Settings) -> tuple:
-    return task.mesh.vertices, task.mesh.faces, task.effector, settings.gra, task.mesh_solve_key
+    return task.mesh.vertices, task.mesh.faces, task.effector, settings.gra
 
 
 def run_local(todo: list[Task], settings: Settings, processes: int):
