@@ -901,3 +901,72 @@ def test_neighbours_are_the_objects_whose_vertices_come_within_the_contact_width
         assert [o.id for o in neighbours(target, objects, width)] == expected, target.id
     assert "o1" in [o.id for o in neighbours(objects[0], objects, width)]
     assert neighbours(objects[0], [objects[0]], width) == [] and neighbours(objects[0], [], width) == []
+
+
+def test_boxes_of_any_size_share_matchs_normal_work_and_keep_their_own_reach(end_effectors, monkeypatch) -> None:
+    """Small surface sets (primitives) share MATCH's normal matching by orientation (``ORIENTED_MATCH``) and apply
+    their own reach test to the shared hits. Boxes of three sizes, one of them wider than the gripper opens: each
+    gets the candidates of MATCH run without sharing (bits, order), the boxes after the first read the shared
+    entry, and the gripper's pinches are exactly the opposite faces whose separation is within its opening
+    (the box's own dimensions)."""
+    from gra_ros.core import constraints
+    from gra_ros.core.analysis import GraParameters
+    from gra_ros.core.pruning import prune_object
+
+    params = GraParameters()
+    sizes = ([0.03, 0.05, 0.2], [0.04, 0.07, 0.12], [0.02, 0.11, 0.09])  # 0.11 and 0.12: wider than 85 mm
+
+    def candidates(shared: bool) -> dict:
+        out = {}
+        monkeypatch.setattr(constraints, "SHARED_MATCH_SURFACES", 16 if shared else -1)
+        for e in end_effectors:
+            delta = e.tolerance(params.constraints.normal_tolerance)
+            for n, size in enumerate(sizes):
+                obj = SceneObject(f"box{n}", primitive_mesh({"box": size}), RigidTransform(np.eye(3), [0, 0, 0]))
+                surfaces = cluster_mesh(obj.mesh, e.contact_radius, params.clustering, e.line_contact_radius)
+                pruned = prune_object(obj, surfaces, [obj], e.contact_width, params.pruning_tolerance)
+                for mode in e.modes:
+                    found = constraints.match_surfaces(mode, pruned, delta, params.constraints)
+                    out[e.name, n, mode.name] = (pruned, [(c.mapping, c.rotation.tobytes(), c.angles, c.error,
+                                                           c.order) for c in found])
+        return out
+
+    constraints.ORIENTED_MATCH.clear()
+    shared = candidates(True)
+    hits = constraints.ORIENTED_MATCH.hits
+    assert hits >= (len(sizes) - 1) * sum(len({constraints._mcg_signature(m) for m in e.modes})
+                                          for e in end_effectors)
+    alone = candidates(False)
+    assert constraints.ORIENTED_MATCH.hits == hits  # (not read without sharing)
+    assert {k: v[1] for k, v in shared.items()} == {k: v[1] for k, v in alone.items()}
+
+    # the gripper's pinches: opposite faces no further apart than its opening, from the boxes' dimensions
+    gripper = next(e for e in end_effectors if e.name == GRIPPER)
+    for n, size in enumerate(sizes):
+        for mode in gripper.modes:
+            pruned, found = shared[GRIPPER, n, mode.name]
+            edge = mode.edge(0, 1)
+            axis_of = [int(np.argmax(np.abs(p.normal))) for p in pruned]
+            expected = {frozenset((a, b)) for a in range(len(pruned)) for b in range(len(pruned))
+                        if a != b and axis_of[a] == axis_of[b] and pruned[a].normal @ pruned[b].normal < 0
+                        and edge.min_distance <= size[axis_of[a]] <= edge.max_distance}
+            assert {frozenset(f[0]) for f in found} == expected
+            assert len(expected) == sum(d <= edge.max_distance for d in size) > 0
+
+    # equal normals, other in-plane axes (the spin's zero): another entry, not the first box's hand rotations
+    from dataclasses import replace
+
+    from gra_ros.core.planar import PlaneFrame
+    from gra_ros.core.transforms import rotations_about_axis
+
+    pruned = shared[GRIPPER, 0, gripper.modes[0].name][0]
+    turned = [replace(p, frame=PlaneFrame(p.frame.origin, p.frame.axes @ rotations_about_axis(
+        p.normal, np.array([0.5]))[0].T)) for p in pruned]
+    delta = gripper.tolerance(params.constraints.normal_tolerance)
+    for sharing in (16, -1):
+        monkeypatch.setattr(constraints, "SHARED_MATCH_SURFACES", sharing)
+        found = constraints.match_surfaces(gripper.modes[0], turned, delta, params.constraints)
+        rotations = [c.rotation.tobytes() for c in found]
+        if sharing > 0:
+            first = rotations
+    assert first == rotations and rotations != [f[1] for f in shared[GRIPPER, 0, gripper.modes[0].name][1]]

@@ -2,7 +2,8 @@
 
 Everything pose-independent that is worth keeping between analyses (clustering results with their per-surface
 memos and their set's memo, which holds Alg. 2's per-mesh part, FCL BVHs) is kept per mesh content in a
-``BoundedCache``; nothing else in the core keeps results alive (per-result indexes are weak-keyed on the immutable
+``BoundedCache`` (MATCH's normal matching of small surface sets, which boxes of any size share, per orientation
+content); nothing else in the core keeps results alive (per-result indexes are weak-keyed on the immutable
 result). Sizes are estimates from the mesh's face count, so the bound holds for any mix of meshes; an object's
 entries are released as soon as newer ones need the room (a removed object's mesh is no longer touched, so its
 entries are the first to go). The meshes of the live scene are kept (``keep``) even beyond the bound: evicting

@@ -16,7 +16,8 @@ MATCH needs only the surfaces, and a refinement only its surfaces' regions, so b
 (``MeshSolve``, in the surface set's memo): MATCH runs once per mesh in the object frame and each scene keeps
 the hits on its surviving surfaces (with the scene-frame distance test MATCH on the scene would apply: the same
 candidates), and an assignment whose surfaces no neighbour reaches is refined once per mesh. A new scene then
-refines only the assignments its cuts change.
+refines only the assignments its cuts change. A small surface set's normal matching depends only on its
+surfaces' orientations: the boxes of a dense scene, whatever their sizes, share it (``ORIENTED_MATCH``).
 
 Sweeps are exact for planar regions: clip the source region to the strip where the travel distance is within
 [min, max] (an affine function of the source's 2-D coordinates), then map it onto the target plane along the
@@ -34,6 +35,7 @@ import numpy as np
 import shapely
 from shapely.geometry.base import BaseGeometry
 
+from .cache import BoundedCache
 from .mcg import DistanceEdge, EndEffector, GraspMode
 from .planar import (
     EMPTY,
@@ -469,19 +471,60 @@ class _Faces(NamedTuple):
     spreads: np.ndarray  # (S,) a curved strip's normal spread, 0 for a flat surface
 
 
+class _Placed(NamedTuple):
+    """A MATCH block with where it was listed from: the first contact and its surface."""
+
+    surface: int  # a, the first contact's surface
+    first: int  # the first contact
+    block: _Block
+
+
+SHARED_MATCH_SURFACES = 16  # surface sets this small (primitives) share MATCH's normal matching by orientation
+ORIENTED_MATCH: BoundedCache[tuple[_Placed, ...]] = BoundedCache(512, 64 << 20, "oriented_match")
+
+
 def _match_hits(mode: GraspMode, faces: _Faces, reach, delta: float, params: ConstraintParameters) -> MatchHits:
     """MATCH SURFACE for every first contact and surface, in listing order. ``reach(a)``: (min, max) distances
     (S,) between points of surface a and of each surface, or bounds of them (a pair out of an edge's range is no
-    hit)."""
+    hit).
+
+    A small surface set's normal matching (everything but the reach test) depends only on its surfaces'
+    orientations, which the boxes of a dense scene share whatever their sizes: it is kept by orientation content
+    (``ORIENTED_MATCH``) and the reach test applied to its hits (``_reached``: the same hits in the same order as
+    the test applied before listing them, which a larger set does to list fewer)."""
+    k = len(mode.contacts)
+    if len(faces.frames) > SHARED_MATCH_SURFACES:
+        placed = _match_blocks(mode, faces, delta, params, reach)
+    else:
+        key = (_mcg_signature(mode), float(delta), params, faces.normals.tobytes(), faces.spreads.tobytes(),
+               b"".join(f.axes.tobytes() for f in faces.frames))
+        size = 4096 * len(faces.frames) ** (k - 1) * k  # bytes, a bound of the hits' arrays
+        placed = ORIENTED_MATCH.get(key, lambda: _shared(_match_blocks(mode, faces, delta, params)), size)
+    blocks: list[_Block] = []
+    reaches: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    for p in placed:
+        block = p.block
+        if len(faces.frames) <= SHARED_MATCH_SURFACES:
+            if p.surface not in reaches:
+                reaches[p.surface] = reach(p.surface)
+            block = _reached(mode, p, *reaches[p.surface])
+        if block is not None:
+            blocks.append(block)
+    return _joined(blocks, k)
+
+
+def _match_blocks(mode: GraspMode, faces: _Faces, delta: float, params: ConstraintParameters,
+                  reach=None) -> list[_Placed]:
+    """MATCH's blocks for every first contact and surface, in listing order: with ``reach`` only the pairs in an
+    edge's range, without it every pair whose normals match."""
     normals, spreads = faces.normals, faces.spreads
     k = len(mode.contacts)
     spins = np.arange(0.0, 2 * np.pi - 1e-9, params.spin_step)
     normal_options = _contact_normal_options(mode, params)
     any_rotation = k > 2 or any(c.rotation for c in mode.contacts)
     tilt = params.tilt_fraction * delta
-    blocks: list[_Block] = []
+    out: list[_Placed] = []
     for a, frame_a in enumerate(faces.frames):
-        dmin_a, dmax_a = reach(a)
         # within delta the pad need not be exactly anti-parallel to the surface: tilt the hand a little too
         tilts = [np.eye(3)[None]]
         if tilt > 0:
@@ -492,6 +535,7 @@ def _match_hits(mode: GraspMode, faces: _Faces, reach, delta: float, params: Con
         # every turn of the hand, spin-major: turn (si, ti) = tilt ti after spin si, (P * U, 3, 3)
         turn_rots = (tilt_rots[None] @ spin_rots[:, None]).reshape(-1, 3, 3)
         turns = list(itertools.product(range(len(spin_rots)), range(len(tilt_rots))))
+        reach_a = None if reach is None else reach(a)
         for first in range(k):
             base = align_contact(mode.contacts[first].normal, frame_a)
             rots = turn_rots @ base
@@ -503,14 +547,40 @@ def _match_hits(mode: GraspMode, faces: _Faces, reach, delta: float, params: Con
                     break
                 tolerances = np.where(spreads > 0, -1.0, tolerances)
             fits = {j: _best_fits(normal_options[j], rots, normals, tolerances) for j in range(k) if j != first}
-            for j in fits:
+            for j in fits if reach_a is not None else ():
                 edge = mode.edge(first, j)
                 if edge is not None:
-                    fits[j].ok[...] &= ((dmin_a <= edge.max_distance) & (dmax_a >= edge.min_distance))[None]
+                    fits[j].ok[...] &= ((reach_a[0] <= edge.max_distance) & (reach_a[1] >= edge.min_distance))[None]
             block = _match_block(mode, a, first, turns, rots, fits, any_rotation)
             if block is not None:
-                blocks.append(block)
-    return _joined(blocks, k)
+                out.append(_Placed(a, first, block))
+    return out
+
+
+def _shared(placed: list[_Placed]) -> tuple[_Placed, ...]:
+    """Blocks made read-only, to be kept in ``ORIENTED_MATCH`` and read by every mesh of that orientation."""
+    for p in placed:
+        for a in p.block:
+            read_only(a)
+    return tuple(placed)
+
+
+def _reached(mode: GraspMode, placed: _Placed, dmin: np.ndarray, dmax: np.ndarray) -> _Block | None:
+    """The hits of an unreached block (``_match_blocks`` without ``reach``) whose pairs with the first contact are
+    in their edges' ranges (``dmin``, ``dmax``: the first contact's surface's (S,) reach); None when none is."""
+    block, first = placed.block, placed.first
+    keep = np.ones(len(block.rotation), dtype=bool)
+    for j in range(len(mode.contacts)):
+        edge = mode.edge(first, j) if j != first else None
+        if edge is not None:
+            s = block.mapping[:, j]
+            keep &= (dmin[s] <= edge.max_distance) & (dmax[s] >= edge.min_distance)
+    if keep.all():
+        return block
+    if not keep.any():
+        return None
+    return block._replace(rotation=block.rotation[keep], mapping=block.mapping[keep], angles=block.angles[keep],
+                          error=block.error[keep], order=block.order[keep], rows=block.rows[keep])
 
 
 def match_surfaces(mode: GraspMode, pruned: Sequence[PrunedSurface], delta: float,
