@@ -29,8 +29,9 @@ class BoundedCache[V]:
         self._lock = threading.Lock()
         self.hits = self.misses = 0
 
-    def get(self, key: Hashable, build: Callable[[], V], size: int) -> V:
-        """The cached value for ``key``, else ``build()`` (outside the lock) stored with its estimated ``size``."""
+    def get(self, key: Hashable, build: Callable[[], V], size: int | Callable[[V], int]) -> V:
+        """The cached value for ``key``, else ``build()`` (outside the lock) stored with its estimated ``size``
+        (or ``size(value)``: measured once built)."""
         with self._lock:
             found = self._items.get(key)
             if found is not None:
@@ -39,10 +40,11 @@ class BoundedCache[V]:
                 return found[0]
             self.misses += 1
         value = build()
+        nbytes = size(value) if callable(size) else size
         with self._lock:
             if key not in self._items:
-                self._items[key] = (value, size)
-                self._bytes += size
+                self._items[key] = (value, nbytes)
+                self._bytes += nbytes
             value = self._items[key][0]
             self._evict()
         return value

@@ -498,8 +498,7 @@ def _match_hits(mode: GraspMode, faces: _Faces, reach, delta: float, params: Con
     else:
         key = (_mcg_signature(mode), float(delta), params, faces.normals.tobytes(), faces.spreads.tobytes(),
                b"".join(f.axes.tobytes() for f in faces.frames))
-        size = 4096 * len(faces.frames) ** (k - 1) * k  # bytes, a bound of the hits' arrays
-        placed = ORIENTED_MATCH.get(key, lambda: _shared(_match_blocks(mode, faces, delta, params)), size)
+        placed = ORIENTED_MATCH.get(key, lambda: _shared(_match_blocks(mode, faces, delta, params)), _nbytes)
     blocks: list[_Block] = []
     reaches: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     for p in placed:
@@ -563,6 +562,11 @@ def _shared(placed: list[_Placed]) -> tuple[_Placed, ...]:
         for a in p.block:
             read_only(a)
     return tuple(placed)
+
+
+def _nbytes(placed: tuple[_Placed, ...]) -> int:
+    """What shared blocks hold, bytes (their arrays, and a few hundred per block)."""
+    return sum(256 + sum(a.nbytes for a in p.block) for p in placed)
 
 
 def _reached(mode: GraspMode, placed: _Placed, dmin: np.ndarray, dmax: np.ndarray) -> _Block | None:

@@ -18,6 +18,7 @@ from .analysis import AnalysisResult, GraParameters, analyze
 from .answers import AnswerError, AnswerPool
 from .clustering import ClusteringCache
 from .collision import BVH_CACHE, SceneCollisionChecker
+from .constraints import ORIENTED_MATCH
 from .errors import GraError
 from .grasps import Grasp, PackedGrasps, candidate_problem
 from .mcg import EndEffector
@@ -112,13 +113,16 @@ class GraspPlanner:
 
     def cache_bytes(self) -> int:
         """What the caches hold now (estimated), bytes."""
-        return self.cache.store.bytes + BVH_CACHE.bytes
+        return self.cache.store.bytes + BVH_CACHE.bytes + ORIENTED_MATCH.bytes
 
     def limit_memory(self, megabytes: float) -> None:
-        """Bound the caches to about ``megabytes`` in all (2/3 clustering and memos, 1/3 BVHs)."""
+        """Bound the caches to about ``megabytes`` in all: a 16th (at most 64 MiB) for MATCH shared by orientation,
+        of the rest 2/3 clustering and memos, 1/3 BVHs."""
         total = int(megabytes * (1 << 20))
-        self.cache.store.resize(max_bytes=2 * total // 3)
-        BVH_CACHE.resize(max_bytes=total // 3)
+        shared = min(total // 16, 64 << 20)
+        ORIENTED_MATCH.resize(max_bytes=shared)
+        self.cache.store.resize(max_bytes=2 * (total - shared) // 3)
+        BVH_CACHE.resize(max_bytes=(total - shared) // 3)
 
     def checker(self, snapshot: SceneSnapshot) -> SceneCollisionChecker:
         """One collision checker per scene version (BVHs are cached per mesh; this reuses the broad phase too)."""
