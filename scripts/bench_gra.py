@@ -327,7 +327,10 @@ def cold_point(name: str, disk_dir: str | None, processes: int) -> dict:
             disk.put(records.self_pruned_key(skey, e.contact_width, gra.pruning_tolerance), "self_pruned",
                      self_pruned)
             disk.put(mkey, "mesh_solve", solved)
-        background = Background(pool, lambda: None)  # as the node: what is not in the cache waits for the pool
+        import threading
+
+        came_back = threading.Event()
+        background = Background(pool, came_back.set)  # as the node: its workers read the stored mesh records
     first = analyze(scene, ees, cache=cache, disk=disk, pool=pool)
     if name == "new_object_catalogued":
         changed = _added(scene, "mug_2", new, (0.5, 0.3))
@@ -341,6 +344,11 @@ def cold_point(name: str, disk_dir: str | None, processes: int) -> dict:
         raise SystemExit(f"unknown cold point {name}")
     t0 = time.perf_counter()
     result = analyze(changed, ees, previous=first, cache=cache, disk=disk, pool=pool, background=background)
+    while result.pending and background is not None:  # the node's runs: again when a job came back, until done
+        if not came_back.wait(600):
+            raise SystemExit(f"{name}: the background never came back: {sorted(result.pending)}")
+        came_back.clear()
+        result = analyze(changed, ees, previous=result, cache=cache, disk=disk, pool=pool, background=background)
     if result.pending:
         raise SystemExit(f"{name}: left to the background: {sorted(result.pending)}")
     return {"time_s": time.perf_counter() - t0, "stages_s": dict(result.timings),

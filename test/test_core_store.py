@@ -322,6 +322,22 @@ class _RecordingPool(AnalysisPool):
         return Recording()
 
 
+class _JobsPool(AnalysisPool):
+    """A real pool of worker processes that keeps each job it is given: (function name, arguments)."""
+
+    jobs: list[tuple[str, tuple]]
+
+    def executor(self):
+        real, jobs = super().executor(), self.jobs
+
+        class Keeping:
+            def submit(self, fn, *args):
+                jobs.append((fn.__name__, args))
+                return real.submit(fn, *args)
+
+        return Keeping()
+
+
 def _fine_box(oid: str, extents, size: float, x: float) -> SceneObject:
     """A box on the table whose faces are split into triangles of at most ``size`` (a mesh of many triangles
     whose surfaces are still six planes)."""
@@ -667,9 +683,11 @@ def test_a_new_placement_of_known_meshes_solves_only_what_its_neighbours_cut(tmp
                                                                              monkeypatch) -> None:
     """A cold run whose objects worker processes solved leaves each mesh's own Alg. 2 (MATCH, the assignments on
     surfaces no neighbour reaches) in the persistent cache. A later process given another arrangement of those
-    meshes (the mug turned, the box pushed against it) solves in process only the assignments the new cuts touch,
-    and gives the bytes of a fresh analysis of that arrangement with no cache. A record found under another
-    one's key is reported, dropped, and solved again."""
+    meshes (the mug turned, the box pushed against it) solves only the assignments the new cuts touch, in process
+    or in its workers (which read the records themselves: the same refinements, counted by running their jobs
+    here), and gives the bytes of a fresh analysis of that arrangement with no cache. A record found under
+    another one's key is reported, dropped, and solved again."""
+    from gra_ros.core import parallel
     mug, box = mug_scene.objects["mug"], mug_scene.objects["box"]
     moved = SceneSnapshot({**mug_scene.objects,
                            "mug": SceneObject("mug", mug.mesh, RigidTransform(rpy_to_matrix(0, 0, 2.0),
@@ -682,7 +700,8 @@ def test_a_new_placement_of_known_meshes_solves_only_what_its_neighbours_cut(tmp
 
     warnings: list[str] = []
     disk = DiskStore(tmp_path / "cache", max_bytes=1 << 30, warn=warnings.append)
-    pool = AnalysisPool(2)
+    pool = _JobsPool(2)
+    pool.jobs = []
     try:
         first = analyze(mug_scene, end_effectors, cache=ClusteringCache(), disk=disk, pool=pool)
         assert first.timings["workers"] > 0 and count[0] == 0  # every object was solved by the workers
@@ -691,22 +710,37 @@ def test_a_new_placement_of_known_meshes_solves_only_what_its_neighbours_cut(tmp
                                        ee, GraParameters().constraints, GraParameters().pruning_tolerance)
                 for ee in end_effectors for o in (mug, box)]
         assert all(disk.contains(k) for k in keys)
-        disk.close()  # copies as the cold run left it: one without the meshes' records, one for the last part
-        shutil.copytree(tmp_path / "cache", tmp_path / "bare")
-        shutil.copytree(tmp_path / "cache", tmp_path / "copy")
+        disk.close()  # copies as the cold run left it: without the meshes' records, in process, the last part
+        for copy in ("bare", "here", "copy"):
+            shutil.copytree(tmp_path / "cache", tmp_path / copy)
         disk = DiskStore(tmp_path / "cache", max_bytes=1 << 30, warn=warnings.append)
+        del pool.jobs[:]
         later = analyze(moved, end_effectors, cache=ClusteringCache(), disk=disk, pool=pool)  # a new process
     finally:
         pool.shutdown()
+    # what it solved went to the workers, each job told where the mesh's record is
+    solves = [args for name, args in pool.jobs if name == "solve_job"]
+    assert count[0] == 0 and solves, pool.jobs  # (a placement whose exact solution is stored sends none)
+    assert all(isinstance(args[-1], parallel.Catalogued) for args in solves)
+    # the same arrangement in process: it refines what the new cuts touch
+    here = analyze(moved, end_effectors, cache=ClusteringCache(), disk=DiskStore(tmp_path / "here", 1 << 30))
     with_meshes, count[0] = count[0], 0
+    # the workers' jobs, run here from scratch (an empty worker's memory): the same refinements
+    monkeypatch.setattr(parallel, "_WORKER_SETS", type(parallel._WORKER_SETS)())
+    monkeypatch.setattr(parallel, "_WORKER_DISKS", {})
+    for args in solves:
+        parallel.solve_job(*args)
+    in_jobs, count[0] = count[0], 0
     bare = DiskStore(tmp_path / "bare", max_bytes=1 << 30)
     for key in keys:
         bare.drop(key, "the test")
     without = analyze(moved, end_effectors, cache=ClusteringCache(), disk=bare)  # in process as well
-    assert 0 < with_meshes < count[0] < cold_refinements, (with_meshes, count[0], cold_refinements)
+    assert 0 < with_meshes == in_jobs < count[0] < cold_refinements, (with_meshes, in_jobs, count[0],
+                                                                      cold_refinements)
     for ee in (e.name for e in end_effectors):
         for oid in moved.targets:
             assert _same(fresh.subsurfaces(ee, oid), later.subsurfaces(ee, oid)), (ee, oid)
+            assert _same(fresh.subsurfaces(ee, oid), here.subsurfaces(ee, oid)), (ee, oid)
             assert _same(fresh.subsurfaces(ee, oid), without.subsurfaces(ee, oid)), (ee, oid)
 
     # each record under another one's key (valid values, checksums and all): refused, and the analysis is the

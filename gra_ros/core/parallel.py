@@ -9,6 +9,8 @@ back, per (object, end-effector) Alg. 2 on the object's pruned surfaces (pruning
 the calling process; it is cheap once the self-pruned regions are known). Only work that a run would do from
 scratch is sent: meshes not in memory or on disk, objects without a result to start from (no previous result,
 no other instance of their mesh); the first instance of a mesh is solved, the others start from it as usual.
+An object whose mesh's own Alg. 2 is in the persistent cache (a catalogue, or an earlier scene) is sent too: its
+job reads that record from the cache's directory itself and refines only what the object's cuts touch.
 
 In an incremental run (a scene that was analysed before) the cold work need not hold the run up: ``Background``
 sends it to the pool and the run goes on without those objects (``AnalysisResult.pending``), so the moves of
@@ -174,20 +176,64 @@ def catalogue_job(vertices: np.ndarray, faces: np.ndarray, effector: EndEffector
             records.mesh_solve_record(solve, surface_set, mesh, effector, tolerance))
 
 
+class Catalogued(NamedTuple):
+    """Where a solve job finds its mesh's own Alg. 2 (``records.mesh_solve``) and self-pruned regions: the
+    persistent cache's directory and the records' keys. With it, ``cuts`` is ``records.encode_pruned``'s."""
+
+    directory: str
+    surfaces_key: str
+    mesh_key: str
+    tolerance: float  # the pruning tolerance (with the contact width: which regions are the uncut ones)
+
+
+_WORKER_DISKS: dict[str, DiskStore | None] = {}  # directory -> the persistent cache a worker reads there
+
+
 def solve_job(vertices: np.ndarray, faces: np.ndarray, surfaces_key: str, surfaces: dict[str, np.ndarray],
-               oid: str, rotation: np.ndarray, translation: np.ndarray, cuts: dict[str, np.ndarray],
-               effector: EndEffector, params: ConstraintParameters) -> dict[str, np.ndarray] | None:
-    """Alg. 2 of one object on its pruned surfaces (``cuts``: which surfaces, their regions), as a record."""
+              oid: str, rotation: np.ndarray, translation: np.ndarray, cuts: dict[str, np.ndarray],
+              effector: EndEffector, params: ConstraintParameters,
+              catalogued: Catalogued | None = None) -> dict[str, np.ndarray] | None:
+    """Alg. 2 of one object on its pruned surfaces (``cuts``: which surfaces, their regions), as a record. With
+    ``catalogued`` the mesh's own Alg. 2 is read from the persistent cache first, so only the assignments the
+    object's cuts touch are refined here, as in the calling process (the same bytes)."""
     surface_set = _WORKER_SETS.get(surfaces_key)
     if surface_set is None:
         surface_set = _WORKER_SETS[surfaces_key] = records.decode_surfaces(surfaces, _mesh(vertices, faces))
         while len(_WORKER_SETS) > 8:
             _WORKER_SETS.popitem(last=False)
     pose = RigidTransform(rotation, translation)
-    pruned = records.decode_cuts(cuts, surface_set, oid, pose)
-    _, memo = satisfy_constraints(oid, pose, pruned, effector, params, None)
+    if catalogued is None:
+        pruned = records.decode_cuts(cuts, surface_set, oid, pose)
+        _, memo = satisfy_constraints(oid, pose, pruned, effector, params, None)
+    else:
+        pruned = _catalogued_cuts(catalogued, surface_set, _mesh(vertices, faces), oid, pose, cuts, effector,
+                                  params)
+        _, memo = satisfy_constraints(oid, pose, pruned, effector, params, None, surfaces=surface_set)
     portable = export_memo(memo, pruned, effector)
     return None if portable is None else records.encode_solve(portable)
+
+
+def _catalogued_cuts(catalogued: Catalogued, surface_set: SurfaceSet, mesh: TriangleMesh, oid: str,
+                     pose: RigidTransform, cuts: dict[str, np.ndarray], effector: EndEffector,
+                     params: ConstraintParameters) -> tuple:
+    """(worker) The set's self-pruned regions and its mesh's own Alg. 2 from the persistent cache (once per set
+    in memory), then the pruned surfaces of ``cuts`` with the uncut ones holding those very regions. A missing
+    or unreadable cache only costs time: what it lacks is computed here (a damaged entry is deleted, as the store
+    deletes it for any reader; the calling process then finds it gone and computes it)."""
+    if catalogued.directory not in _WORKER_DISKS:
+        disk = DiskStore(catalogued.directory, 1 << 62)
+        _WORKER_DISKS[catalogued.directory] = disk if disk.enabled else None
+    disk = _WORKER_DISKS[catalogued.directory]
+    width = effector.contact_width
+    if disk is not None:
+        records.load_self_pruned(disk, catalogued.surfaces_key, surface_set, width, catalogued.tolerance)
+        solve = mesh_solve(surface_set, effector, params)
+        if catalogued.mesh_key not in solve.persisted:
+            solve.persisted[catalogued.mesh_key] = records.load_mesh_solve(disk, catalogued.mesh_key, solve,
+                                                                           surface_set, mesh, effector,
+                                                                           catalogued.tolerance)
+    target = SceneObject(oid, mesh, pose)
+    return records.decode_pruned(cuts, surface_set, target, width, catalogued.tolerance)
 
 
 # -- calling side ----------------------------------------------------------------------------------------------
@@ -217,11 +263,22 @@ def _prune_here(obj: SceneObject, effector: EndEffector, params: GraParameters, 
 
 
 def _solve_args(obj: SceneObject, skey: str, encoded: dict[str, np.ndarray], pruned: tuple, effector: EndEffector,
-                params: GraParameters) -> tuple:
+                params: GraParameters, catalogued: Catalogued | None = None) -> tuple:
     """``solve_job``'s arguments for ``obj`` on its ``pruned`` surfaces (``encoded``: its surfaces' record)."""
     mesh, pose = obj.mesh, obj.pose
+    cuts = records.encode_cuts(pruned) if catalogued is None else records.encode_pruned(pruned)
     return (np.asarray(mesh.vertices), np.asarray(mesh.faces), skey, encoded, obj.id, np.asarray(pose.rotation),
-            np.asarray(pose.translation), records.encode_cuts(pruned), effector, params.constraints)
+            np.asarray(pose.translation), cuts, effector, params.constraints, catalogued)
+
+
+def _catalogued(disk: DiskStore | None, skey: str, effector: EndEffector, params: GraParameters) -> Catalogued | None:
+    """Where a worker reads the mesh's own Alg. 2 for ``effector``, when the persistent cache holds it."""
+    if disk is None:
+        return None
+    key = records.mesh_solve_key(skey, effector, params.constraints, params.pruning_tolerance)
+    if not disk.contains(key):
+        return None
+    return Catalogued(str(disk.directory), skey, key, params.pruning_tolerance)
 
 
 def _keep_record(store: MemoryStore, disk: DiskStore | None, key: str, kind: str,
@@ -411,13 +468,15 @@ class _Prefetch:
         surface_set, pruned, solve_key = _prune_here(obj, effector, self.params, self.cache, self.chain, skey,
                                                      self.objects)
         self.store.pruned[(effector.name, obj.id)] = pruned  # the run uses these instead of pruning again
-        if not pruned or (self.disk is not None and (self.disk.contains(solve_key) or self.disk.contains(
-                records.mesh_solve_key(skey, effector, self.params.constraints, self.params.pruning_tolerance)))):
-            return  # (with the mesh's own Alg. 2 stored, the run solves only what the neighbours cut: in process)
+        if not pruned or (self.disk is not None and self.disk.contains(solve_key)):
+            return
         encoded = self.encoded.get(skey)
         if encoded is None:
             encoded = self.encoded[skey] = records.encode_surfaces(surface_set)
-        job = self.pool.executor().submit(solve_job, *_solve_args(obj, skey, encoded, pruned, effector, self.params))
+        # with the mesh's own Alg. 2 stored, the worker reads it and refines only what the neighbours cut
+        catalogued = _catalogued(self.disk, skey, effector, self.params)
+        job = self.pool.executor().submit(solve_job, *_solve_args(obj, skey, encoded, pruned, effector, self.params,
+                                                                  catalogued))
         self.pending[job] = ("solve", effector, obj, solve_key)
 
 
@@ -536,9 +595,6 @@ class Background:
         pruned_out[(effector.name, obj.id)] = pruned
         if not pruned or self._holds(solve_key, disk):
             return False
-        if disk is not None and disk.contains(records.mesh_solve_key(skey, effector, p.constraints,
-                                                                     p.pruning_tolerance)):
-            return False  # the mesh's own Alg. 2 is stored: the run solves only what the neighbours cut, in process
         sent = (effector.name, obj.id, mesh.content_hash)
         with self._lock:
             again = sent in self._solved and solve_key not in self._flight
@@ -548,8 +604,10 @@ class Background:
         wanted.add(solve_key)
         with self._lock:
             _remember(self._waiting, (effector.name, obj.id, obj.state_key), solve_key)
+        # (with the mesh's own Alg. 2 stored, the worker reads it and refines only what the neighbours cut)
         return self._send(_size_rank(SOLVE_FIRST, mesh.face_count), solve_key, None, disk, solve_job,
-                          *_solve_args(obj, skey, records.encode_surfaces(surface_set), pruned, effector, p))
+                          *_solve_args(obj, skey, records.encode_surfaces(surface_set), pruned, effector, p,
+                                       _catalogued(disk, skey, effector, p)))
 
     def _holds(self, key: str, disk: DiskStore | None) -> bool:
         """Whether a record is here already (came back) or in the persistent cache."""
