@@ -307,22 +307,6 @@ def test_a_pooled_run_keeps_its_scenes_meshes_in_a_small_cache_and_gives_the_in_
 
 
 class _RecordingPool(AnalysisPool):
-    """A real pool of worker processes that notes each job it is given: (job name, faces or object id)."""
-
-    sent: list[tuple[str, object]]
-
-    def executor(self):
-        real, sent = super().executor(), self.sent
-
-        class Recording:
-            def submit(self, fn, *args):
-                sent.append((fn.__name__, len(args[1]) if fn.__name__ == "surfaces_job" else args[4]))
-                return real.submit(fn, *args)
-
-        return Recording()
-
-
-class _JobsPool(AnalysisPool):
     """A real pool of worker processes that keeps each job it is given: (function name, arguments)."""
 
     jobs: list[tuple[str, tuple]]
@@ -330,12 +314,17 @@ class _JobsPool(AnalysisPool):
     def executor(self):
         real, jobs = super().executor(), self.jobs
 
-        class Keeping:
+        class Recording:
             def submit(self, fn, *args):
                 jobs.append((fn.__name__, args))
                 return real.submit(fn, *args)
 
-        return Keeping()
+        return Recording()
+
+    @property
+    def sent(self) -> list[tuple[str, object]]:
+        """(job name, its mesh's faces for a surfaces job, else its object id) per job."""
+        return [(name, len(args[1]) if name == "surfaces_job" else args[4]) for name, args in self.jobs]
 
 
 def _fine_box(oid: str, extents, size: float, x: float) -> SceneObject:
@@ -366,7 +355,7 @@ def test_a_first_run_in_the_background_gives_its_objects_one_after_the_other_and
     expected = analyze(grown, end_effectors, cache=ClusteringCache())
     woken = threading.Event()
     pool = _RecordingPool(2)
-    pool.sent = []
+    pool.jobs = []
     background = Background(pool, woken.set)
     cache = ClusteringCache()
     seen: list[tuple[frozenset, frozenset]] = []  # per run: (objects with results, objects pending)
@@ -700,7 +689,7 @@ def test_a_new_placement_of_known_meshes_solves_only_what_its_neighbours_cut(tmp
 
     warnings: list[str] = []
     disk = DiskStore(tmp_path / "cache", max_bytes=1 << 30, warn=warnings.append)
-    pool = _JobsPool(2)
+    pool = _RecordingPool(2)
     pool.jobs = []
     try:
         first = analyze(mug_scene, end_effectors, cache=ClusteringCache(), disk=disk, pool=pool)
