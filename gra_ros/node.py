@@ -127,6 +127,8 @@ class GraNode(Node):
                                                      self._planner.disk))
             self.get_logger().info(f"loaded scene file {s['scene_file']}: {count} objects")
             self._replay_stored(self._scene.snapshot(), s)  # here, before the threads and processes start
+            if self._replayed is None:  # its analysis may have cold work: the workers' fork server starts now
+                self._planner.start_helpers()
             self._worker.request()
         # what the stored outputs could do without (numba, scipy), imported now on this thread, before the
         # threads that use them start: no import of theirs ever runs on two threads at once

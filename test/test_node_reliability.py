@@ -376,3 +376,53 @@ def _alive(pid: int) -> bool:
         return b"State:\tZ" not in Path(f"/proc/{pid}/status").read_bytes()
     except OSError:
         return False
+
+
+def _descendants(pid: int) -> list[int]:
+    """Every process below ``pid`` (children, theirs, ...)."""
+    out, todo = [], [pid]
+    while todo:
+        parent = todo.pop()
+        with contextlib.suppress(OSError):
+            for task in Path(f"/proc/{parent}/task").iterdir():
+                kids = [int(c) for c in (task / "children").read_text().split()]
+                out += kids
+                todo += kids
+    return out
+
+
+def _fork_servers(pid: int) -> list[int]:
+    """The helpers' fork servers below ``pid`` (multiprocessing's forkserver processes)."""
+    found = []
+    for child in _descendants(pid):
+        with contextlib.suppress(OSError):
+            if b"multiprocessing.forkserver" in Path(f"/proc/{child}/cmdline").read_bytes():
+                found.append(child)
+    return found
+
+
+def test_a_scene_file_with_cold_work_starts_the_workers_fork_server_with_the_node_a_replay_does_not(
+        tmp_path, ros_domain) -> None:
+    """A scene file whose outputs are not stored yet: the helpers' fork server (what the worker and answer
+    processes are forked from; it imports the core, ~1 s) is up when the node says it is ready, so the first
+    analysis does not wait for it. A restart that publishes the stored outputs starts it only after that output
+    (its imports must not delay it): none when the node is ready."""
+    scene = tmp_path / "scene.yaml"
+    scene.write_text(
+        "frame_id: world\nobjects:\n"
+        "  - {id: table, primitive: {box: [1.0, 1.0, 0.05]}, obstacle: true, pose: {position: [0, 0, -0.025]}}\n"
+        "  - {id: box, primitive: {box: [0.06, 0.06, 0.1]}, pose: {position: [0.1, 0, 0.05]}}\n")
+    params = {"scene_file": str(scene), "disk_cache_dir": str(tmp_path / "cache")}
+    servers = []
+    for run in ("cold", "warm"):
+        (tmp_path / run).mkdir()
+        h = GraHarness(tmp_path / run, params)
+        try:
+            h.wait_for(lambda h=h: "ready:" in h.log(), 30.0, "the node's ready line")
+            servers.append(_fork_servers(h.proc.pid))
+            h.wait_version_covering({"table", "box"})
+            h.wait_for(lambda h=h: "persistent cache:" in h.log(), 10.0, "the analysis log line")
+        finally:
+            assert h.close() == 0
+    assert len(servers[0]) == 1 and not servers[1], servers
+    assert "published the outputs stored" in h.log()

@@ -16,6 +16,7 @@ from typing import Callable, Sequence
 
 from .analysis import AnalysisResult, GraParameters, analyze
 from .answers import AnswerError, AnswerPool
+from .children import start_helper_server
 from .clustering import ClusteringCache
 from .collision import BVH_CACHE, SceneCollisionChecker
 from .constraints import ORIENTED_MATCH
@@ -72,6 +73,13 @@ class GraspPlanner:
         """Start the answer processes now, ahead of the first scene, on a thread of their own (the helpers' fork
         server may still be importing the core, ~1 s, which the caller need not wait for)."""
         threading.Thread(target=self.answers.start, name="gra_answers_start", daemon=True).start()
+
+    def start_helpers(self) -> None:
+        """Start the helpers' fork server now when the worker processes are on (it imports the core, ~1 s, beside
+        the caller's own start): a first scene with cold work then finds its workers' server ready instead of
+        waiting for it, and the answer processes after it too."""
+        if self.pool.enabled:
+            start_helper_server()
 
     def prepare_answers(self, snapshot: SceneSnapshot) -> None:
         """Hand ``snapshot`` to the answer processes ahead of the next request (they build its BVHs now)."""
