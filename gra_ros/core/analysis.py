@@ -359,11 +359,9 @@ class _Stored:
     def load_mesh_solve(self, surface_set: SurfaceSet, mesh: TriangleMesh, effector: EndEffector,
                         params: GraParameters) -> None:
         """Put the stored ``mesh_solve`` record into the set's MeshSolve, once per set in memory."""
-        solve = mesh_solve(surface_set, effector, params.constraints)
-        key = self._mesh_solve_key(effector, params)
-        if key not in solve.persisted:
-            records.load_mesh_solve(self.disk, key, solve, surface_set, mesh, effector, params.pruning_tolerance)
-            solve.persisted[key] = solve.size
+        records.load_mesh_solve(self.disk, self._mesh_solve_key(effector, params),
+                                mesh_solve(surface_set, effector, params.constraints), surface_set, mesh, effector,
+                                params.pruning_tolerance)
 
     def save_mesh_solve(self, surface_set: SurfaceSet, mesh: TriangleMesh, effector: EndEffector,
                         params: GraParameters) -> None:

@@ -494,19 +494,16 @@ def _match_hits(mode: GraspMode, faces: _Faces, reach, delta: float, params: Con
     the test applied before listing them, which a larger set does to list fewer)."""
     k = len(mode.contacts)
     if len(faces.frames) > SHARED_MATCH_SURFACES:
-        placed = _match_blocks(mode, faces, delta, params, reach)
-    else:
-        key = (_mcg_signature(mode), float(delta), params, faces.normals.tobytes(), faces.spreads.tobytes(),
-               b"".join(f.axes.tobytes() for f in faces.frames))
-        placed = ORIENTED_MATCH.get(key, lambda: _shared(_match_blocks(mode, faces, delta, params)), _nbytes)
-    blocks: list[_Block] = []
+        return _joined([p.block for p in _match_blocks(mode, faces, delta, params, reach)], k)
+    key = (_mcg_signature(mode), float(delta), params, faces.normals.tobytes(), faces.spreads.tobytes(),
+           b"".join(f.axes.tobytes() for f in faces.frames))
+    placed = ORIENTED_MATCH.get(key, lambda: _shared(_match_blocks(mode, faces, delta, params)), _nbytes)
     reaches: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    blocks: list[_Block] = []
     for p in placed:
-        block = p.block
-        if len(faces.frames) <= SHARED_MATCH_SURFACES:
-            if p.surface not in reaches:
-                reaches[p.surface] = reach(p.surface)
-            block = _reached(mode, p, *reaches[p.surface])
+        if p.surface not in reaches:
+            reaches[p.surface] = reach(p.surface)
+        block = _reached(mode, p, *reaches[p.surface])
         if block is not None:
             blocks.append(block)
     return _joined(blocks, k)
@@ -1189,7 +1186,7 @@ def import_mesh_solve(portable: PortableMeshSolve, solve: MeshSolve, surfaces: S
             solve.remember(key, None if regions is None else list(regions), [uncut[i] for i in indices])
             added += key in solve.mappings
     for at, ci, local, area, contact_region in portable.clipped:
-        key, regions = keys[at], portable.mappings[at][3]
+        key = keys[at]
         if key is not None and solve.mappings.get(key) is not None:
             region = solve.mappings[key][ci]
             solve.clipped.setdefault((id(surfaces[portable.mappings[at][1][ci]]), id(region)),

@@ -196,9 +196,10 @@ def solve_job(vertices: np.ndarray, faces: np.ndarray, surfaces_key: str, surfac
     """Alg. 2 of one object on its pruned surfaces (``cuts``: which surfaces, their regions), as a record. With
     ``catalogued`` the mesh's own Alg. 2 is read from the persistent cache first, so only the assignments the
     object's cuts touch are refined here, as in the calling process (the same bytes)."""
+    mesh = _mesh(vertices, faces)
     surface_set = _WORKER_SETS.get(surfaces_key)
     if surface_set is None:
-        surface_set = _WORKER_SETS[surfaces_key] = records.decode_surfaces(surfaces, _mesh(vertices, faces))
+        surface_set = _WORKER_SETS[surfaces_key] = records.decode_surfaces(surfaces, mesh)
         while len(_WORKER_SETS) > 8:
             _WORKER_SETS.popitem(last=False)
     pose = RigidTransform(rotation, translation)
@@ -206,8 +207,7 @@ def solve_job(vertices: np.ndarray, faces: np.ndarray, surfaces_key: str, surfac
         pruned = records.decode_cuts(cuts, surface_set, oid, pose)
         _, memo = satisfy_constraints(oid, pose, pruned, effector, params, None)
     else:
-        pruned = _catalogued_cuts(catalogued, surface_set, _mesh(vertices, faces), oid, pose, cuts, effector,
-                                  params)
+        pruned = _catalogued_cuts(catalogued, surface_set, mesh, oid, pose, cuts, effector, params)
         _, memo = satisfy_constraints(oid, pose, pruned, effector, params, None, surfaces=surface_set)
     portable = export_memo(memo, pruned, effector)
     return None if portable is None else records.encode_solve(portable)
@@ -227,11 +227,8 @@ def _catalogued_cuts(catalogued: Catalogued, surface_set: SurfaceSet, mesh: Tria
     width = effector.contact_width
     if disk is not None:
         records.load_self_pruned(disk, catalogued.surfaces_key, surface_set, width, catalogued.tolerance)
-        solve = mesh_solve(surface_set, effector, params)
-        if catalogued.mesh_key not in solve.persisted:
-            solve.persisted[catalogued.mesh_key] = records.load_mesh_solve(disk, catalogued.mesh_key, solve,
-                                                                           surface_set, mesh, effector,
-                                                                           catalogued.tolerance)
+        records.load_mesh_solve(disk, catalogued.mesh_key, mesh_solve(surface_set, effector, params), surface_set,
+                                mesh, effector, catalogued.tolerance)
     target = SceneObject(oid, mesh, pose)
     return records.decode_pruned(cuts, surface_set, target, width, catalogued.tolerance)
 

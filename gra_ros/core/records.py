@@ -413,18 +413,22 @@ def decode_mesh_solve(arrays: dict[str, np.ndarray], surfaces: Sequence[Surface]
 
 def load_mesh_solve(store: RecordStore, key: str, solve: MeshSolve, surface_set: SurfaceSet, mesh: TriangleMesh,
                     effector: EndEffector, tolerance: float) -> int:
-    """Put the stored ``mesh_solve`` record into ``solve`` (the set's, for ``effector``); how many assignments it
-    added (0: none stored). A damaged or foreign record is dropped, reported, and counts as none."""
+    """Put the stored ``mesh_solve`` record into ``solve`` (the set's, for ``effector``), once per set in memory
+    (``solve.persisted`` then holds the size it had after the read); how many assignments it added (0: none
+    stored, or read before). A damaged or foreign record is dropped, reported, and counts as none."""
+    if key in solve.persisted:
+        return 0
     arrays = store.get(key)
-    if arrays is None:
-        return 0
-    try:
-        uncut = uncut_regions(surface_set, mesh, effector.contact_width, tolerance)
-        return import_mesh_solve(decode_mesh_solve(arrays, surface_set.surfaces), solve, surface_set.surfaces,
-                                 uncut, effector)
-    except Exception as exc:  # damaged or foreign: solved again
-        store.drop(key, f"{type(exc).__name__}: {exc}")
-        return 0
+    added = 0
+    if arrays is not None:
+        try:
+            uncut = uncut_regions(surface_set, mesh, effector.contact_width, tolerance)
+            added = import_mesh_solve(decode_mesh_solve(arrays, surface_set.surfaces), solve, surface_set.surfaces,
+                                      uncut, effector)
+        except Exception as exc:  # damaged or foreign: solved again
+            store.drop(key, f"{type(exc).__name__}: {exc}")
+    solve.persisted[key] = solve.size
+    return added
 
 
 def mesh_solve_record(solve: MeshSolve, surface_set: SurfaceSet, mesh: TriangleMesh, effector: EndEffector,
